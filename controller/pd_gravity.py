@@ -1,0 +1,15 @@
+"""Controller FMU ``PDGravity``: point-to-point control with gravity compensation,
+Khelfi et al. (1996) eq. (68), Gamma = G(q) - Kp (q - q_d) - Kv q_hat'."""
+from robomodels import control_laws
+from robomodels.khelfi_fmu import ControllerFmu
+
+
+class PDGravity(ControllerFmu):
+    description = ("Observer-based PD control with gravity compensation, Khelfi et al. (1996) eq. (68); "
+                   "q_ref is the set-point q_d (dq_ref and ddq_ref are accepted and unused)")
+
+    def __init__(self, **kwargs):
+        super().__init__(tau_depends_on=("q", "dq_hat", "q_ref"), **kwargs)
+
+    def compute_outputs(self):
+        self.tau[:] = control_laws.pd_gravity(self.model, self.Kp, self.Kv, self.q, self.dq_hat, self.q_ref)

@@ -1,0 +1,35 @@
+"""Observer FMU ``HighGainObserver``: the full-order observer of Deza & Gauthier (1991)
+that Khelfi et al. (1996) compare against in section 5.
+
+State x_hat = (q_hat, dq_hat); both outputs are states, so neither depends
+directly on an input.
+"""
+import numpy as np
+
+from robomodels import high_gain
+from robomodels.khelfi_fmu import N, ObserverFmu
+
+
+class HighGainObserver(ObserverFmu):
+    description = ("Full-order high-gain observer of Deza & Gauthier (1991), per-joint gain "
+                   "[2 theta, theta^2] (double pole -theta), as compared in Khelfi et al. (1996) "
+                   "section 5; carries its own model of the 2-DoF appendix robot")
+
+    def __init__(self, **kwargs):
+        super().__init__(output_dependencies={"q_hat": (), "dq_hat": ()}, **kwargs)
+        self.parameter("theta", 30.0, "1/s", "Design parameter theta (double observer pole at -theta)")
+        self.parameter("q_hat0", 0.0, "rad", "Initial angle estimate", size=N)
+        self.state = np.zeros(2 * N)
+
+    def setup(self):
+        super().setup()
+        self.k = high_gain.gain(self.theta)
+        if self._in_initialization:
+            self.state = np.concatenate([self.q_hat0, self.dq_hat0])
+
+    def compute_outputs(self):
+        self.q_hat[:] = self.state[:N]
+        self.dq_hat[:] = self.state[N:]
+
+    def rate(self, t, x_hat):
+        return high_gain.state_rate(self.model, self.k, x_hat, self.q, self.tau)

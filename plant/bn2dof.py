@@ -1,0 +1,50 @@
+"""Plant FMU ``BN2DoF``: the 2-DoF robot of Khelfi (1996), Appendix, eq. (1).
+
+State x = (q, q'), integrated with fixed-step RK4 in ceil(H/h_int) equal
+substeps per communication step, torque held over the step.
+"""
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+
+from robomodels import bn2dof
+from robomodels.fmi import RobotFmu, require, require_finite
+from robomodels.integrate import check_step, rk4
+
+N = bn2dof.N_JOINTS
+
+
+class BN2DoF(RobotFmu):
+    description = ("2-DoF robot manipulator in the vertical plane (Berghuis & Nijmeijer 1993, "
+                   "as in Khelfi et al. 1996, Appendix) with viscous friction; "
+                   "q is the measurement, dq the true velocity for evaluation only")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=5.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        bn2dof.declare_model_parameters(self)
+        self.parameter("q0", 0.5, "rad", "Initial joint angle", size=N)
+        self.parameter("dq0", 0.0, "rad/s", "Initial joint velocity", size=N)
+        self.parameter("h_int", 1e-4, "s", "Largest internal RK4 step (each communication step is split "
+                       "into ceil(H/h_int) equal substeps)")
+        self.input("tau", "N.m", "Applied joint torque Gamma", size=N)
+        self.output("q", "rad", "Joint angle (measured)", size=N)
+        self.output("dq", "rad/s", "True joint velocity (not measured; for evaluation only)", size=N)
+        self.state = np.zeros(2 * N)
+
+    def setup(self):
+        self.model = bn2dof.coefficients_of(self)
+        check_step(self.h_int)
+        self.state = np.concatenate([self.q0, self.dq0])
+        require_finite("q0/dq0", self.state, self.time)
+
+    def compute_outputs(self):
+        self.q[:] = self.state[:N]
+        self.dq[:] = self.state[N:]
+
+    def rhs(self, t, x):
+        q, dq = x[:N], x[N:]
+        return np.concatenate([dq, bn2dof.acceleration(self.model, q, dq, self.tau)])
+
+    def advance(self, t, h):
+        self.state = rk4(self.rhs, t, self.state, h, self.h_int)
+        require_finite("x = (q, dq)", self.state, t + h)

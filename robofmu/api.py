@@ -1,0 +1,42 @@
+"""The Python API: ``robofmu.run(scenario, step=..., ordering=...) -> DataFrame``."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from .master import simulate
+from .scenario import Scenario, load_scenario, with_overrides
+
+
+def ensure_fmus(fmu_dir: Path | None = None, quiet: bool = False) -> Path:
+    """Build the FMUs into ``fmu_dir`` (default ``fmus/``) if any is missing or older than its sources."""
+    from .build import DEFAULT_OUT, build_all, stale_fmus
+
+    fmu_dir = Path(fmu_dir) if fmu_dir else DEFAULT_OUT
+    stale = stale_fmus(fmu_dir)
+    if stale:
+        if not quiet:
+            print(f"robofmu: building FMUs into {fmu_dir} ({', '.join(stale)} missing or out of date)",
+                  file=sys.stderr)
+        build_all(fmu_dir)
+    return fmu_dir
+
+
+def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,
+        settings: dict | None = None, fmu_dir: Path | None = None, progress: bool = False,
+        build: bool = True) -> pd.DataFrame:
+    """Co-simulate a scenario (a path to a TOML file, or a loaded :class:`Scenario`).
+
+    ``step``, ``ordering``, ``stop`` override the scenario's experiment;
+    ``settings`` maps ``"instance.parameter"`` to a value. Raises
+    :class:`robofmu.errors.RobofmuError` on bad input and
+    :class:`robofmu.master.RunFailed` (with ``.partial``) when a run fails.
+    """
+    if not isinstance(scenario, Scenario):
+        if build:
+            fmu_dir = ensure_fmus(fmu_dir, quiet=True)
+        scenario = load_scenario(scenario, fmu_dir)
+    scenario = with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings)
+    return simulate(scenario, progress=progress)

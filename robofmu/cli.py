@@ -1,0 +1,117 @@
+"""robofmu: co-simulate robot plant, observer and controller FMUs.
+
+A thin layer over the Python API (robofmu.run, robofmu.compare, ...).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import RobofmuError
+
+
+def _build(args) -> int:
+    from .build import build_all
+
+    for fmu in build_all(Path(args.out), shim=not args.no_shim):
+        print(fmu)
+    return 0
+
+
+def _run(args) -> int:
+    import time
+
+    from .api import ensure_fmus
+    from .master import RunFailed, simulate
+    from .results import failed_path, write_result
+    from .scenario import load_scenario, parse_setting, with_overrides
+
+    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
+    scenario = load_scenario(args.scenario, fmu_dir)
+    settings = dict(parse_setting(s) for s in args.set)
+    scenario = with_overrides(scenario, step=args.step, ordering=args.ordering, stop=args.stop,
+                              settings=settings)
+    out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}.csv"
+    started = time.perf_counter()
+    try:
+        frame = simulate(scenario, progress=sys.stderr.isatty())
+    except RunFailed as failure:
+        if failure.partial is not None and len(failure.partial):
+            partial = write_result(failure.partial, failed_path(out))
+            raise RobofmuError(f"{scenario.label}: run failed: {failure} "
+                               f"(partial result until t = {failure.partial['time'].iloc[-1]:.6g} s "
+                               f"in {partial})") from None
+        raise RobofmuError(f"{scenario.label}: run failed: {failure}") from None
+    elapsed = time.perf_counter() - started
+    write_result(frame, out)
+    print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({scenario.ordering}) "
+          f"to t = {scenario.stop:g} s in {elapsed:.2f} s -> {out} ({len(frame)} rows, "
+          f"{len(frame.columns) - 1} signals)")
+    return 0
+
+
+def _compare(args) -> int:
+    from .compare import compare
+    from .results import read_result
+
+    result, reference = read_result(args.result), read_result(args.reference)
+    signals = [s for group in args.signals for s in group.split(",")] if args.signals else None
+    comparison = compare(result, reference, signals, rtol=args.rtol, atol=args.atol,
+                         labels=(args.result, args.reference))
+    import pandas as pd
+
+    with pd.option_context("display.float_format", "{:.3e}".format, "display.width", 120):
+        print(comparison.table.to_string())
+    verdict = "within" if comparison.within else "NOT within"
+    print(f"{verdict} tolerance (atol = {args.atol:g}, rtol = {args.rtol:g}) "
+          f"for {int(comparison.table['within'].sum())} of {len(comparison.table)} signals")
+    return 0 if comparison.within else 1
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="robofmu", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    build = commands.add_parser("build", help="build the FMUs from plant/, observer/, controller/")
+    build.add_argument("--out", default="fmus", help="output folder (default: fmus)")
+    build.add_argument("--no-shim", action="store_true",
+                       help="keep pythonfmu's binary as is (Python exceptions then give fmi2Fatal)")
+    build.set_defaults(handler=_build)
+
+    run = commands.add_parser("run", help="co-simulate a scenario and write its result CSV")
+    run.add_argument("scenario", help="scenario TOML file")
+    run.add_argument("--step", type=float, help="communication step H in s (default: the scenario's)")
+    run.add_argument("--ordering", choices=["jacobi", "gauss-seidel"])
+    run.add_argument("--stop", type=float, help="stop time in s")
+    run.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                     help="set a parameter, e.g. --set observer.N=[-60,-60] (repeatable)")
+    run.add_argument("--out", help="result CSV (default: results/<scenario>.csv)")
+    run.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    run.set_defaults(handler=_run)
+
+    cmp_ = commands.add_parser("compare", help="per-signal maximum deviation between two result CSVs")
+    cmp_.add_argument("result")
+    cmp_.add_argument("reference")
+    cmp_.add_argument("--signals", nargs="+", help="signals to compare (default: all in common)")
+    cmp_.add_argument("--rtol", type=float, default=1e-6)
+    cmp_.add_argument("--atol", type=float, default=1e-9)
+    cmp_.set_defaults(handler=_compare)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except RobofmuError as error:
+        print(f"robofmu: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("robofmu: interrupted; no result written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,787 @@
+/*
+ * fmi_shim.c - FMI 2.0 Co-Simulation shim in front of pythonfmu's export library.
+ *
+ * Why this exists
+ * ---------------
+ * pythonfmu 0.7.0's prebuilt library turns every Python exception raised in a
+ * slave method into fmi2Fatal, which by the FMI 2.0 standard means "all FMU
+ * instances are corrupted".  Our models raise Python exceptions for bad
+ * parameters and non-finite states; the interpreter and the other instances
+ * are intact, so the honest status is fmi2Error.  pythonfmu's C++ cannot be
+ * rebuilt here, so this library is installed as binaries/linux64/<id>.so and
+ * loads pythonfmu's original, renamed to <id>_pythonfmu.so, from the same
+ * directory (see robofmu/fmi_shim.py).  Every FMI call is forwarded; only the
+ * "Python exception" flavour of fmi2Fatal is rewritten to fmi2Error.
+ *
+ * How a Python exception is recognised
+ * ------------------------------------
+ * pythonfmu catches its internal fatal_error, logs e.what() - which starts
+ * with "Fatal py exception encountered: [<method>] ..." - and returns
+ * fmi2Fatal.  The shim's logger sees that message and sets a per-instance
+ * flag; a wrapped call that returns fmi2Fatal with the flag set during that
+ * very call is reported as fmi2Error.  Any other fmi2Fatal passes through.
+ *
+ * pythonfmu only calls the logger while debug logging is on (and, after
+ * fmi2SetDebugLogging with categories, only for the listed categories; the
+ * exception message has no category at all).  Measured with 0.7.0: with
+ * loggingOn = fmi2False the exception message never reaches any logger, so
+ * the flag alone would be blind exactly when hosts run "quietly" (fmpy's
+ * simulate_fmu does).  The shim therefore always instantiates the inner
+ * library with loggingOn = fmi2True, never passes the host's category filter
+ * down, and applies the host's filter itself, exactly as pythonfmu's PyLogger
+ * would have - except that fmi2Error/fmi2Fatal messages are always forwarded
+ * (as the FMU SDK's fmuTemplate does): an error status without its
+ * explanation is useless.  So the host sees the Python message even with
+ * logging off, and the flag is reliable.  We deliberately do not treat every
+ * inner fmi2Fatal as fmi2Error: that would silently rely on pythonfmu having
+ * no other fatal path in some future release.
+ *
+ * The exception message is forwarded with status fmi2Error and category
+ * "logStatusError" (declared in every pythonfmu modelDescription), so the log
+ * agrees with the returned status.
+ *
+ * Message text
+ * ------------
+ * pythonfmu passes the message text as the logger's *format* argument with no
+ * variadic arguments (its debugLog calls logger(env, name, status, category,
+ * message.c_str())).  A Python message containing '%' (say "duty 50%s") is
+ * therefore undefined behaviour for any printf-style consumer; we observed
+ * garbage bytes with the un-shimmed FMU.  Since pythonfmu is the only caller
+ * of the shim's logger, the shim treats the "format" as literal text rather
+ * than vsnprintf'ing it, and hands it to the host as ("%s", text).  If a
+ * future pythonfmu passes real format arguments this must be revisited.
+ *
+ * Lifetime notes
+ * --------------
+ * pythonfmu keeps the fmi2CallbackFunctions *pointer* it is given and
+ * dereferences it on every log call, so the forwarded copy lives in the
+ * wrapper, never on the stack.  The inner library is loaded once per shim
+ * copy and never dlclose'd: it embeds Python state that cannot be unloaded
+ * safely, and a closed handle would dangle for live instances.
+ *
+ * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl
+ * No FMI headers are needed; the types below follow FMI 2.0 fmi2TypesPlatform.h
+ * and fmi2FunctionTypes.h.
+ */
+
+#define _GNU_SOURCE /* dladdr/Dl_info and strdup under -std=c99 */
+
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ---- FMI 2.0 types (fmi2TypesPlatform.h, fmi2FunctionTypes.h) ---------- */
+
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char *fmi2String;
+typedef char fmi2Byte;
+
+#define fmi2True 1
+#define fmi2False 0
+
+typedef enum {
+    fmi2OK,
+    fmi2Warning,
+    fmi2Discard,
+    fmi2Error,
+    fmi2Fatal,
+    fmi2Pending
+} fmi2Status;
+
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+
+typedef enum {
+    fmi2DoStepStatus,
+    fmi2PendingStatus,
+    fmi2LastSuccessfulTime,
+    fmi2Terminated
+} fmi2StatusKind;
+
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment componentEnvironment,
+                                   fmi2String instanceName, fmi2Status status,
+                                   fmi2String category, fmi2String message, ...);
+typedef void *(*fmi2CallbackAllocateMemory)(size_t nobj, size_t size);
+typedef void (*fmi2CallbackFreeMemory)(void *obj);
+typedef void (*fmi2StepFinished)(fmi2ComponentEnvironment componentEnvironment,
+                                 fmi2Status status);
+
+typedef struct {
+    const fmi2CallbackLogger logger;
+    const fmi2CallbackAllocateMemory allocateMemory;
+    const fmi2CallbackFreeMemory freeMemory;
+    const fmi2StepFinished stepFinished;
+    const fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+/* ---- The inner (pythonfmu) library --------------------------------------- */
+
+typedef struct {
+    fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
+                                 const fmi2CallbackFunctions *, fmi2Boolean,
+                                 fmi2Boolean);
+    void (*FreeInstance)(fmi2Component);
+    fmi2Status (*SetDebugLogging)(fmi2Component, fmi2Boolean, size_t,
+                                  const fmi2String[]);
+    fmi2Status (*SetupExperiment)(fmi2Component, fmi2Boolean, fmi2Real,
+                                  fmi2Real, fmi2Boolean, fmi2Real);
+    fmi2Status (*EnterInitializationMode)(fmi2Component);
+    fmi2Status (*ExitInitializationMode)(fmi2Component);
+    fmi2Status (*Terminate)(fmi2Component);
+    fmi2Status (*Reset)(fmi2Component);
+    fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference[], size_t,
+                          fmi2Real[]);
+    fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference[], size_t,
+                             fmi2Integer[]);
+    fmi2Status (*GetBoolean)(fmi2Component, const fmi2ValueReference[], size_t,
+                             fmi2Boolean[]);
+    fmi2Status (*GetString)(fmi2Component, const fmi2ValueReference[], size_t,
+                            fmi2String[]);
+    fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference[], size_t,
+                          const fmi2Real[]);
+    fmi2Status (*SetInteger)(fmi2Component, const fmi2ValueReference[], size_t,
+                             const fmi2Integer[]);
+    fmi2Status (*SetBoolean)(fmi2Component, const fmi2ValueReference[], size_t,
+                             const fmi2Boolean[]);
+    fmi2Status (*SetString)(fmi2Component, const fmi2ValueReference[], size_t,
+                            const fmi2String[]);
+    fmi2Status (*GetFMUstate)(fmi2Component, fmi2FMUstate *);
+    fmi2Status (*SetFMUstate)(fmi2Component, fmi2FMUstate);
+    fmi2Status (*FreeFMUstate)(fmi2Component, fmi2FMUstate *);
+    fmi2Status (*SerializedFMUstateSize)(fmi2Component, fmi2FMUstate, size_t *);
+    fmi2Status (*SerializeFMUstate)(fmi2Component, fmi2FMUstate, fmi2Byte[],
+                                    size_t);
+    fmi2Status (*DeSerializeFMUstate)(fmi2Component, const fmi2Byte[], size_t,
+                                      fmi2FMUstate *);
+    fmi2Status (*GetDirectionalDerivative)(fmi2Component,
+                                           const fmi2ValueReference[], size_t,
+                                           const fmi2ValueReference[], size_t,
+                                           const fmi2Real[], fmi2Real[]);
+    fmi2Status (*SetRealInputDerivatives)(fmi2Component,
+                                          const fmi2ValueReference[], size_t,
+                                          const fmi2Integer[], const fmi2Real[]);
+    fmi2Status (*GetRealOutputDerivatives)(fmi2Component,
+                                           const fmi2ValueReference[], size_t,
+                                           const fmi2Integer[], fmi2Real[]);
+    fmi2Status (*DoStep)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
+    fmi2Status (*CancelStep)(fmi2Component);
+    fmi2Status (*GetStatus)(fmi2Component, const fmi2StatusKind, fmi2Status *);
+    fmi2Status (*GetRealStatus)(fmi2Component, const fmi2StatusKind, fmi2Real *);
+    fmi2Status (*GetIntegerStatus)(fmi2Component, const fmi2StatusKind,
+                                   fmi2Integer *);
+    fmi2Status (*GetBooleanStatus)(fmi2Component, const fmi2StatusKind,
+                                   fmi2Boolean *);
+    fmi2Status (*GetStringStatus)(fmi2Component, const fmi2StatusKind,
+                                  fmi2String *);
+} InnerApi;
+
+#define INNER_SUFFIX "_pythonfmu.so"
+#define PY_EXCEPTION_PREFIX "Fatal py exception encountered"
+#define SHIM_PATH_MAX 4096
+
+static pthread_once_t g_load_once = PTHREAD_ONCE_INIT;
+static void *g_inner_handle; /* non-NULL once every symbol resolved */
+static InnerApi g_inner;
+static char g_load_error[SHIM_PATH_MAX + 256]; /* room for a path plus text */
+
+/* ISO C has no conversion from void* to a function pointer; memcpy is the
+ * warning-free way to store dlsym's result into a typed slot. */
+static int resolve(void *handle, const char *name, void *slot, size_t size)
+{
+    void *sym = dlsym(handle, name);
+    if (sym == NULL)
+        return 0;
+    memcpy(slot, &sym, size);
+    return 1;
+}
+
+#define RESOLVE(field)                                                         \
+    if (!resolve(handle, "fmi2" #field, &api.field, sizeof api.field)) {       \
+        missing = "fmi2" #field;                                               \
+        goto fail_symbol;                                                      \
+    }
+
+/* Runs once (pthread_once): hosts may instantiate from several threads. */
+static void load_inner(void)
+{
+    Dl_info info;
+    const char *self, *slash, *base;
+    size_t dir_len, stem_len, base_len;
+    char path[SHIM_PATH_MAX];
+    void *handle;
+    InnerApi api;
+    const char *missing;
+
+    /* Any object defined in this file identifies the shim's own file. */
+    if (!dladdr(&g_load_once, &info) || info.dli_fname == NULL) {
+        snprintf(g_load_error, sizeof g_load_error,
+                 "FMI shim: cannot determine its own file name (dladdr)");
+        return;
+    }
+    self = info.dli_fname;
+    slash = strrchr(self, '/');
+    base = slash ? slash + 1 : self;
+    /* "./" keeps dlopen from searching LD_LIBRARY_PATH for a bare name. */
+    dir_len = slash ? (size_t)(slash - self) : 1;
+    base_len = strlen(base);
+    stem_len = base_len;
+    if (base_len > 3 && strcmp(base + base_len - 3, ".so") == 0)
+        stem_len -= 3;
+    if (dir_len + 1 + stem_len + sizeof INNER_SUFFIX > sizeof path) {
+        snprintf(g_load_error, sizeof g_load_error,
+                 "FMI shim: path too long: %s", self);
+        return;
+    }
+    snprintf(path, sizeof path, "%.*s/%.*s%s", (int)dir_len,
+             slash ? self : ".", (int)stem_len, base, INNER_SUFFIX);
+
+    handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (handle == NULL) {
+        const char *err = dlerror();
+        snprintf(g_load_error, sizeof g_load_error,
+                 "FMI shim: cannot load pythonfmu library: %s",
+                 err ? err : path);
+        return;
+    }
+
+    memset(&api, 0, sizeof api);
+    RESOLVE(Instantiate)
+    RESOLVE(FreeInstance)
+    RESOLVE(SetDebugLogging)
+    RESOLVE(SetupExperiment)
+    RESOLVE(EnterInitializationMode)
+    RESOLVE(ExitInitializationMode)
+    RESOLVE(Terminate)
+    RESOLVE(Reset)
+    RESOLVE(GetReal)
+    RESOLVE(GetInteger)
+    RESOLVE(GetBoolean)
+    RESOLVE(GetString)
+    RESOLVE(SetReal)
+    RESOLVE(SetInteger)
+    RESOLVE(SetBoolean)
+    RESOLVE(SetString)
+    RESOLVE(GetFMUstate)
+    RESOLVE(SetFMUstate)
+    RESOLVE(FreeFMUstate)
+    RESOLVE(SerializedFMUstateSize)
+    RESOLVE(SerializeFMUstate)
+    RESOLVE(DeSerializeFMUstate)
+    RESOLVE(GetDirectionalDerivative)
+    RESOLVE(SetRealInputDerivatives)
+    RESOLVE(GetRealOutputDerivatives)
+    RESOLVE(DoStep)
+    RESOLVE(CancelStep)
+    RESOLVE(GetStatus)
+    RESOLVE(GetRealStatus)
+    RESOLVE(GetIntegerStatus)
+    RESOLVE(GetBooleanStatus)
+    RESOLVE(GetStringStatus)
+
+    g_inner = api;
+    g_inner_handle = handle;
+    return;
+
+fail_symbol:
+    snprintf(g_load_error, sizeof g_load_error,
+             "FMI shim: %s does not export %s", path, missing);
+    dlclose(handle);
+}
+
+#undef RESOLVE
+
+/* ---- Instances ----------------------------------------------------------- */
+
+typedef struct {
+    fmi2Component inner;            /* NULL until the inner fmi2Instantiate returns */
+    fmi2CallbackFunctions host;     /* the host's callbacks, verbatim */
+    fmi2CallbackFunctions forwarded; /* what pythonfmu sees; must outlive the instance */
+    char *instanceName;
+    int pyExceptionLogged;          /* set by shim_logger, cleared by every call */
+    /* The host's debug-logging filter, applied here instead of in pythonfmu. */
+    fmi2Boolean loggingOn;
+    size_t nCategories;
+    char **categories;
+} ShimInstance;
+
+static void free_categories(char **categories, size_t n)
+{
+    size_t i;
+    if (categories == NULL)
+        return;
+    for (i = 0; i < n; ++i)
+        free(categories[i]);
+    free(categories);
+}
+
+static void free_wrapper(ShimInstance *w)
+{
+    free_categories(w->categories, w->nCategories);
+    free(w->instanceName);
+    free(w);
+}
+
+static void log_to_host(const fmi2CallbackFunctions *host, fmi2String instanceName,
+                        fmi2Status status, fmi2String category, const char *text)
+{
+    if (host != NULL && host->logger != NULL)
+        host->logger(host->componentEnvironment, instanceName, status, category,
+                     "%s", text);
+}
+
+/* Same rule as pythonfmu's PyLogger: on, and either no category list or the
+ * message's category (pythonfmu uses "" / NULL for its own messages) listed. */
+static int category_enabled(const ShimInstance *w, fmi2String category)
+{
+    size_t i;
+    if (!w->loggingOn)
+        return 0;
+    if (w->nCategories == 0)
+        return 1;
+    if (category == NULL)
+        category = "";
+    for (i = 0; i < w->nCategories; ++i)
+        if (strcmp(w->categories[i], category) == 0)
+            return 1;
+    return 0;
+}
+
+/* Variadic only to match fmi2CallbackLogger; pythonfmu never passes varargs
+ * and its "format" is literal text (see the header comment). */
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
+                        fmi2Status status, fmi2String category,
+                        fmi2String message, ...)
+{
+    ShimInstance *w = (ShimInstance *)env;
+    (void)instanceName; /* identical to w->instanceName, which outlives it */
+
+    if (message == NULL)
+        message = "";
+    if (strncmp(message, PY_EXCEPTION_PREFIX, sizeof PY_EXCEPTION_PREFIX - 1) == 0) {
+        w->pyExceptionLogged = 1;
+        if (status == fmi2Fatal) {
+            status = fmi2Error;
+            category = "logStatusError";
+        }
+    }
+    if (status == fmi2Error || status == fmi2Fatal || category_enabled(w, category))
+        log_to_host(&w->host, w->instanceName, status, category, message);
+}
+
+/* Only needed because componentEnvironment is replaced by the wrapper;
+ * pythonfmu never runs asynchronously, but stay correct if it ever does. */
+static void shim_step_finished(fmi2ComponentEnvironment env, fmi2Status status)
+{
+    ShimInstance *w = (ShimInstance *)env;
+    w->host.stepFinished(w->host.componentEnvironment, status);
+}
+
+/* Copies first, frees last, so a failed copy leaves the old filter intact. */
+static int set_log_filter(ShimInstance *w, fmi2Boolean loggingOn,
+                          size_t nCategories, const fmi2String categories[])
+{
+    char **copy = NULL;
+    size_t i;
+
+    if (nCategories > 0) {
+        if (categories == NULL)
+            return 0;
+        copy = (char **)calloc(nCategories, sizeof *copy);
+        if (copy == NULL)
+            return 0;
+        for (i = 0; i < nCategories; ++i) {
+            copy[i] = strdup(categories[i] ? categories[i] : "");
+            if (copy[i] == NULL) {
+                free_categories(copy, nCategories);
+                return 0;
+            }
+        }
+    }
+    free_categories(w->categories, w->nCategories);
+    w->categories = copy;
+    w->nCategories = nCategories;
+    w->loggingOn = loggingOn;
+    return 1;
+}
+
+/* The flag must describe the current call only. */
+static ShimInstance *begin_call(fmi2Component c)
+{
+    ShimInstance *w = (ShimInstance *)c;
+    if (w != NULL)
+        w->pyExceptionLogged = 0;
+    return w;
+}
+
+static fmi2Status end_call(const ShimInstance *w, fmi2Status status)
+{
+    if (status == fmi2Fatal && w->pyExceptionLogged)
+        return fmi2Error;
+    return status;
+}
+
+/* ---- FMI 2.0 Co-Simulation API ------------------------------------------- */
+
+/* Constants of the standard; answering them here also works before (or
+ * without) the inner library being loadable. */
+const char *fmi2GetTypesPlatform(void) { return "default"; }
+
+const char *fmi2GetVersion(void) { return "2.0"; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
+                              fmi2String fmuGUID, fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    ShimInstance *w;
+    const char *name = instanceName ? instanceName : "";
+
+    if (functions == NULL)
+        return NULL; /* mandatory argument; nothing to report through */
+
+    pthread_once(&g_load_once, load_inner);
+    if (g_inner_handle == NULL) {
+        log_to_host(functions, name, fmi2Fatal, "logStatusFatal", g_load_error);
+        return NULL;
+    }
+
+    /* The wrapper must exist before the inner call: pythonfmu logs from
+     * within fmi2Instantiate (e.g. a Python exception in the model's
+     * __init__), and those messages are routed through the wrapper. */
+    w = (ShimInstance *)calloc(1, sizeof *w);
+    if (w == NULL || (w->instanceName = strdup(name)) == NULL) {
+        free(w);
+        log_to_host(functions, name, fmi2Fatal, "logStatusFatal",
+                    "FMI shim: out of memory");
+        return NULL;
+    }
+    w->loggingOn = loggingOn;
+    memcpy(&w->host, functions, sizeof w->host);
+    {
+        /* Members are const per the standard, so build and copy. */
+        fmi2CallbackFunctions fwd = {
+            shim_logger, functions->allocateMemory, functions->freeMemory,
+            functions->stepFinished ? shim_step_finished : NULL, w};
+        memcpy(&w->forwarded, &fwd, sizeof fwd);
+    }
+
+    /* Debug logging forced on: see "How a Python exception is recognised". */
+    w->inner = g_inner.Instantiate(instanceName, fmuType, fmuGUID,
+                                   fmuResourceLocation, &w->forwarded, visible,
+                                   fmi2True);
+    if (w->inner == NULL) {
+        free_wrapper(w); /* pythonfmu has already logged why */
+        return NULL;
+    }
+    return w;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return;
+    g_inner.FreeInstance(w->inner); /* may still log: wrapper stays alive */
+    free_wrapper(w);
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
+                               size_t nCategories, const fmi2String categories[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    if (!set_log_filter(w, loggingOn, nCategories, categories)) {
+        log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError",
+                    "FMI shim: invalid or unstorable logging categories");
+        return fmi2Error;
+    }
+    /* pythonfmu's own filter stays wide open; the shim filters. */
+    return end_call(w, g_inner.SetDebugLogging(w->inner, fmi2True, 0, NULL));
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetupExperiment(w->inner, toleranceDefined,
+                                               tolerance, startTime,
+                                               stopTimeDefined, stopTime));
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.EnterInitializationMode(w->inner));
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.ExitInitializationMode(w->inner));
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.Terminate(w->inner));
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.Reset(w->inner));
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
+                       size_t nvr, fmi2Real value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetReal(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, fmi2Integer value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetInteger(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, fmi2Boolean value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetBoolean(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
+                         size_t nvr, fmi2String value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetString(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
+                       size_t nvr, const fmi2Real value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetReal(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, const fmi2Integer value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetInteger(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, const fmi2Boolean value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetBoolean(w->inner, vr, nvr, value));
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
+                         size_t nvr, const fmi2String value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetString(w->inner, vr, nvr, value));
+}
+
+/* FMU states are opaque pythonfmu objects; they pass through untouched. */
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetFMUstate(w->inner, FMUstate));
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetFMUstate(w->inner, FMUstate));
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.FreeFMUstate(w->inner, FMUstate));
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
+                                      size_t *size)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SerializedFMUstateSize(w->inner, FMUstate, size));
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
+                                 fmi2Byte serializedState[], size_t size)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SerializeFMUstate(w->inner, FMUstate,
+                                                 serializedState, size));
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
+                                   const fmi2Byte serializedState[],
+                                   size_t size, fmi2FMUstate *FMUstate)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.DeSerializeFMUstate(w->inner, serializedState,
+                                                   size, FMUstate));
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
+                                        const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetDirectionalDerivative(
+                           w->inner, vUnknown_ref, nUnknown, vKnown_ref, nKnown,
+                           dvKnown, dvUnknown));
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
+                                       const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[],
+                                       const fmi2Real value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.SetRealInputDerivatives(w->inner, vr, nvr,
+                                                       order, value));
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
+                                        const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[],
+                                        fmi2Real value[])
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetRealOutputDerivatives(w->inner, vr, nvr,
+                                                        order, value));
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.DoStep(w->inner, currentCommunicationPoint,
+                                      communicationStepSize,
+                                      noSetFMUStatePriorToCurrentPoint));
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.CancelStep(w->inner));
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
+                         fmi2Status *value)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetStatus(w->inner, s, value));
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
+                             fmi2Real *value)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetRealStatus(w->inner, s, value));
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Integer *value)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetIntegerStatus(w->inner, s, value));
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Boolean *value)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetBooleanStatus(w->inner, s, value));
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
+                               fmi2String *value)
+{
+    ShimInstance *w = begin_call(c);
+    if (w == NULL)
+        return fmi2Error;
+    return end_call(w, g_inner.GetStringStatus(w->inner, s, value));
+}

@@ -1,0 +1,131 @@
+"""The 2-DoF robot of Khelfi et al. (1996), Appendix (Berghuis & Nijmeijer, 1993).
+
+Robot dynamics (1):  Phi(q) q'' + C(q, q') q' + Fv q' + G(q) = Gamma.
+
+The appendix gives numbers only:
+
+    Phi(q) = [[8.77 + 1.02 cos q2, 0.76 + 0.51 cos q2],
+              [0.76 + 0.51 cos q2, 0.62             ]]
+    C(q, q') = [[-0.51 sin q2 q2', -0.51 sin q2 (q1' + q2')],
+                [ 0.51 sin q2 q1',  0                     ]]
+    G(q) = 10 [7.6 sin q1 + 0.63 sin(q1 + q2), 0.63 sin(q1 + q2)]
+
+We keep that structure and name its coefficients (:class:`Coefficients`) so
+that an observer or controller can carry a model that differs from the plant's:
+Phi11 = phi11 + 2 phi_c cos q2, Phi12 = phi12 + phi_c cos q2, Phi22 = phi22,
+C from the Christoffel symbols of Phi (which reproduces the appendix's C with
+phi_c = 0.51), G = g [grav1 sin q1 + grav12 sin(q1+q2), grav12 sin(q1+q2)].
+The appendix's factor 10 is the gravity constant ``g``. Viscous friction
+Fv = diag(Fv1, Fv2) is not in the appendix; it is ours (default 1, 1).
+
+The functions take plain numpy arrays and work element-wise on the 2x2 case:
+for a 2x2 system closed-form expressions are both the clearest and the fastest.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+N_JOINTS = 2
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """Inertia and gravity coefficients of the appendix robot (SI units)."""
+
+    phi11: float = 8.77   # kg.m2, constant part of Phi11
+    phi12: float = 0.76   # kg.m2, constant part of Phi12
+    phi22: float = 0.62   # kg.m2, Phi22
+    phi_c: float = 0.51   # kg.m2, cos(q2) coefficient (2 phi_c in Phi11)
+    grav1: float = 7.6    # kg.m, sin(q1) coefficient of G1 / g
+    grav12: float = 0.63  # kg.m, sin(q1+q2) coefficient / g
+    g: float = 10.0       # m/s2, gravity constant (the appendix's factor 10)
+    Fv: np.ndarray = field(default_factory=lambda: np.ones(N_JOINTS))  # N.m.s/rad
+
+
+# Model parameters an FMU declares to carry its own robot model:
+# (name, default, unit, description, size)
+MODEL_PARAMETERS = (
+    ("phi11", 8.77, "kg.m2", "Robot model: constant part of Phi11 (Khelfi appendix)", None),
+    ("phi12", 0.76, "kg.m2", "Robot model: constant part of Phi12 (Khelfi appendix)", None),
+    ("phi22", 0.62, "kg.m2", "Robot model: Phi22 (Khelfi appendix)", None),
+    ("phi_c", 0.51, "kg.m2", "Robot model: cos(q2) coefficient of Phi12 (twice it in Phi11)", None),
+    ("grav1", 7.6, "kg.m", "Robot model: sin(q1) gravity coefficient of G1/g", None),
+    ("grav12", 0.63, "kg.m", "Robot model: sin(q1+q2) gravity coefficient of G/g", None),
+    ("g", 10.0, "m/s2", "Robot model: gravity constant (the appendix's factor 10)", None),
+    ("Fv", 1.0, "N.m.s/rad", "Robot model: viscous friction coefficient", N_JOINTS),
+)
+
+
+def declare_model_parameters(fmu) -> None:
+    """Declare the robot-model parameters on an FMU (see :mod:`robomodels.fmi`)."""
+    for name, default, unit, description, size in MODEL_PARAMETERS:
+        fmu.parameter(name, default, unit, description, size=size)
+
+
+def coefficients_of(fmu) -> Coefficients:
+    """The robot model an FMU carries, after checking it (raises ModelError)."""
+    from .fmi import require
+
+    require(np.all(np.asarray(fmu.Fv) >= 0), f"Fv = {list(fmu.Fv)}: friction must be >= 0")
+    model = Coefficients(fmu.phi11, fmu.phi12, fmu.phi22, fmu.phi_c, fmu.grav1, fmu.grav12,
+                         fmu.g, np.array(fmu.Fv, dtype=float))
+    require(bounds_of_inertia(model)[0] > 0,
+            "phi11, phi12, phi22, phi_c: the inertia matrix Phi(q) is not positive definite")
+    return model
+
+
+def inertia(model: Coefficients, q: np.ndarray) -> np.ndarray:
+    """Phi(q), appendix."""
+    c2 = np.cos(q[1])
+    m12 = model.phi12 + model.phi_c * c2
+    return np.array([[model.phi11 + 2.0 * model.phi_c * c2, m12], [m12, model.phi22]])
+
+
+def coriolis(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """C(q, q'), appendix (Christoffel form, so that P2 and P3 hold)."""
+    h = model.phi_c * np.sin(q[1])
+    return np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
+
+
+def gravity(model: Coefficients, q: np.ndarray) -> np.ndarray:
+    """G(q), appendix."""
+    s12 = model.grav12 * np.sin(q[0] + q[1])
+    return model.g * np.array([model.grav1 * np.sin(q[0]) + s12, s12])
+
+
+def potential_energy(model: Coefficients, q: np.ndarray) -> float:
+    """U(q) with dU/dq = G(q) (zero at q1 = q2 = pi/2 ... only differences matter)."""
+    return -model.g * (model.grav1 * np.cos(q[0]) + model.grav12 * np.cos(q[0] + q[1]))
+
+
+def kinetic_energy(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> float:
+    return 0.5 * float(dq @ inertia(model, q) @ dq)
+
+
+def inverse_inertia(model: Coefficients, q: np.ndarray) -> np.ndarray:
+    """Phi(q)^-1 in closed form; its rows are the b_i(y) of (12)."""
+    c2 = np.cos(q[1])
+    a = model.phi11 + 2.0 * model.phi_c * c2
+    b = model.phi12 + model.phi_c * c2
+    d = model.phi22
+    det = a * d - b * b
+    return np.array([[d, -b], [-b, a]]) / det
+
+
+def drift_acceleration(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """alpha(x) of (11): Phi^-1 (-C(q,q')q' - Fv q' - G(q)), the acceleration at zero torque."""
+    return inverse_inertia(model, q) @ (-coriolis(model, q, dq) @ dq - model.Fv * dq - gravity(model, q))
+
+
+def acceleration(model: Coefficients, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """q'' from (1): alpha(x) + Phi^-1(q) Gamma."""
+    return drift_acceleration(model, q, dq) + inverse_inertia(model, q) @ tau
+
+
+def bounds_of_inertia(model: Coefficients, samples: int = 721) -> tuple[float, float]:
+    """(phi_1, phi_2) of P1 (2): extreme eigenvalues of Phi(q) over q2 (Phi depends on q2 only)."""
+    eig = [np.linalg.eigvalsh(inertia(model, np.array([0.0, q2])))
+           for q2 in np.linspace(-np.pi, np.pi, samples)]
+    return float(min(e[0] for e in eig)), float(max(e[1] for e in eig))
