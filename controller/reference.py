@@ -6,20 +6,23 @@ from pythonfmu.default_experiment import DefaultExperiment
 from robomodels import control_laws
 from robomodels.fmi import RobotFmu, require
 
-N = 2
+# The 2-joint reference of both papers, and one for the 4-link VDC chain.
+FMU_VARIANTS = {"Reference": {}, "Reference4": {"n_joints": 4}}
 
 
 class Reference(RobotFmu):
     description = ("Desired joint trajectory q_d(t) = a - b cos(omega t) with analytic first and "
                    "second derivatives; defaults are the trajectory of Khelfi (1996) section 5 and "
-                   "Humaloja section 7 (a = 0.8, b = 1, omega = pi/4, pi/5)")
+                   "Humaloja section 7 (a = 0.8, b = 1, omega = pi/4, pi/5; omega_i = pi/(3+i) "
+                   "for further joints)")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-2)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        N = self.n_joints
         self.parameter("a", 0.8, "rad", "Offset a_i of q_d,i(t) = a_i - b_i cos(omega_i t)", size=N)
         self.parameter("b", 1.0, "rad", "Amplitude b_i (0 for a constant set-point a_i)", size=N)
-        self.parameter("omega", (np.pi / 4, np.pi / 5), "1/s", "Angular frequency omega_i", size=N)
+        self.parameter("omega", np.pi / (4 + np.arange(N)), "1/s", "Angular frequency omega_i", size=N)
         self.output("q_ref", "rad", "Desired joint angle q_d", size=N)
         self.output("dq_ref", "rad/s", "Desired joint velocity q_d'", size=N)
         self.output("ddq_ref", "rad/s2", "Desired joint acceleration q_d''", size=N)

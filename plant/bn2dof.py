@@ -2,6 +2,11 @@
 
 State x = (q, q'), integrated with fixed-step RK4 in ceil(H/h_int) equal
 substeps per communication step, torque held over the step.
+
+Default h_int = 1e-3 s, from a measurement on khelfi_p2p_roo (2 s, H = 1 ms,
+plant and observer): against a run with h_int = 1e-5 the joint angles differ by
+9.4e-9 rad at h_int = 1e-3 and 9.2e-13 rad at 1e-4, so one RK4 step per
+millisecond is far inside the 1e-6 rad the study needs, at a tenth of the cost.
 """
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
@@ -24,7 +29,7 @@ class BN2DoF(RobotFmu):
         bn2dof.declare_model_parameters(self)
         self.parameter("q0", 0.5, "rad", "Initial joint angle", size=N)
         self.parameter("dq0", 0.0, "rad/s", "Initial joint velocity", size=N)
-        self.parameter("h_int", 1e-4, "s", "Largest internal RK4 step (each communication step is split "
+        self.parameter("h_int", 1e-3, "s", "Largest internal RK4 step (each communication step is split "
                        "into ceil(H/h_int) equal substeps)")
         self.input("tau", "N.m", "Applied joint torque Gamma", size=N)
         self.output("q", "rad", "Joint angle (measured)", size=N)

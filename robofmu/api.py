@@ -12,15 +12,14 @@ from .scenario import Scenario, load_scenario, with_overrides
 
 def ensure_fmus(fmu_dir: Path | None = None, quiet: bool = False) -> Path:
     """Build the FMUs into ``fmu_dir`` (default ``fmus/``) if any is missing or older than its sources."""
-    from .build import DEFAULT_OUT, build_all, stale_fmus
+    from .build import DEFAULT_OUT, ensure_built, stale_fmus
 
     fmu_dir = Path(fmu_dir) if fmu_dir else DEFAULT_OUT
-    stale = stale_fmus(fmu_dir)
-    if stale:
+    if stale_fmus(fmu_dir):
         if not quiet:
-            print(f"robofmu: building FMUs into {fmu_dir} ({', '.join(stale)} missing or out of date)",
+            print(f"robofmu: building the FMUs into {fmu_dir} (missing or older than their sources)",
                   file=sys.stderr)
-        build_all(fmu_dir)
+        ensure_built(fmu_dir)
     return fmu_dir
 
 

@@ -9,7 +9,6 @@ is packed into every FMU's ``resources/``.
 """
 from __future__ import annotations
 
-import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -23,19 +22,64 @@ DEFAULT_OUT = REPO / "fmus"
 
 @dataclass(frozen=True)
 class ModelSource:
+    """One FMU to build: a source module, and optionally a variant of its model class.
+
+    A module whose model is sized when built (e.g. the number of links n)
+    declares ``FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, ...}`` at module
+    level; each variant is built as a subclass of the module's model class
+    with those class attributes, named after the variant.
+    """
+
     folder: str
     path: Path
+    variant: str | None = None
+    attributes: tuple[tuple[str, object], ...] = ()
+
+    @property
+    def name(self) -> str:
+        return self.variant or model_class_name(self.path)
 
     @property
     def module_name(self) -> str:
-        return f"robofmu_{self.folder}_{self.path.stem}"
+        suffix = f"_{self.variant.lower()}" if self.is_subclass else ""
+        return f"robofmu_{self.folder}_{self.path.stem}{suffix}"
+
+    @property
+    def is_subclass(self) -> bool:
+        return bool(self.variant) and self.variant != model_class_name(self.path)
+
+    def script_text(self) -> str:
+        text = self.path.read_text()
+        if not self.is_subclass:
+            return text
+        body = "".join(f"    {k} = {v!r}\n" for k, v in self.attributes)
+        return (f"{text}\n\nclass {self.variant}({model_class_name(self.path)}):\n"
+                f"    \"\"\"{self.variant}: built variant of {model_class_name(self.path)}.\"\"\"\n{body}")
+
+
+def _variants(path: Path) -> dict[str, dict]:
+    import ast
+
+    for node in ast.parse(path.read_text()).body:
+        if (isinstance(node, ast.Assign) and len(node.targets) == 1
+                and getattr(node.targets[0], "id", None) == "FMU_VARIANTS"):
+            return ast.literal_eval(node.value)
+    return {}
 
 
 def model_sources(repo: Path = REPO) -> list[ModelSource]:
-    """Every FMU source module, in a stable order."""
-    return [ModelSource(folder, path)
-            for folder in MODEL_FOLDERS
-            for path in sorted((repo / folder).glob("*.py")) if not path.name.startswith("_")]
+    """Every FMU to build, in a stable order."""
+    sources = []
+    for folder in MODEL_FOLDERS:
+        for path in sorted((repo / folder).glob("*.py")):
+            if path.name.startswith("_"):
+                continue
+            variants = _variants(path)
+            if not variants:
+                sources.append(ModelSource(folder, path))
+            for variant, attributes in variants.items():
+                sources.append(ModelSource(folder, path, variant, tuple(sorted(attributes.items()))))
+    return sources
 
 
 def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None) -> Path:
@@ -46,7 +90,7 @@ def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None) -> Path:
         sys.path.insert(0, str(REPO))  # the builder imports the script, which imports robomodels
     with tempfile.TemporaryDirectory(prefix="robofmu_build_") as tmp:
         script = Path(tmp) / f"{source.module_name}.py"
-        shutil.copy2(source.path, script)
+        script.write_text(source.script_text())
         fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[SHARED_PACKAGE])
         sys.modules.pop(source.module_name, None)
     if shim_so is not None:
@@ -57,15 +101,43 @@ def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None) -> Path:
 
 
 def build_all(out_dir: Path = DEFAULT_OUT, shim: bool = True) -> list[Path]:
+    """Build every FMU into ``out_dir``. Each FMU is built in a scratch folder and moved
+    into place with ``os.replace``, so a reader never sees a half-written FMU."""
+    import os
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="robofmu_shim_") as tmp:
+    built = []
+    with tempfile.TemporaryDirectory(prefix=".build_", dir=out_dir) as tmp:
         shim_so = None
         if shim:
             from .fmi_shim import compile_shim
 
             shim_so = compile_shim(Path(tmp))
-        return [build_fmu(source, out_dir, shim_so) for source in model_sources()]
+        for source in model_sources():
+            fmu = build_fmu(source, Path(tmp), shim_so)
+            final = out_dir / fmu.name
+            os.replace(fmu, final)
+            built.append(final)
+    return built
+
+
+def ensure_built(out_dir: Path = DEFAULT_OUT) -> list[str]:
+    """Build the FMUs if any is missing or out of date; returns the names that were stale.
+
+    An exclusive lock on ``out_dir/.build.lock`` keeps concurrent runs (a sweep's
+    workers, parallel test sessions) from building over each other.
+    """
+    import fcntl
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        stale = stale_fmus(out_dir)
+        if stale:
+            build_all(out_dir)
+        return stale
 
 
 def model_class_name(path: Path) -> str:
@@ -78,7 +150,7 @@ def model_class_name(path: Path) -> str:
 
 
 def model_names(repo: Path = REPO) -> list[str]:
-    return [model_class_name(source.path) for source in model_sources(repo)]
+    return [source.name for source in model_sources(repo)]
 
 
 def stale_fmus(out_dir: Path = DEFAULT_OUT) -> list[str]:
@@ -86,7 +158,7 @@ def stale_fmus(out_dir: Path = DEFAULT_OUT) -> list[str]:
     newest_shared = max(p.stat().st_mtime for p in SHARED_PACKAGE.glob("*.py"))
     stale = []
     for source in model_sources():
-        fmu = Path(out_dir) / f"{model_class_name(source.path)}.fmu"
+        fmu = Path(out_dir) / f"{source.name}.fmu"
         if not fmu.is_file() or fmu.stat().st_mtime < max(newest_shared, source.path.stat().st_mtime):
             stale.append(fmu.stem)
     return stale

@@ -31,7 +31,7 @@ def _run(args) -> int:
     scenario = load_scenario(args.scenario, fmu_dir)
     settings = dict(parse_setting(s) for s in args.set)
     scenario = with_overrides(scenario, step=args.step, ordering=args.ordering, stop=args.stop,
-                              settings=settings)
+                              settings=settings, every=args.every)
     out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}.csv"
     started = time.perf_counter()
     try:
@@ -69,6 +69,38 @@ def _compare(args) -> int:
     return 0 if comparison.within else 1
 
 
+def _plot(args) -> int:
+    from .plotting import overlay
+    from .results import read_result
+
+    runs = {path: read_result(path) for path in args.results}
+    signals = [s for group in args.signals for s in group.split(",")]
+    print(overlay(runs, signals, Path(args.out)))
+    return 0
+
+
+def _figures(args) -> int:
+    from .figures import khelfi_figures
+
+    fmu_dir = Path(args.fmus) if args.fmus else None
+    paths = khelfi_figures(Path(args.out), fmu_dir)
+    try:
+        from .figures_vdc import vdc_figures
+    except ImportError:
+        vdc_figures = None
+    if vdc_figures is not None:
+        paths += vdc_figures(Path(args.out), fmu_dir)
+    for path in paths:
+        print(path)
+    return 0
+
+
+def _bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="robofmu", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -87,6 +119,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--stop", type=float, help="stop time in s")
     run.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
                      help="set a parameter, e.g. --set observer.N=[-60,-60] (repeatable)")
+    run.add_argument("--every", type=int, help="record every m-th communication point (default: the scenario's)")
     run.add_argument("--out", help="result CSV (default: results/<scenario>.csv)")
     run.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
     run.set_defaults(handler=_run)
@@ -98,6 +131,22 @@ def make_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--rtol", type=float, default=1e-6)
     cmp_.add_argument("--atol", type=float, default=1e-9)
     cmp_.set_defaults(handler=_compare)
+
+    plot = commands.add_parser("plot", help="overlay signals of one or more result CSVs in a PNG")
+    plot.add_argument("results", nargs="+", help="result CSVs")
+    plot.add_argument("--signals", nargs="+", required=True, help="signals, e.g. plant.q[1]")
+    plot.add_argument("--out", required=True, help="PNG file to write")
+    plot.set_defaults(handler=_plot)
+
+    figures = commands.add_parser("figures", help="the papers' figures from the shipped scenarios")
+    figures.add_argument("--out", default="figures", help="output folder (default: figures)")
+    figures.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    figures.set_defaults(handler=_figures)
+
+    bench = commands.add_parser("bench", help="wall-time benchmark of the master against its cost floor")
+    bench.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    bench.add_argument("--stop", type=float, default=10.0, help="simulated time of the scenario run (s)")
+    bench.set_defaults(handler=_bench)
     return parser
 
 

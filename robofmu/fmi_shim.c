@@ -7,7 +7,8 @@
  * slave method into fmi2Fatal, which by the FMI 2.0 standard means "all FMU
  * instances are corrupted".  Our models raise Python exceptions for bad
  * parameters and non-finite states; the interpreter and the other instances
- * are intact, so the honest status is fmi2Error.  pythonfmu's C++ cannot be
+ * are intact (as long as the failed instance is left alone, see "retired"
+ * below), so the honest status is fmi2Error.  pythonfmu's C++ cannot be
  * rebuilt here, so this library is installed as binaries/linux64/<id>.so and
  * loads pythonfmu's original, renamed to <id>_pythonfmu.so, from the same
  * directory (see robofmu/fmi_shim.py).  Every FMI call is forwarded; only the
@@ -40,6 +41,25 @@
  * "logStatusError" (declared in every pythonfmu modelDescription), so the log
  * agrees with the returned status.
  *
+ * After a Python exception the instance is retired
+ * ------------------------------------------------
+ * pythonfmu 0.7.0's handle_py_exception() calls cleanPyObject(), which
+ * Py_XDECREFs the slave object, its log queue and the slave class but leaves
+ * the pointers set.  Every later use of that instance - fmi2Get*, fmi2Reset
+ * (re-initialize() decrefs again) and even fmi2FreeInstance (the destructor
+ * runs cleanPyObject() a second time) - is a use-after-free / double decref
+ * inside the host's Python interpreter.  Measured: the slave object's
+ * refcount drops by one at the exception and by one more at FreeInstance, and
+ * a few such cycles segfault the process in the garbage collector (un-shimmed,
+ * or shimmed without this rule).  So the state after a Python exception is only "error,
+ * nothing else harmed" if pythonfmu never touches that instance again.  The
+ * shim therefore retires the instance: every further call except
+ * fmi2FreeInstance returns fmi2Error without reaching pythonfmu (fmi2Reset
+ * cannot be offered), and fmi2FreeInstance frees only the wrapper, leaking
+ * pythonfmu's small C++ component on purpose.  The first cleanPyObject() was a
+ * legitimate release of the instance's references, so nothing else leaks or
+ * dangles.
+ *
  * Message text
  * ------------
  * pythonfmu passes the message text as the logger's *format* argument with no
@@ -68,7 +88,6 @@
 
 #include <dlfcn.h>
 #include <pthread.h>
-#include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -308,6 +327,7 @@ typedef struct {
     fmi2CallbackFunctions forwarded; /* what pythonfmu sees; must outlive the instance */
     char *instanceName;
     int pyExceptionLogged;          /* set by shim_logger, cleared by every call */
+    int retired;                    /* a Python exception happened: never call inner again */
     /* The host's debug-logging filter, applied here instead of in pythonfmu. */
     fmi2Boolean loggingOn;
     size_t nCategories;
@@ -414,19 +434,32 @@ static int set_log_filter(ShimInstance *w, fmi2Boolean loggingOn,
     return 1;
 }
 
-/* The flag must describe the current call only. */
-static ShimInstance *begin_call(fmi2Component c)
+/* Returns NULL when the call must not reach pythonfmu; the caller then
+ * returns fmi2Error.  The flag must describe the current call only. */
+static ShimInstance *begin_call(fmi2Component c, const char *function)
 {
     ShimInstance *w = (ShimInstance *)c;
-    if (w != NULL)
-        w->pyExceptionLogged = 0;
+    if (w == NULL)
+        return NULL;
+    if (w->retired) {
+        char text[256];
+        snprintf(text, sizeof text,
+                 "%s: instance unusable after a Python exception "
+                 "(pythonfmu released its Python objects); only "
+                 "fmi2FreeInstance is possible", function);
+        log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError", text);
+        return NULL;
+    }
+    w->pyExceptionLogged = 0;
     return w;
 }
 
-static fmi2Status end_call(const ShimInstance *w, fmi2Status status)
+static fmi2Status end_call(ShimInstance *w, fmi2Status status)
 {
-    if (status == fmi2Fatal && w->pyExceptionLogged)
+    if (status == fmi2Fatal && w->pyExceptionLogged) {
+        w->retired = 1; /* see "After a Python exception the instance is retired" */
         return fmi2Error;
+    }
     return status;
 }
 
@@ -488,17 +521,20 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
 
 void fmi2FreeInstance(fmi2Component c)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = (ShimInstance *)c;
     if (w == NULL)
         return;
-    g_inner.FreeInstance(w->inner); /* may still log: wrapper stays alive */
+    /* A retired inner component is leaked: freeing it would decref Python
+     * objects a second time.  Otherwise it may still log: wrapper stays alive. */
+    if (!w->retired)
+        g_inner.FreeInstance(w->inner);
     free_wrapper(w);
 }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
                                size_t nCategories, const fmi2String categories[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     if (!set_log_filter(w, loggingOn, nCategories, categories)) {
@@ -514,7 +550,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetupExperiment(w->inner, toleranceDefined,
@@ -524,7 +560,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.EnterInitializationMode(w->inner));
@@ -532,7 +568,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.ExitInitializationMode(w->inner));
@@ -540,7 +576,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 
 fmi2Status fmi2Terminate(fmi2Component c)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.Terminate(w->inner));
@@ -548,7 +584,7 @@ fmi2Status fmi2Terminate(fmi2Component c)
 
 fmi2Status fmi2Reset(fmi2Component c)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.Reset(w->inner));
@@ -557,7 +593,7 @@ fmi2Status fmi2Reset(fmi2Component c)
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, fmi2Real value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetReal(w->inner, vr, nvr, value));
@@ -566,7 +602,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
                           size_t nvr, fmi2Integer value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetInteger(w->inner, vr, nvr, value));
@@ -575,7 +611,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
                           size_t nvr, fmi2Boolean value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetBoolean(w->inner, vr, nvr, value));
@@ -584,7 +620,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
                          size_t nvr, fmi2String value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetString(w->inner, vr, nvr, value));
@@ -593,7 +629,7 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, const fmi2Real value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetReal(w->inner, vr, nvr, value));
@@ -602,7 +638,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
                           size_t nvr, const fmi2Integer value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetInteger(w->inner, vr, nvr, value));
@@ -611,7 +647,7 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
                           size_t nvr, const fmi2Boolean value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetBoolean(w->inner, vr, nvr, value));
@@ -620,7 +656,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
                          size_t nvr, const fmi2String value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetString(w->inner, vr, nvr, value));
@@ -630,7 +666,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetFMUstate(w->inner, FMUstate));
@@ -638,7 +674,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetFMUstate(w->inner, FMUstate));
@@ -646,7 +682,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.FreeFMUstate(w->inner, FMUstate));
@@ -655,7 +691,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
                                       size_t *size)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SerializedFMUstateSize(w->inner, FMUstate, size));
@@ -664,7 +700,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SerializeFMUstate(w->inner, FMUstate,
@@ -675,7 +711,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                    const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.DeSerializeFMUstate(w->inner, serializedState,
@@ -689,7 +725,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
                                         size_t nKnown, const fmi2Real dvKnown[],
                                         fmi2Real dvUnknown[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetDirectionalDerivative(
@@ -702,7 +738,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
                                        const fmi2Integer order[],
                                        const fmi2Real value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.SetRealInputDerivatives(w->inner, vr, nvr,
@@ -714,7 +750,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
                                         size_t nvr, const fmi2Integer order[],
                                         fmi2Real value[])
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetRealOutputDerivatives(w->inner, vr, nvr,
@@ -725,7 +761,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.DoStep(w->inner, currentCommunicationPoint,
@@ -735,7 +771,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
 
 fmi2Status fmi2CancelStep(fmi2Component c)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.CancelStep(w->inner));
@@ -744,7 +780,7 @@ fmi2Status fmi2CancelStep(fmi2Component c)
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
                          fmi2Status *value)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetStatus(w->inner, s, value));
@@ -753,7 +789,7 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
                              fmi2Real *value)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetRealStatus(w->inner, s, value));
@@ -762,7 +798,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
                                 fmi2Integer *value)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetIntegerStatus(w->inner, s, value));
@@ -771,7 +807,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
                                 fmi2Boolean *value)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetBooleanStatus(w->inner, s, value));
@@ -780,7 +816,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
                                fmi2String *value)
 {
-    ShimInstance *w = begin_call(c);
+    ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     return end_call(w, g_inner.GetStringStatus(w->inner, s, value));

@@ -361,7 +361,7 @@ def load_scenario(path, fmu_dir: Path | None = None) -> Scenario:
 
 
 def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
-                   settings: dict[str, object] | None = None) -> Scenario:
+                   settings: dict[str, object] | None = None, every: int | None = None) -> Scenario:
     """A copy with the CLI's --step/--ordering/--stop/--set applied and checked.
 
     ``settings`` maps ``"instance.name"`` to a value (number, list or string).
@@ -378,6 +378,10 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
         if ordering not in ORDERINGS:
             raise RobofmuError(f"--ordering {ordering!r}: expected one of {', '.join(ORDERINGS)}")
         scenario.ordering = ordering
+    if every is not None:
+        if every < 1:
+            raise RobofmuError(f"--every {every}: expected a whole number >= 1")
+        scenario.record_every = int(every)
     for key, value in (settings or {}).items():
         instance, _, name = key.partition(".")
         if instance not in scenario.instances or not name:

@@ -27,7 +27,7 @@ class ObserverFmu(RobotFmu):
         super().__init__(**kwargs)
         bn2dof.declare_model_parameters(self)
         self.parameter("dq_hat0", 0.0, "rad/s", "Initial velocity estimate", size=N)
-        self.parameter("h_int", 1e-4, "s", "Largest internal step of the rk4 integrator")
+        self.parameter("h_int", 1e-3, "s", "Largest internal step of the rk4 integrator")
         self.string_parameter("integrator", "rk4",
                               "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
                               "or 'euler' (one forward-Euler step per communication step, as a "

@@ -1,0 +1,105 @@
+"""``robofmu bench``: wall time of a real scenario against the cost floor of pythonfmu + fmpy.
+
+Prints, measured in one run:
+* the master on ``khelfi_p2p_roo`` (H = 1 ms);
+* the monolithic reference of the same scenario (scipy solve_ivp);
+* the master on three trivial FMUs (benchmarks/integrator.py, x' = u in a ring)
+  for the same number of steps, and a plain fmpy loop over the same three FMUs
+  (one get, one set, one doStep each per step): the cost floor;
+and the ratios between them. A benchmark, not a test: it asserts nothing.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+from .build import REPO
+
+TRIVIAL_SOURCE = REPO / "benchmarks" / "integrator.py"
+
+
+def build_trivial(out_dir: Path) -> Path:
+    from .build import ModelSource, build_fmu
+
+    return build_fmu(ModelSource("benchmarks", TRIVIAL_SOURCE), out_dir, shim_so=None)
+
+
+def trivial_scenario(fmu: Path, n_steps: int, step: float):
+    from .scenario import parse_scenario
+
+    data = {
+        "connections": ["a.y -> b.u", "b.y -> c.u", "c.y -> a.u"],
+        "experiment": {"start": 0.0, "stop": n_steps * step, "step": step, "ordering": "jacobi"},
+        "fmus": {name: {"fmu": str(fmu)} for name in ("a", "b", "c")},
+    }
+    return parse_scenario(data, None)
+
+
+def plain_fmpy_loop(fmu: Path, n_steps: int, step: float) -> float:
+    """Seconds for ``n_steps`` of the ring with fmpy's FMU2Slave wrappers and nothing else."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    unzipped = extract(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    slaves = []
+    for name in "abc":
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
+                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        slaves.append(slave)
+    y, u = [vr["y"]], [vr["u"]]
+    started = time.perf_counter()
+    for k in range(n_steps):
+        t = k * step
+        outputs = [s.getReal(y)[0] for s in slaves]
+        for i, s in enumerate(slaves):
+            s.setReal(u, [outputs[i - 1]])
+        for s in slaves:
+            s.doStep(t, step)
+    elapsed = time.perf_counter() - started
+    for s in slaves:
+        s.terminate()
+        s.freeInstance()
+    return elapsed
+
+
+def timed(function, *args):
+    started = time.perf_counter()
+    value = function(*args)
+    return time.perf_counter() - started, value
+
+
+def main(args) -> int:
+    from .api import ensure_fmus
+    from .master import simulate
+    from .monolithic import solve
+    from .scenario import load_scenario, with_overrides
+
+    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
+    scenario = with_overrides(load_scenario(REPO / "scenarios" / "khelfi_p2p_roo.toml", fmu_dir),
+                              stop=args.stop)
+    n = scenario.n_steps
+    real, _ = timed(simulate, scenario)
+    mono, _ = timed(solve, scenario)
+    with tempfile.TemporaryDirectory() as tmp:
+        trivial = build_trivial(Path(tmp))
+        floor_master, _ = timed(simulate, trivial_scenario(trivial, n, scenario.step))
+        floor_fmpy = plain_fmpy_loop(trivial, n, scenario.step)
+    us = 1e6 / n
+    print(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
+    print(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
+    print(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
+    print(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
+    print(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
+    print("ratios:")
+    print(f"  real scenario / plain fmpy floor    {real / floor_fmpy:8.2f}")
+    print(f"  real scenario / master floor        {real / floor_master:8.2f}")
+    print(f"  real scenario / monolithic          {real / mono:8.2f}")
+    print(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
+    return 0
