@@ -68,8 +68,12 @@
  * therefore undefined behaviour for any printf-style consumer; we observed
  * garbage bytes with the un-shimmed FMU.  Since pythonfmu is the only caller
  * of the shim's logger, the shim treats the "format" as literal text rather
- * than vsnprintf'ing it, and hands it to the host as ("%s", text).  If a
- * future pythonfmu passes real format arguments this must be revisited.
+ * than vsnprintf'ing it.  It hands the text to the host as the format with
+ * every '%' doubled and no arguments: a printf-style host prints the text
+ * as is, and a host that does not format (fmpy's plain ctypes logger, which
+ * cannot read C varargs; robofmu's master) still receives the message itself
+ * instead of a bare "%s".  If a future pythonfmu passes real format
+ * arguments this must be revisited.
  *
  * Lifetime notes
  * --------------
@@ -354,9 +358,33 @@ static void free_wrapper(ShimInstance *w)
 static void log_to_host(const fmi2CallbackFunctions *host, fmi2String instanceName,
                         fmi2Status status, fmi2String category, const char *text)
 {
-    if (host != NULL && host->logger != NULL)
-        host->logger(host->componentEnvironment, instanceName, status, category,
-                     "%s", text);
+    char stack_buffer[1024];
+    char *escaped = stack_buffer;
+    size_t length, percents = 0, i, j;
+    if (host == NULL || host->logger == NULL)
+        return;
+    if (text == NULL)
+        text = "";
+    length = strlen(text);
+    for (i = 0; i < length; ++i)
+        percents += text[i] == '%';
+    if (length + percents + 1 > sizeof stack_buffer) {
+        escaped = malloc(length + percents + 1);
+        if (escaped == NULL) {
+            host->logger(host->componentEnvironment, instanceName, status, category,
+                         "(log message lost: out of memory)");
+            return;
+        }
+    }
+    for (i = 0, j = 0; i < length; ++i) {
+        escaped[j++] = text[i];
+        if (text[i] == '%')
+            escaped[j++] = '%';
+    }
+    escaped[j] = '\0';
+    host->logger(host->componentEnvironment, instanceName, status, category, escaped);
+    if (escaped != stack_buffer)
+        free(escaped);
 }
 
 /* Same rule as pythonfmu's PyLogger: on, and either no category list or the

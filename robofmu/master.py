@@ -179,11 +179,19 @@ class _Log:
         text = message.decode("utf-8", "replace") if message else ""
         self.messages.setdefault(name, []).append((status, text))
 
-    def last_problem(self, name: str) -> str:
-        for status, text in reversed(self.messages.get(name, [])):
-            if status >= 1:
-                return text
-        return ""
+    def mark(self, name: str) -> int:
+        return len(self.messages.get(name, ()))
+
+    def problem_since(self, name: str, mark: int) -> str:
+        """The FMU's own warning/error messages logged since ``mark``, on one line.
+
+        pythonfmu adds a generic "Fatal py exception encountered ..." line after
+        the model's own message; it is left out when the model said more.
+        """
+        texts = [text for status, text in self.messages.get(name, [])[mark:] if status >= 1]
+        specific = [t for t in texts if not t.startswith("Fatal py exception encountered")]
+        lines = [t.removeprefix(f"{name}: ") for t in (specific or texts)]
+        return "; ".join(" ".join(t.split()) for t in lines)
 
 
 class CoSimulation:
@@ -231,11 +239,12 @@ class CoSimulation:
     # ----------------------------------------------------------------- pieces
     def _call(self, i: int, what: str, time: float, function, *args):
         """Call an FMU function; an FMI error becomes RunFailed naming the instance, time and reason."""
+        name = self.names[i]
+        mark = self.log.mark(name)
         try:
             return function(*args)
         except FMICallException as error:
-            name = self.names[i]
-            reason = self.log.last_problem(name) or "no message from the FMU"
+            reason = self.log.problem_since(name, mark) or "no message from the FMU"
             raise RunFailed(f"{name}: {what} failed with status {STATUS[error.status]} at "
                             f"t = {time:.6g} s: {reason}", time) from None
 

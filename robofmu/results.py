@@ -32,6 +32,9 @@ def write_result(frame: pd.DataFrame, path) -> Path:
                                    names=list(frame.columns))
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make results unreadable to others
     try:
         write_csv(tmp, structured)
         os.replace(tmp, path)

@@ -138,7 +138,7 @@ class Scenario:
 
     @property
     def label(self) -> str:
-        return self.path.name if self.path else "scenario"
+        return str(self.path) if self.path else "scenario"
 
     @property
     def n_steps(self) -> int:

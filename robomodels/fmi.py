@@ -11,7 +11,9 @@ pythonfmu leaves out and what users importing the FMUs into other tools need:
   so a direct-feedthrough output is right after ``fmi2SetReal`` at a
   communication point, with no ``fmi2DoStep`` in between;
 * fail-loud initialisation and stepping: a bad parameter or a non-finite state
-  gives ``fmi2Error`` with a log message that names the variable.
+  gives ``fmi2Error`` with a log message that names the variable. (pythonfmu
+  0.7's binary reports any Python exception as fmi2Fatal; ``robofmu build``
+  installs a small shim, ``robofmu/fmi_shim.c``, that reports it as fmi2Error.)
 
 A model declares its variables in ``__init__`` and implements
 
@@ -218,10 +220,15 @@ class RobotFmu(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         try:
-            self.advance(current_time, step_size)
+            # Overflow is detected by require_finite and reported as an error naming the
+            # state; numpy's own RuntimeWarnings would only add noise on the host's stderr.
+            with np.errstate(over="ignore", invalid="ignore"):
+                self.advance(current_time, step_size)
         except ModelError as error:
+            # Raising (not returning False, which pythonfmu reports as fmi2Discard) makes
+            # the call fail; robofmu's binary shim reports it as fmi2Error.
             self._fail(error)
-            return False
+            raise
         self.time = current_time + step_size
         self._outputs_stale = True
         return True

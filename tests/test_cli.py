@@ -1,0 +1,79 @@
+"""The command line: one-line errors with exit 2, summaries, compare exit codes (issue 3)."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIO = REPO / "scenarios" / "khelfi_p2p_roo.toml"
+
+
+def robofmu(*args, cwd=None):
+    result = subprocess.run([sys.executable, "-m", "robofmu.cli", *map(str, args)], capture_output=True,
+                            text=True, cwd=cwd)
+    return result.returncode, result.stdout, result.stderr
+
+
+@pytest.fixture(scope="module")
+def two_runs(fmu_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli")
+    a, b = out / "a.csv", out / "b.csv"
+    code, stdout, stderr = robofmu("run", SCENARIO, "--stop", "0.2", "--out", a, "--fmus", fmu_dir)
+    assert code == 0, stderr
+    assert f"200 steps of 0.001 s (gauss-seidel) to t = 0.2 s" in stdout and str(a) in stdout
+    code, _, stderr = robofmu("run", SCENARIO, "--stop", "0.2", "--step", "2e-3", "--ordering", "jacobi",
+                              "--set", "observer.N=[-60,-60]", "--out", b, "--fmus", fmu_dir)
+    assert code == 0, stderr
+    return a, b
+
+
+def test_compare_exit_codes(two_runs):
+    a, b = two_runs
+    code, stdout, _ = robofmu("compare", a, a)
+    assert code == 0 and "within tolerance" in stdout and "plant.q[1]" in stdout
+    code, stdout, _ = robofmu("compare", b, a, "--signals", "plant.q[1]", "plant.q[2]")
+    assert code == 1 and "NOT within" in stdout and "for 0 of 2 signals" in stdout
+    code, stdout, _ = robofmu("compare", b, a, "--signals", "reference.q_ref[1]", "--atol", "1e-12")
+    assert code == 0  # the set-point is identical on both grids (b is interpolated onto a's)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("compare", "missing.csv", "other.csv"), "missing.csv: result file not found"),
+    (("run", "nope.toml"), "nope.toml: scenario file not found"),
+    (("run", SCENARIO, "--stop", "0.0105"), "is not a whole multiple of the step"),
+    (("run", SCENARIO, "--set", "observer.N=abc"), "--set observer.N: expected a finite number"),
+    (("run", SCENARIO, "--set", "observer.R2=[1,0]", "--stop", "0.01"), "R2[2]"),
+])
+def test_bad_input_is_one_line_and_exit_2(fmu_dir, tmp_path, args, message):
+    code, stdout, stderr = robofmu(*args, "--fmus", fmu_dir) if args[0] == "run" else robofmu(*args)
+    assert code == 2
+    assert stderr.startswith("robofmu: error: ") and message in stderr
+    assert len(stderr.strip().splitlines()) == 1, stderr
+    assert "Traceback" not in stderr
+
+
+def test_compare_without_common_signals_is_exit_2(tmp_path, two_runs):
+    other = tmp_path / "other.csv"
+    other.write_text('"time","x"\n0.0,1.0\n1.0,2.0\n')
+    code, _, stderr = robofmu("compare", two_runs[0], other)
+    assert code == 2 and "no signal in common" in stderr
+
+
+def test_failed_run_writes_a_failed_file(fmu_dir, tmp_path):
+    out = tmp_path / "run.csv"
+    code, _, stderr = robofmu("run", SCENARIO, "--stop", "0.5", "--set", "controller.Kp=[1e9,1e9]",
+                              "--set", "controller.Kv=[0,0]", "--out", out, "--fmus", fmu_dir)
+    assert code == 2 and "run failed" in stderr and "diverged" in stderr
+    assert not out.exists()
+    assert (tmp_path / "run.FAILED.csv").is_file() and "run.FAILED.csv" in stderr
+
+
+def test_plot_writes_png(two_runs, tmp_path):
+    out = tmp_path / "fig.png"
+    code, _, stderr = robofmu("plot", *two_runs, "--signals", "observer.dq_hat[1]", "plant.q[2]",
+                              "--out", out)
+    assert code == 0, stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, _, stderr = robofmu("plot", two_runs[0], "--signals", "plant.nope", "--out", out)
+    assert code == 2 and "no signal plant.nope" in stderr
