@@ -14,6 +14,7 @@ class HighGainObserver(ObserverFmu):
     description = ("Full-order high-gain observer of Deza & Gauthier (1991), per-joint gain "
                    "[2 theta, theta^2] (double pole -theta), as compared in Khelfi et al. (1996) "
                    "section 5; carries its own model of the 2-DoF appendix robot")
+    state_element_names = [f"q_hat[{i + 1}]" for i in range(N)] + [f"dq_hat[{i + 1}]" for i in range(N)]
 
     def __init__(self, **kwargs):
         super().__init__(output_dependencies={"q_hat": (), "dq_hat": ()}, **kwargs)

@@ -16,6 +16,7 @@ from robomodels.fmi import RobotFmu, require, require_finite
 from robomodels.integrate import check_step, rk4
 
 N = bn2dof.N_JOINTS
+STATE_NAMES = [f"q[{i + 1}]" for i in range(N)] + [f"dq[{i + 1}]" for i in range(N)]
 
 
 class BN2DoF(RobotFmu):
@@ -40,7 +41,7 @@ class BN2DoF(RobotFmu):
         self.model = bn2dof.coefficients_of(self)
         check_step(self.h_int)
         self.state = np.concatenate([self.q0, self.dq0])
-        require_finite("q0/dq0", self.state, self.time)
+        require_finite("x", self.state, self.time, STATE_NAMES)
 
     def compute_outputs(self):
         self.q[:] = self.state[:N]
@@ -52,4 +53,4 @@ class BN2DoF(RobotFmu):
 
     def advance(self, t, h):
         self.state = rk4(self.rhs, t, self.state, h, self.h_int)
-        require_finite("x = (q, dq)", self.state, t + h)
+        require_finite("x", self.state, t + h, STATE_NAMES)

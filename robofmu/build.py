@@ -5,10 +5,12 @@ holding one model class. pythonfmu imports an FMU's script by its module name
 inside the host process, so several FMUs in one process must not share a
 script name: the script is packed as ``robofmu_<folder>_<module>.py``. The
 numpy-only package ``robomodels`` (the shared math and the authoring layer)
-is packed into every FMU's ``resources/``.
+is packed into every FMU's ``resources/`` under a content-hashed name (see
+:func:`packed_package_name`).
 """
 from __future__ import annotations
 
+import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -82,17 +84,49 @@ def model_sources(repo: Path = REPO) -> list[ModelSource]:
     return sources
 
 
+def packed_package_name(model: str) -> str:
+    """The name ``robomodels`` gets inside one FMU: ``robomodels_<model>_<hash of its sources>``.
+
+    Python caches modules by name, process-wide, and pythonfmu imports an FMU's
+    code from the folder the host extracted it to. Under a name of its own an
+    FMU never picks up a copy the host process imported before: the master's
+    own ``robomodels``, another robofmu version's, or another FMU's copy whose
+    folder the host has deleted since (``fmpy.simulate_fmu`` removes its
+    extraction folder after each run).
+    """
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in sorted(SHARED_PACKAGE.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return f"robomodels_{model.lower()}_{digest.hexdigest()[:12]}"
+
+
+def _script_with_packed_imports(text: str, package: str) -> str:
+    """Point the model script's ``robomodels`` imports at the packed copy (the package
+    itself imports its modules relatively, so only the script needs this)."""
+    import re
+
+    return re.sub(r"^(\s*)(from|import)\s+robomodels\b", rf"\1\2 {package}", text, flags=re.MULTILINE)
+
+
 def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None) -> Path:
     """Build one FMU into ``out_dir``; returns the FMU path (named after the model class)."""
     from pythonfmu.builder import FmuBuilder
 
-    if str(REPO) not in sys.path:
-        sys.path.insert(0, str(REPO))  # the builder imports the script, which imports robomodels
+    package = packed_package_name(source.name)
     with tempfile.TemporaryDirectory(prefix="robofmu_build_") as tmp:
+        shutil.copytree(SHARED_PACKAGE, Path(tmp) / package,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         script = Path(tmp) / f"{source.module_name}.py"
-        script.write_text(source.script_text())
-        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[SHARED_PACKAGE])
-        sys.modules.pop(source.module_name, None)
+        script.write_text(_script_with_packed_imports(source.script_text(), package))
+        # The builder imports the script (to read its variables) with the script's folder on
+        # sys.path, where the packed copy sits too.
+        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[Path(tmp) / package])
+        for name in [m for m in sys.modules if m == source.module_name or m.startswith(package)]:
+            sys.modules.pop(name)
+        if str(Path(tmp)) in sys.path:
+            sys.path.remove(str(Path(tmp)))
     if shim_so is not None:
         from .fmi_shim import install_error_shim
 

@@ -68,6 +68,8 @@ def coefficients_of(fmu) -> Coefficients:
     """The robot model an FMU carries, after checking it (raises ModelError)."""
     from .fmi import require
 
+    for name in ("phi11", "phi12", "phi22", "phi_c", "grav1", "grav12", "g"):
+        require(np.isfinite(getattr(fmu, name)), f"{name} = {getattr(fmu, name)}: must be finite")
     require(np.all(np.asarray(fmu.Fv) >= 0), f"Fv = {list(fmu.Fv)}: friction must be >= 0")
     model = Coefficients(fmu.phi11, fmu.phi12, fmu.phi22, fmu.phi_c, fmu.grav1, fmu.grav12,
                          fmu.g, np.array(fmu.Fv, dtype=float))
@@ -96,7 +98,7 @@ def gravity(model: Coefficients, q: np.ndarray) -> np.ndarray:
 
 
 def potential_energy(model: Coefficients, q: np.ndarray) -> float:
-    """U(q) with dU/dq = G(q) (zero at q1 = q2 = pi/2 ... only differences matter)."""
+    """U(q) with dU/dq = G(q) (zero at q1 = pi/2, q2 = 0; only differences matter)."""
     return -model.g * (model.grav1 * np.cos(q[0]) + model.grav12 * np.cos(q[0] + q[1]))
 
 

@@ -71,11 +71,16 @@ def require(condition: bool, message: str) -> None:
         raise ModelError(message)
 
 
-def require_finite(name: str, values: np.ndarray, time: float) -> None:
-    """Raise :class:`ModelError` naming the first non-finite element of a state vector."""
+def require_finite(name: str, values: np.ndarray, time: float, element_names=None) -> None:
+    """Raise :class:`ModelError` naming the first non-finite element of a state vector.
+
+    ``element_names`` (e.g. ``["q[1]", "q[2]", "dq[1]", "dq[2]"]``) names the elements
+    as the FMU's variables; otherwise they are ``name[i]``.
+    """
     if not np.all(np.isfinite(values)):
         index = int(np.flatnonzero(~np.isfinite(values))[0])
-        raise ModelError(f"state {name}[{index + 1}] = {values[index]} at t = {time:.6g} s: "
+        element = element_names[index] if element_names else f"{name}[{index + 1}]"
+        raise ModelError(f"state {element} = {values[index]} at t = {time:.6g} s: "
                          "the integration diverged")
 
 

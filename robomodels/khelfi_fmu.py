@@ -22,6 +22,7 @@ class ObserverFmu(RobotFmu):
 
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
     state_name = "x_hat"
+    state_element_names: list[str] | None = None  # the state's elements as FMU variables
 
     def __init__(self, output_dependencies: dict[str, tuple[str, ...]], **kwargs):
         super().__init__(**kwargs)
@@ -50,7 +51,7 @@ class ObserverFmu(RobotFmu):
 
     def advance(self, t, h):
         self.state = integrate(self.integrator, self.rate, t, self.state, h, self.h_int)
-        require_finite(self.state_name, self.state, t + h)
+        require_finite(self.state_name, self.state, t + h, self.state_element_names)
 
 
 class ControllerFmu(RobotFmu):

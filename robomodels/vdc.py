@@ -102,38 +102,31 @@ def joint_transform(q: float) -> np.ndarray:
     return transform(0.0, 0.0, q)
 
 
-def chain_transforms(l: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """^{B_{i-1}}U_{B_i} = ^{B_{i-1}}U_{T_{i-1}} ^{T_{i-1}}U_{B_i} for i = 1..n, shape (n, 3, 3).
+def chain_transform(l_prev: float, q: float) -> np.ndarray:
+    """^{B_{i-1}}U_{B_i} = ^{B_{i-1}}U_{T_{i-1}} ^{T_{i-1}}U_{B_i} = transform(l_{i-1}, 0, q_i).
 
-    {B_0} coincides with {T_0} at joint 1 (l_0 = 0), so ^{B_0}U_{B_1} is a pure rotation by q_1.
+    {B_0} coincides with {T_0} at joint 1 (l_0 = 0): ^{B_0}U_{B_1} is a rotation by q_1.
     """
-    n = len(q)
-    c, s = np.cos(q), np.sin(q)
-    l_prev = np.concatenate(([0.0], l[:-1]))
-    U = np.zeros((n, 3, 3))
-    U[:, 0, 0] = c
-    U[:, 0, 1] = -s
-    U[:, 1, 0] = s
-    U[:, 1, 1] = c
-    U[:, 2, 0] = l_prev * s
-    U[:, 2, 1] = l_prev * c
-    U[:, 2, 2] = 1.0
-    return U
+    return transform(l_prev, 0.0, q)
 
 
-def chain_transforms_dq(l: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """d/dq_i ^{B_{i-1}}U_{B_i}(q_i), shape (n, 3, 3)."""
-    n = len(q)
-    c, s = np.cos(q), np.sin(q)
-    l_prev = np.concatenate(([0.0], l[:-1]))
-    dU = np.zeros((n, 3, 3))
-    dU[:, 0, 0] = -s
-    dU[:, 0, 1] = -c
-    dU[:, 1, 0] = c
-    dU[:, 1, 1] = -s
-    dU[:, 2, 0] = l_prev * c
-    dU[:, 2, 1] = -l_prev * s
-    return dU
+# The recursions apply ^{B_{i-1}}U_{B_i} = [[c, -s, 0], [s, c, 0], [l s, l c, 1]]
+# (c, s = cos q_i, sin q_i; l = l_{i-1}) in closed form: on 3-vectors these are a
+# handful of multiplications, much cheaper than 3x3 numpy products in the FMUs'
+# right-hand sides. tests/test_vdc_model.py checks them against chain_transform().
+
+
+def velocity_through(c: float, s: float, l: float, v) -> tuple[float, float, float]:
+    """^{B_{i-1}}U_{B_i}^T v: a velocity of {B_{i-1}} seen at {B_i} ((8) without the joint rate)."""
+    a, b, w = v
+    return (c * a + s * b + l * s * w, -s * a + c * b + l * c * w, w)
+
+
+def force_through(c: float, s: float, l: float, f) -> tuple[float, float, float]:
+    """^{B_{i-1}}U_{B_i} f: a force/moment at {B_i} seen at {B_{i-1}} ((12)-(13), (33))."""
+    fx, fy, mz = f
+    x, y = c * fx - s * fy, s * fx + c * fy
+    return (x, y, l * y + mz)
 
 
 # ------------------------------------------------------------- one link (47)
@@ -167,33 +160,328 @@ def gravity_vector(m: float, l: float, g: float, theta: float) -> np.ndarray:
 # ------------------------------------------------------------------ the chain
 
 
-@dataclass(frozen=True)
+def _solve_spd(A: list, b: list) -> list:
+    """Solve A x = b for a small symmetric positive definite A given by its lower triangle (Cholesky)."""
+    n = len(b)
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        Li, Ai = L[i], A[i]
+        for j in range(i + 1):
+            Lj = L[j]
+            acc = Ai[j]
+            for k in range(j):
+                acc -= Li[k] * Lj[k]
+            if i == j:
+                if not acc > 0.0:
+                    raise ValueError("joint-space inertia matrix is not positive definite")
+                Li[i] = math.sqrt(acc)
+            else:
+                Li[j] = acc / Lj[j]
+    y = [0.0] * n
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i][k] * y[k]
+        y[i] = acc / L[i][i]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc -= L[k][i] * x[k]
+        x[i] = acc / L[i][i]
+    return x
+
+
 class Chain:
-    """The robot model: link and joint parameters, and the per-link constant matrices."""
+    """The robot model of an open planar chain and its link-level algebra.
 
-    l: np.ndarray      # m, link lengths
-    m: np.ndarray      # kg, link masses (at the distal ends)
-    I: np.ndarray      # kg.m2, rotational inertia of link i about its centre of mass
-    I_m: np.ndarray    # kg.m2, joint (actuator) inertia I_m,i of (15)
-    Fc: np.ndarray     # N.m, friction level: f_c,i(qdot) = Fc_i tanh(qdot / dq_c,i)
-    dq_c: np.ndarray   # rad/s, friction velocity scale
-    g: float           # m/s2
-    M: np.ndarray      # (n, 3, 3) M_B,i (47)
-    M_inv: np.ndarray  # (n, 3, 3)
-    S: np.ndarray      # (n, 3, 3) C_B,i(omega) = omega S_i
+    Per-link vectors are numpy arrays of shape (n, 3) at the public methods; the
+    right-hand-side kernels (``plant_rates``, ``observer_rates``) work on Python
+    floats because that is several times faster for n of a few links.
+    """
 
-    @property
-    def n(self) -> int:
-        return len(self.l)
+    def __init__(self, l, m, I, I_m, Fc, dq_c, g):
+        self.l, self.m, self.I, self.I_m, self.Fc, self.dq_c = (
+            np.array(x, dtype=float) for x in (l, m, I, I_m, Fc, dq_c))
+        self.g = float(g)
+        n = self.n = len(self.l)
+        self.M = np.array([mass_matrix(self.m[i], self.l[i], self.I[i]) for i in range(n)])
+        self.M_inv = np.linalg.inv(self.M)
+        self.S = np.array([coriolis_factor(self.m[i], self.l[i]) for i in range(n)])
+        # floats for the scalar kernels
+        l, m, I = self.l.tolist(), self.m.tolist(), self.I.tolist()
+        self._l_prev = [0.0] + l[:-1]
+        self._m = m
+        self._ml = [m[i] * l[i] for i in range(n)]
+        self._J = [I[i] + m[i] * l[i] ** 2 for i in range(n)]      # M_B[2, 2]
+        self._mI = [m[i] * I[i] for i in range(n)]                 # det of the (y, omega) block
+        self._mg = [m[i] * self.g for i in range(n)]
+        self._mgl = [m[i] * self.g * l[i] for i in range(n)]
+        self._I_m = self.I_m.tolist()
+        self._Fc = self.Fc.tolist()
+        self._dq_c = self.dq_c.tolist()
 
     @property
     def M_c(self) -> np.ndarray:
+        """M_c,i of (5c)."""
         return coriolis_bound(self.m, self.l)
 
     @property
     def m_c(self) -> np.ndarray:
-        """Lipschitz constant of the friction model f_c,i."""
+        """Lipschitz constant m_c,i of the friction model f_c,i (section 4.2)."""
         return self.Fc / self.dq_c
+
+    # ----------------------------------------------------------- per link
+    def friction(self, dq) -> np.ndarray:
+        """f_c,i(qdot_i) of (15)."""
+        return self.Fc * np.tanh(np.asarray(dq) / self.dq_c)
+
+    def gravity(self, q) -> np.ndarray:
+        """G_B,i for all links, shape (n, 3) (see module docstring)."""
+        theta = np.cumsum(q)
+        mg = self.m * self.g
+        return np.stack([mg * np.sin(theta), mg * np.cos(theta), mg * self.l * np.cos(theta)], axis=1)
+
+    def coriolis_times(self, omega, V) -> np.ndarray:
+        """C_B,i(omega_i) V_i for all links, shape (n, 3): (47) written out."""
+        omega, V = np.asarray(omega), np.asarray(V)
+        m, ml = self.m, self.m * self.l
+        return np.stack([-omega * (m * V[:, 1] + ml * V[:, 2]), omega * m * V[:, 0],
+                         omega * ml * V[:, 0]], axis=1)
+
+    def mass_times(self, x) -> np.ndarray:
+        """M_B,i x_i for all links, shape (n, 3)."""
+        return np.einsum("iab,ib->ia", self.M, x)
+
+    # ------------------------------------------------------ recursions
+    def _cs(self, q):
+        return [(math.cos(qi), math.sin(qi)) for qi in q]
+
+    def outward(self, q, rates, rates_dot=None, joint_rates=None):
+        """The outward recursion (8) (joint rates qdot) or (30)-(31) (required rates qdot_r).
+
+        ^{B_i}V = z_tau w_i + ^{B_{i-1}}U_{B_i}^T ^{B_{i-1}}V, ^{B_0}V = 0. (9)/(31),
+        ^{T_i}V = ^{B_i}U_{T_i}^T ^{B_i}V, are folded into ^{B_{i-1}}U_{B_i} =
+        ^{B_{i-1}}U_{T_{i-1}} ^{T_{i-1}}U_{B_i}, so (10)/(37) are the same recursion.
+        With ``rates_dot`` also returns the time derivative
+        d/dt ^{B_i}V = z_tau w_i' + U_i^T d/dt ^{B_{i-1}}V + (dU_i/dq_i)^T qdot_i ^{B_{i-1}}V,
+        where ``joint_rates`` is the qdot_i that turns ^{B_{i-1}}U_{B_i}(q_i)
+        (d/dq (U^T v) = (y, -x, 0) for U^T v = (x, y, w)).
+        Returns V, shape (n, 3) (and dV/dt).
+        """
+        lp = self._l_prev
+        v = (0.0, 0.0, 0.0)
+        a = (0.0, 0.0, 0.0)
+        V, A = [], []
+        for i, (c, s) in enumerate(self._cs(q)):
+            x, y, w = velocity_through(c, s, lp[i], v)
+            if rates_dot is not None:
+                ax, ay, aw = velocity_through(c, s, lp[i], a)
+                r = joint_rates[i]
+                a = (ax + r * y, ay - r * x, aw + rates_dot[i])
+                A.append(a)
+            v = (x, y, w + rates[i])
+            V.append(v)
+        if rates_dot is None:
+            return np.array(V)
+        return np.array(V), np.array(A)
+
+    def backward(self, q, F_star) -> np.ndarray:
+        """The backward recursion (12)-(13) for net forces F*, (33) for required ones.
+
+        ^{B_i}F = ^{B_i}F* + ^{B_i}U_{T_i} ^{T_i}F with ^{T_i}F = ^{T_i}U_{B_{i+1}} ^{B_{i+1}}F,
+        i.e. ^{B_i}F = ^{B_i}F* + ^{B_i}U_{B_{i+1}} ^{B_{i+1}}F, and ^{T_n}F = 0.
+        Returns ^{B_i}F, shape (n, 3); ^{B_0}F = ^{B_0}U_{B_1} ^{B_1}F (13), (38c).
+        """
+        return np.array(self._backward(self._cs(q), np.asarray(F_star, dtype=float).tolist()))
+
+    def _backward(self, cs, F_star):
+        lp = self._l_prev
+        n = self.n
+        F = [None] * n
+        nxt = None
+        for i in range(n - 1, -1, -1):
+            fx, fy, mz = F_star[i]
+            if nxt is not None:
+                c, s = cs[i + 1]
+                tx, ty, tz = force_through(c, s, lp[i + 1], nxt)
+                fx, fy, mz = fx + tx, fy + ty, mz + tz
+            nxt = F[i] = (fx, fy, mz)
+        return F
+
+    # ------------------------------------------------- the plant's model
+    def _dynamics(self, q, dq):
+        """Outward pass for the plant: per link the Jacobian columns, V, d/dt V at qddot = 0 and
+        the net force at qddot = 0; accumulates M(q) (lower triangle) and c(q, qdot) + g(q).
+
+        With ^{B_i}V = J_i qdot (8), d/dt ^{B_i}V = J_i qddot + A0_i and (11),
+        ^{B_i}F* = M_B,i J_i qddot + b_i with b_i = M_B,i A0_i + C_B,i(omega_i) V_i + G_B,i, and
+        tau_a = sum_i J_i^T F*_i (the backward recursion (12)-(14) in closed form), so
+        M(q) = sum_i J_i^T M_B,i J_i and c + g = sum_i J_i^T b_i. The angular components of
+        the Jacobian columns are 1 (k <= i), of A0 zero.
+        """
+        n = self.n
+        lp, m, ml, J, mg, mgl = self._l_prev, self._m, self._ml, self._J, self._mg, self._mgl
+        Mq = [[0.0] * n for _ in range(n)]
+        bias = [0.0] * n
+        cols = []
+        vx = vy = w = 0.0
+        ax = ay = 0.0
+        th = 0.0
+        V, links = [], []
+        for i in range(n):
+            qi = q[i]
+            c, s = math.cos(qi), math.sin(qi)
+            ls, lc = lp[i] * s, lp[i] * c
+            cols = [(c * jx + s * jy + ls, -s * jx + c * jy + lc) for jx, jy in cols]
+            cols.append((0.0, 0.0))
+            x = c * vx + s * vy + ls * w
+            y = -s * vx + c * vy + lc * w
+            d = dq[i]
+            ax, ay = c * ax + s * ay + d * y, -s * ax + c * ay - d * x
+            vx, vy, w = x, y, w + d
+            th += qi
+            ct, st = math.cos(th), math.sin(th)
+            mi, mli, Ji = m[i], ml[i], J[i]
+            bx = mi * ax - w * (mi * vy + mli * w) + mg[i] * st
+            by = mi * ay + w * mi * vx + mg[i] * ct
+            bz = mli * ay + w * mli * vx + mgl[i] * ct
+            MJ = [(mi * jx, mi * jy + mli, mli * jy + Ji) for jx, jy in cols]
+            for j in range(i + 1):
+                jx, jy = cols[j]
+                bias[j] += jx * bx + jy * by + bz
+                row = Mq[j]
+                for k in range(j + 1):
+                    px, py, pz = MJ[k]
+                    row[k] += jx * px + jy * py + pz
+            V.append((vx, vy, w))
+            links.append((cols, MJ, (ax, ay), (bx, by, bz)))
+        return Mq, bias, V, links
+
+    def joint_space_model(self, q, dq):
+        """(M(q), c(q, qdot), g(q)) of the link-level model, as numpy arrays (see _dynamics)."""
+        q, dq = np.asarray(q, dtype=float).tolist(), np.asarray(dq, dtype=float).tolist()
+        Mq, bias, _, _ = self._dynamics(q, dq)
+        _, g, _, _ = self._dynamics(q, [0.0] * self.n)
+        Mq = np.array(Mq)
+        Mq = np.tril(Mq) + np.tril(Mq, -1).T
+        return Mq, np.array(bias) - np.array(g), np.array(g)
+
+    def _acceleration(self, q, dq, tau, Mq, bias):
+        """qddot from (15) with (14): (M(q) + I_m) qddot = tau - f_c(qdot) - c - g."""
+        Im, Fc, dqc = self._I_m, self._Fc, self._dq_c
+        for j in range(self.n):
+            Mq[j][j] += Im[j]
+        rhs = [tau[j] - Fc[j] * math.tanh(dq[j] / dqc[j]) - bias[j] for j in range(self.n)]
+        return _solve_spd(Mq, rhs)
+
+    def plant_rates(self, q, dq, tau):
+        """(qddot, ^{B_i}V) for the plant's right-hand side; lists of floats."""
+        Mq, bias, V, _ = self._dynamics(q, dq)
+        return self._acceleration(q, dq, tau, Mq, bias), V
+
+    def plant_signals(self, q, dq, tau) -> dict:
+        """Everything the plant outputs at one instant, as numpy arrays.
+
+        ``ddq``; link velocities ``V`` and accelerations ``dV``; the virtual sensors: net
+        force/moment ``F_star`` (11) and joint actuation torques ``tau_a`` (12)-(14)
+        (by the backward recursion, not the closed form used for qddot).
+        """
+        q, dq, tau = (np.asarray(x, dtype=float).tolist() for x in (q, dq, tau))
+        Mq, bias, V, links = self._dynamics(q, dq)
+        ddq = self._acceleration(q, dq, tau, Mq, bias)
+        dV, F_star = [], []
+        total = 0.0
+        for i, (cols, MJ, (ax, ay), (bx, by, bz)) in enumerate(links):
+            total += ddq[i]
+            dx, dy = ax, ay
+            fx, fy, fz = bx, by, bz
+            for k in range(i + 1):
+                jx, jy = cols[k]
+                px, py, pz = MJ[k]
+                a = ddq[k]
+                dx += jx * a
+                dy += jy * a
+                fx += px * a
+                fy += py * a
+                fz += pz * a
+            dV.append((dx, dy, total))
+            F_star.append((fx, fy, fz))
+        F = self._backward(self._cs(q), F_star)
+        return {"ddq": np.array(ddq), "V": np.array(V), "dV": np.array(dV),
+                "F_star": np.array(F_star), "tau_a": np.array([f[2] for f in F])}
+
+    # ------------------------------------------------------ observers
+    def joint_observer_gain(self, ell) -> np.ndarray:
+        """L_i = ell_i + I_m,i^-1, set before (26)."""
+        return np.asarray(ell, dtype=float) + 1.0 / self.I_m
+
+    def minv_times(self, x) -> np.ndarray:
+        """M_B,i^-1 x_i for all links, shape (n, 3)."""
+        return np.einsum("iab,ib->ia", self.M_inv, x)
+
+    def observer_rates(self, x, q, tau, tau_a, F_star, P, G, L, ell, L_B):
+        """Right-hand side of the joint observers (25) and the link observers (17), lists of floats.
+
+        State x = [q_hat (n), z (n), P_hat (3n), Z (3n)], per link (x, y, phi) / (x, y, omega);
+        inputs held over the step: q, tau, tau_a (n), F_star, P, G (3n; G_B from the measured q).
+        Returns (dx/dt, qdot_hat, V_hat).
+        """
+        n = self.n
+        Im, Fc, dqc = self._I_m, self._Fc, self._dq_c
+        out = [0.0] * (8 * n)
+        dq_hat = [0.0] * n
+        for i in range(n):
+            e = x[i] - q[i]
+            v = x[n + i] - L[i] * e                                            # (25a)
+            dq_hat[i] = v
+            out[i] = v
+            out[n + i] = (tau[i] - tau_a[i] - Fc[i] * math.tanh(v / dqc[i]) - ell[i] * e) / Im[i]  # (25b)
+        V_hat = self._link_observer_velocity(x, P, L_B)
+        m, ml, J, mI = self._m, self._ml, self._J, self._mI
+        p, zo = 2 * n, 5 * n
+        for i in range(n):
+            vx, vy, w = V_hat[i]
+            k = 3 * i
+            out[p + k], out[p + k + 1], out[p + k + 2] = vx, vy, w                    # (17a)
+            mi, mli = m[i], ml[i]
+            # F* - C_B(omega_hat) V_hat - G_B, then M_B^-1 (17b)
+            rx = F_star[k] + w * (mi * vy + mli * w) - G[k]
+            ry = F_star[k + 1] - w * mi * vx - G[k + 1]
+            rz = F_star[k + 2] - w * mli * vx - G[k + 2]
+            out[zo + k] = rx / mi
+            out[zo + k + 1] = (J[i] * ry - mli * rz) / mI[i]
+            out[zo + k + 2] = (mi * rz - mli * ry) / mI[i]
+        return out, dq_hat, V_hat
+
+    def _link_observer_velocity(self, x, P, L_B):
+        """^{B_i}V_hat = Z_i - M_B^-1 L_B (P_hat_i - P_i), the right side of (17a); list of 3-tuples.
+
+        M_B of (47) is block diagonal: x | (y, omega) with det m I of the 2x2 block.
+        """
+        n = self.n
+        m, ml, J, mI = self._m, self._ml, self._J, self._mI
+        p, zo = 2 * n, 5 * n
+        V_hat = []
+        for i in range(n):
+            k = 3 * i
+            ex = L_B[i] * (x[p + k] - P[k])
+            ey = L_B[i] * (x[p + k + 1] - P[k + 1])
+            ez = L_B[i] * (x[p + k + 2] - P[k + 2])
+            V_hat.append((x[zo + k] - ex / m[i],
+                          x[zo + k + 1] - (J[i] * ey - ml[i] * ez) / mI[i],
+                          x[zo + k + 2] - (m[i] * ez - ml[i] * ey) / mI[i]))
+        return V_hat
+
+    def observer_outputs(self, x, q, P, L, L_B):
+        """(q_hat, qdot_hat (25a), V_hat (17a)) as numpy arrays from the observer state."""
+        n = self.n
+        x = np.asarray(x, dtype=float).tolist()
+        q = np.asarray(q, dtype=float).tolist()
+        q_hat = x[:n]
+        dq_hat = [x[n + i] - L[i] * (x[i] - q[i]) for i in range(n)]
+        V_hat = self._link_observer_velocity(x, np.asarray(P, dtype=float).ravel().tolist(), L_B)
+        return np.array(q_hat), np.array(dq_hat), np.array(V_hat)
 
 
 def make_chain(l, m, I, I_m, Fc=1.0, dq_c=1.0, g=9.81) -> Chain:
@@ -201,213 +489,17 @@ def make_chain(l, m, I, I_m, Fc=1.0, dq_c=1.0, g=9.81) -> Chain:
     l, m, I, I_m = (np.array(x, dtype=float, ndmin=1) for x in (l, m, I, I_m))
     n = len(l)
     Fc, dq_c = (np.broadcast_to(np.array(x, dtype=float), (n,)).copy() for x in (Fc, dq_c))
-    for name, values, strict in (("l", l, True), ("m", m, True), ("I", I, False),
-                                 ("I_m", I_m, True), ("Fc", Fc, False), ("dq_c", dq_c, True)):
+    for name, values, lower in (("l", l, "> 0"), ("m", m, "> 0"), ("I", I, "> 0"),
+                                ("I_m", I_m, "> 0"), ("Fc", Fc, ">= 0"), ("dq_c", dq_c, "> 0")):
         if len(values) != n:
             raise ValueError(f"{name}: expected {n} values, got {len(values)}")
         for i, v in enumerate(values):
-            if not math.isfinite(v) or v < 0 or (strict and v == 0):
-                raise ValueError(f"{name}[{i + 1}] = {v}: must be {'> 0' if strict else '>= 0'}")
+            if not math.isfinite(v) or v < 0 or (lower == "> 0" and v == 0):
+                raise ValueError(f"{name}[{i + 1}] = {v}: must be {lower}"
+                                 + (" (M_B of (47) must be invertible for (17))" if name == "I" else ""))
     if not (math.isfinite(g) and g >= 0):
         raise ValueError(f"g = {g}: must be >= 0")
-    M = np.array([mass_matrix(m[i], l[i], I[i]) for i in range(n)])
-    S = np.array([coriolis_factor(m[i], l[i]) for i in range(n)])
-    return Chain(l, m, I, I_m, Fc, dq_c, float(g), M, np.linalg.inv(M), S)
-
-
-def absolute_angles(q: np.ndarray) -> np.ndarray:
-    """theta_i = q_1 + ... + q_i: orientation of link i from the horizontal."""
-    return np.cumsum(q)
-
-
-def gravity_vectors(chain: Chain, q: np.ndarray) -> np.ndarray:
-    """G_B,i for all links, shape (n, 3)."""
-    theta = np.cumsum(q)
-    c = np.cos(theta)
-    G = np.empty((len(q), 3))
-    mg = chain.m * chain.g
-    G[:, 0] = mg * np.sin(theta)
-    G[:, 1] = mg * c
-    G[:, 2] = mg * chain.l * c
-    return G
-
-
-def coriolis_times(chain: Chain, omega: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """C_B,i(omega_i) V_i for all links, shape (n, 3): (47) written out."""
-    m, ml = chain.m, chain.m * chain.l
-    out = np.empty_like(V)
-    out[:, 0] = -omega * (m * V[:, 1] + ml * V[:, 2])
-    out[:, 1] = omega * m * V[:, 0]
-    out[:, 2] = omega * ml * V[:, 0]
-    return out
-
-
-def friction(chain: Chain, dq: np.ndarray) -> np.ndarray:
-    """f_c,i(qdot_i) of (15)."""
-    return chain.Fc * np.tanh(dq / chain.dq_c)
-
-
-# ------------------------------------------------- recursions (8), (12), (30)-(33)
-
-
-def outward(U: np.ndarray, rates: np.ndarray) -> np.ndarray:
-    """Velocities propagated outward: (8) for joint rates qdot, (30) for required rates qdot_r.
-
-    ^{B_i}V = z_tau w_i + ^{B_{i-1}}U_{B_i}^T ^{B_{i-1}}V with ^{B_0}V = 0; (9)/(31) give
-    ^{T_i}V = ^{B_i}U_{T_i}^T ^{B_i}V, which is what ^{B_{i-1}}U_{B_i} = ^{B_{i-1}}U_{T_{i-1}}
-    ^{T_{i-1}}U_{B_i} folds in, so (10)/(37) are the same recursion. Returns (n, 3).
-    """
-    V = np.empty((len(rates), 3))
-    prev = np.zeros(3)
-    for i in range(len(rates)):
-        prev = U[i].T @ prev
-        prev[2] += rates[i]
-        V[i] = prev
-    return V
-
-
-def outward_with_rate(U: np.ndarray, dU: np.ndarray, rates: np.ndarray, rates_dot: np.ndarray,
-                      joint_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(V, dV/dt) of the outward recursion (8)/(30) and its time derivative.
-
-    d/dt ^{B_i}V = z_tau w_i' + U_i^T d/dt ^{B_{i-1}}V + (dU_i/dq_i)^T qdot_i ^{B_{i-1}}V,
-    where ``joint_rates`` is the qdot_i that moves the transform ^{B_{i-1}}U_{B_i}(q_i).
-    """
-    n = len(rates)
-    V, A = np.empty((n, 3)), np.empty((n, 3))
-    v, a = np.zeros(3), np.zeros(3)
-    for i in range(n):
-        a = U[i].T @ a + joint_rates[i] * (dU[i].T @ v)
-        v = U[i].T @ v
-        v[2] += rates[i]
-        a[2] += rates_dot[i]
-        V[i], A[i] = v, a
-    return V, A
-
-
-def backward(U: np.ndarray, F_star: np.ndarray) -> np.ndarray:
-    """Forces propagated backward: (12)-(13) for net forces F*, (33), (38c) for required ones.
-
-    ^{B_i}F = ^{B_i}F* + ^{B_i}U_{T_i} ^{T_i}F with ^{T_i}F = ^{T_i}U_{B_{i+1}} ^{B_{i+1}}F,
-    i.e. ^{B_i}F = ^{B_i}F* + ^{B_i}U_{B_{i+1}} ^{B_{i+1}}F, and ^{T_n}F = 0. Returns (n, 3);
-    ^{B_0}F = ^{B_0}U_{B_1} ^{B_1}F (13) is U[0] @ F[0].
-    """
-    n = len(F_star)
-    F = np.empty((n, 3))
-    nxt = np.zeros(3)
-    for i in range(n - 1, -1, -1):
-        nxt = F_star[i] + (U[i + 1] @ nxt if i + 1 < n else 0.0)
-        F[i] = nxt
-    return F
-
-
-def joint_torques(F: np.ndarray) -> np.ndarray:
-    """tau_a,i = z_tau^T ^{B_i}F (14), (38a)."""
-    return F[:, 2].copy()
-
-
-def net_forces(chain: Chain, V: np.ndarray, dV: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """^{B_i}F* = M_B dV/dt + C_B(omega) V + G_B (11), for all links, shape (n, 3)."""
-    return np.einsum("iab,ib->ia", chain.M, dV) + coriolis_times(chain, V[:, 2], V) + G
-
-
-def link_jacobians(U: np.ndarray) -> np.ndarray:
-    """J with ^{B_i}V = J_i qdot, shape (n, 3, n): the outward recursion (8) for unit joint rates."""
-    n = len(U)
-    J = np.zeros((n, 3, n))
-    prev = np.zeros((3, n))
-    for i in range(n):
-        prev = U[i].T @ prev
-        prev[2, i] += 1.0
-        J[i] = prev
-    return J
-
-
-# --------------------------------------------------------------- the plant
-
-
-@dataclass
-class LinkState:
-    """Link-level quantities at one instant (plant side)."""
-
-    U: np.ndarray       # (n, 3, 3) ^{B_{i-1}}U_{B_i}
-    J: np.ndarray       # (n, 3, n) link Jacobians
-    V: np.ndarray       # (n, 3) ^{B_i}V
-    A0: np.ndarray      # (n, 3) d/dt ^{B_i}V at qddot = 0
-    G: np.ndarray       # (n, 3) G_B,i
-    MJ: np.ndarray      # (n, 3, n) M_B,i J_i
-    b: np.ndarray       # (n, 3) M_B A0 + C_B(omega) V + G_B: net force at qddot = 0
-
-
-def link_state(chain: Chain, q: np.ndarray, dq: np.ndarray) -> LinkState:
-    U = chain_transforms(chain.l, q)
-    dU = chain_transforms_dq(chain.l, q)
-    J = link_jacobians(U)
-    V, A0 = outward_with_rate(U, dU, dq, np.zeros_like(dq), dq)
-    G = gravity_vectors(chain, q)
-    MJ = chain.M @ J
-    b = np.einsum("iab,ib->ia", chain.M, A0) + coriolis_times(chain, V[:, 2], V) + G
-    return LinkState(U, J, V, A0, G, MJ, b)
-
-
-def joint_space_model(chain: Chain, q: np.ndarray, dq: np.ndarray):
-    """(M(q), c(q, qdot), g(q)) of the link-level model mapped to joint space.
-
-    From (8), (11), (12), (14): tau_a = sum_i J_i^T F*_i (the backward recursion of the F*_i),
-    F*_i = M_B,i (J_i qddot + A0_i) + C_B,i V_i + G_B,i, so
-    M(q) = sum J_i^T M_B,i J_i, c = sum J_i^T (M_B,i A0_i + C_B,i V_i), g = sum J_i^T G_B,i.
-    """
-    s = link_state(chain, q, dq)
-    Mq = np.einsum("ian,iam->nm", s.J, s.MJ)
-    g = np.einsum("ian,ia->n", s.J, s.G)
-    c = np.einsum("ian,ia->n", s.J, s.b) - g
-    return Mq, c, g
-
-
-def acceleration(chain: Chain, s: LinkState, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """qddot from (15) with (14): (M(q) + I_m) qddot = tau - f_c(qdot) - c - g."""
-    Mq = np.einsum("ian,iam->nm", s.J, s.MJ)
-    Mq[np.diag_indices_from(Mq)] += chain.I_m
-    rhs = tau - friction(chain, dq) - np.einsum("ian,ia->n", s.J, s.b)
-    return np.linalg.solve(Mq, rhs)
-
-
-def sensors(chain: Chain, s: LinkState, ddq: np.ndarray):
-    """Virtual sensors at one instant: (dV/dt, F*, tau_a) with F* from (11), tau_a from (12)-(14)."""
-    dV = s.A0 + np.einsum("ian,n->ia", s.J, ddq)
-    F_star = s.MJ @ ddq + s.b
-    tau_a = joint_torques(backward(s.U, F_star))
-    return dV, F_star, tau_a
-
-
-# ---------------------------------------------------------------- observers
-
-
-def link_observer_velocity(chain: Chain, L_B: np.ndarray, P_hat: np.ndarray, Z: np.ndarray,
-                           P: np.ndarray) -> np.ndarray:
-    """^{B_i}V_hat = d/dt ^{B_i}P_hat = Z_i - M_B^-1 L_B (P_hat_i - P_i), the right side of (17a)."""
-    return Z - L_B[:, None] * np.einsum("iab,ib->ia", chain.M_inv, P_hat - P)
-
-
-def link_observer_Z_rate(chain: Chain, F_star: np.ndarray, V_hat: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """dZ/dt of (17b): M_B Z' = ^{B_i}F* - C_B(omega_hat) V_hat - G_B (the link dynamics (11) copied)."""
-    return np.einsum("iab,ib->ia", chain.M_inv, F_star - coriolis_times(chain, V_hat[:, 2], V_hat) - G)
-
-
-def joint_observer_gain(chain: Chain, ell: np.ndarray) -> np.ndarray:
-    """L_i = ell_i + I_m,i^-1, set before (26)."""
-    return ell + 1.0 / chain.I_m
-
-
-def joint_observer_velocity(L: np.ndarray, q_hat: np.ndarray, z: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """qdot_hat_i = z_i - L_i (q_hat_i - q_i) (25a)."""
-    return z - L * (q_hat - q)
-
-
-def joint_observer_z_rate(chain: Chain, ell: np.ndarray, q_hat: np.ndarray, dq_hat: np.ndarray,
-                          q: np.ndarray, tau: np.ndarray, tau_a: np.ndarray) -> np.ndarray:
-    """dz/dt of (25b): I_m z' = tau - tau_a - f_c(qdot_hat) - ell (q_hat - q)."""
-    return (tau - tau_a - friction(chain, dq_hat) - ell * (q_hat - q)) / chain.I_m
+    return Chain(l, m, I, I_m, Fc, dq_c, g)
 
 
 # --------------------------------------------------------------- controller
@@ -415,44 +507,43 @@ def joint_observer_z_rate(chain: Chain, ell: np.ndarray, q_hat: np.ndarray, dq_h
 
 @dataclass
 class ControlOutput:
-    tau: np.ndarray     # (38b)
-    dq_r: np.ndarray    # (29)
-    ddq_r: np.ndarray
-    V_r: np.ndarray     # (30), (n, 3)
-    dV_r: np.ndarray    # d/dt of (30), (n, 3)
-    F_r: np.ndarray     # (33), (n, 3)
+    tau: np.ndarray      # (38b)
+    dq_r: np.ndarray     # (29)
+    ddq_r: np.ndarray    # d/dt (29)
+    V_r: np.ndarray      # (30), (n, 3)
+    dV_r: np.ndarray     # d/dt (30), (n, 3)
+    F_r_star: np.ndarray  # (32), (n, 3)
+    F_r: np.ndarray      # (33), (n, 3)
     tau_a_r: np.ndarray  # (38a)
 
 
-def control(chain: Chain, lam: np.ndarray, K_B: np.ndarray, k: np.ndarray, q: np.ndarray,
-            q_hat: np.ndarray, dq_hat: np.ndarray, V_hat: np.ndarray, q_d: np.ndarray,
-            dq_d: np.ndarray, ddq_d: np.ndarray) -> ControlOutput:
-    """The control law (29)-(33), (37)-(38) from measured q and the observers' estimates.
+def control(chain: Chain, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d) -> ControlOutput:
+    """The control law (29)-(33), (37)-(38) from the measured q and the observers' estimates.
 
-    Signals used in place of the unmeasured ones:
-    * (29) qdot_r = qdot_d + lambda (q_d - q_hat) uses the observed q_hat (as the paper
-      redefines it), so qddot_r = qddot_d + lambda (qdot_d - qdot_hat) is exact: qdot_hat is
-      the time derivative of the observer state q_hat (25a).
-    * (30) uses the measured joint angles q in ^{B_{i-1}}U_{B_i}(q_i) (as the kinematics (8)
-      that the VPF cancellation of Lemma 5.2 relies on). Its time derivative needs the
-      unmeasured qdot_i; the joint observer's qdot_hat_i stands in for it:
-      d/dt ^{B_i}V_r = z_tau qddot_ir + U_i^T d/dt ^{B_{i-1}}V_r + (dU_i/dq_i)^T qdot_hat_i ^{B_{i-1}}V_r.
-    * (32): C_B(omega_hat) and K_B (V_r - V_hat) use the link observer's V_hat (17),
-      as the paper says; G_B uses the measured q.
+    Which signal stands in for which unmeasured one:
+    * (29) qdot_r = qdot_d + lambda (q_d - q_hat) uses the observed q_hat (the paper's
+      redefinition), so qddot_r = qddot_d + lambda (qdot_d - qdot_hat) is exact: qdot_hat
+      (25a) is the time derivative of the observer state q_hat, not an estimate of it.
+    * (30) uses the measured joint angles q in ^{B_{i-1}}U_{B_i}(q_i), as the kinematics (8)
+      that the VPF cancellation (Appendix B) relies on. d/dt ^{B_i}V_r needs d/dt U(q_i),
+      i.e. the unmeasured qdot_i: the joint observer's qdot_hat_i stands in for it.
+    * (32): C_B(omega_hat) and K_B (V_r - V_hat) use the link observer's V_hat (17), as the
+      paper says; G_B uses the measured q.
     * (38b): k (qdot_r - qdot_hat) uses the joint observer's qdot_hat.
     """
-    dq_r = dq_d + lam * (q_d - q_hat)                     # (29)
+    q, q_hat, dq_hat, q_d, dq_d, ddq_d = (np.asarray(x, dtype=float)
+                                          for x in (q, q_hat, dq_hat, q_d, dq_d, ddq_d))
+    V_hat = np.asarray(V_hat, dtype=float)
+    lam, K_B, k = (np.asarray(x, dtype=float) for x in (lam, K_B, k))
+    dq_r = dq_d + lam * (q_d - q_hat)                                          # (29)
     ddq_r = ddq_d + lam * (dq_d - dq_hat)
-    U = chain_transforms(chain.l, q)
-    dU = chain_transforms_dq(chain.l, q)
-    V_r, dV_r = outward_with_rate(U, dU, dq_r, ddq_r, dq_hat)   # (30), (31) and d/dt
-    G = gravity_vectors(chain, q)
-    F_r_star = (np.einsum("iab,ib->ia", chain.M, dV_r) + coriolis_times(chain, V_hat[:, 2], V_r)
-                + G + K_B[:, None] * (V_r - V_hat))           # (32)
-    F_r = backward(U, F_r_star)                            # (33)
-    tau_a_r = joint_torques(F_r)                           # (38a)
-    tau = chain.I_m * ddq_r + friction(chain, dq_r) + tau_a_r + k * (dq_r - dq_hat)   # (38b)
-    return ControlOutput(tau, dq_r, ddq_r, V_r, dV_r, F_r, tau_a_r)
+    V_r, dV_r = chain.outward(q, dq_r, ddq_r, dq_hat)                            # (30), (31)
+    F_r_star = (chain.mass_times(dV_r) + chain.coriolis_times(V_hat[:, 2], V_r)
+                + chain.gravity(q) + K_B[:, None] * (V_r - V_hat))                # (32)
+    F_r = chain.backward(q, F_r_star)                                          # (33)
+    tau_a_r = F_r[:, 2].copy()                                                 # (38a)
+    tau = chain.I_m * ddq_r + chain.friction(dq_r) + tau_a_r + k * (dq_r - dq_hat)  # (38b)
+    return ControlOutput(tau, dq_r, ddq_r, V_r, dV_r, F_r_star, F_r, tau_a_r)
 
 
 # ------------------------------------------------------------ gain conditions
@@ -461,56 +552,59 @@ def control(chain: Chain, lam: np.ndarray, K_B: np.ndarray, k: np.ndarray, q: np
 def velocity_limit(L_B, K_B, M_c):
     """The largest ||^{B_i}V|| for which (44) holds: (sqrt(1 + 2 L_B - K_B) - 1) / M_c.
 
-    (44) L_B > M_c |V| (1 + M_c |V| / 2) + K_B / 2 is a quadratic in x = M_c |V|; nan when
-    no velocity satisfies it (2 L_B <= K_B).
+    (44) L_B > M_c |V| (1 + M_c |V| / 2) + K_B / 2 is a quadratic in x = M_c |V|;
+    nan when no velocity satisfies it (2 L_B <= K_B).
     """
     L_B, K_B, M_c = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (L_B, K_B, M_c)))
     root = 1.0 + 2.0 * L_B - K_B
     with np.errstate(invalid="ignore"):
-        limit = (np.sqrt(root) - 1.0) / M_c
+        limit = (np.sqrt(np.where(root > 0, root, np.nan)) - 1.0) / M_c
     return np.where(2.0 * L_B > K_B, limit, np.nan)
 
 
 def observer_condition_violations(chain: Chain, L_B, ell, V_bound) -> list[str]:
     """The observers' own conditions: (24) L_B > M_c M_v and (28) L > m_c^2 / (2 I_m)."""
+    L_B, ell, V_bound = (np.asarray(x, dtype=float) for x in (L_B, ell, V_bound))
     problems = []
-    L = joint_observer_gain(chain, np.asarray(ell))
+    L = chain.joint_observer_gain(ell)
+    M_c, m_c = chain.M_c, chain.m_c
     for i in range(chain.n):
-        bound = chain.M_c[i] * V_bound[i]
+        j = i + 1
+        bound = M_c[i] * V_bound[i]
         if not L_B[i] > bound:
-            problems.append(f"link observer (24), link {i + 1}: L_B[{i + 1}] = {L_B[i]:g} <= "
-                            f"M_c M_v = {bound:.6g} (M_c = {chain.M_c[i]:.6g}, "
-                            f"V_bound[{i + 1}] = {V_bound[i]:g})")
-        need = chain.m_c[i] ** 2 / (2.0 * chain.I_m[i])
+            problems.append(f"link observer (24), link {j}: L_B[{j}] = {L_B[i]:g} <= M_c M_v = "
+                            f"{bound:.6g} (M_c = {M_c[i]:.6g}, V_bound[{j}] = {V_bound[i]:g})")
+        need = m_c[i] ** 2 / (2.0 * chain.I_m[i])
         if not L[i] > need:
-            problems.append(f"joint observer (28), joint {i + 1}: L = ell[{i + 1}] + 1/I_m[{i + 1}] = "
-                            f"{L[i]:g} <= m_c^2 / (2 I_m) = {need:.6g}")
+            problems.append(f"joint observer (28), joint {j}: L = ell[{j}] + 1/I_m[{j}] = {L[i]:g} "
+                            f"<= m_c^2 / (2 I_m) = {need:.6g}")
     return problems
 
 
 def gain_condition_violations(chain: Chain, L_B, K_B, ell, k, lam, V_bound) -> list[str]:
     """Lemma 5.1, Lemma 5.2 and the lambda condition of Theorem 6.3, for velocity bounds M_v,i.
 
-    Lemma 5.1 (Assumption 6.2): K_B > 1 and L_B > M_c M_v (1 + M_c M_v / 2) + K_B / 2.
-    Lemma 5.2: 2 I_m L > max{2, m_c^2 + k} with L = ell + 1/I_m, ell > 0.
+    Lemma 5.1 (with Assumption 6.2): K_B > 1 and L_B > M_c M_v (1 + M_c M_v / 2) + K_B / 2.
+    Lemma 5.2: 2 I_m L > max{2, m_c^2 + k} with L = ell + 1/I_m (ell > 0 is a parameter check).
     Theorem 6.3: 4 lambda_i > 1/alpha_M, alpha_M = max_i {max eig M_B,i, I_m,i + 1/ell_i}.
     Returns one message per violated condition (empty when all hold).
     """
-    L_B, K_B, ell, k, lam, V_bound = (np.asarray(x, dtype=float) for x in (L_B, K_B, ell, k, lam, V_bound))
+    L_B, K_B, ell, k, lam, V_bound = (np.asarray(x, dtype=float)
+                                      for x in (L_B, K_B, ell, k, lam, V_bound))
     problems = []
     M_c, m_c = chain.M_c, chain.m_c
-    L = joint_observer_gain(chain, ell)
+    L = chain.joint_observer_gain(ell)
     for i in range(chain.n):
         j = i + 1
         if not K_B[i] > 1.0:
-            problems.append(f"Lemma 5.1, link {j}: K_B[{j}] = {K_B[i]:g} must be > 1 (K_B > I)")
+            problems.append(f"Lemma 5.1, link {j}: K_B[{j}] = {K_B[i]:g} <= 1 (K_B > I required)")
         x = M_c[i] * V_bound[i]
         need = x * (1.0 + 0.5 * x) + 0.5 * K_B[i]
         if not L_B[i] > need:
             problems.append(
                 f"Lemma 5.1, link {j}: L_B[{j}] = {L_B[i]:g} <= M_c M_v (1 + M_c M_v / 2) + K_B / 2 "
-                f"= {need:.6g} (M_c = {M_c[i]:.6g}, V_bound[{j}] = {V_bound[i]:g}; the gains allow "
-                f"||V|| < {float(velocity_limit(L_B[i], K_B[i], M_c[i])):.6g})")
+                f"= {need:.6g} (M_c = {M_c[i]:.6g}, V_bound[{j}] = {V_bound[i]:g}; these gains "
+                f"allow ||V|| < {float(velocity_limit(L_B[i], K_B[i], M_c[i])):.6g})")
         need = max(2.0, m_c[i] ** 2 + k[i])
         if not 2.0 * chain.I_m[i] * L[i] > need:
             problems.append(f"Lemma 5.2, joint {j}: 2 I_m L = {2.0 * chain.I_m[i] * L[i]:.6g} <= "
@@ -528,19 +622,19 @@ def gain_condition_violations(chain: Chain, L_B, K_B, ell, k, lam, V_bound) -> l
 
 
 def lyapunov(chain: Chain, ell, V_r, V, V_hat, dq_r, dq, dq_hat, q_hat, q) -> np.ndarray:
-    """v of (42) = sum_i (v_B,i + v_a,i), (35) with (19), (34), and (39).
+    """v of (42) = sum_i (v_B,i + v_a,i), with (35) = (34) + (19), and (39).
 
-    Works on time series: V_r, V, V_hat of shape (T, n, 3), joint signals (T, n); returns (T,).
-    s_i = (qdot_hat_i - qdot_i) + ell_i (q_hat_i - q_i) as defined in section 4.2 (the OCR of
-    (39) reads "(q_hat + qdot)"; the definition before (27) is the one the proof uses).
+    For time series: V_r, V, V_hat of shape (T, n, 3), joint signals (T, n); returns (T,).
+    s_i = (qdot_hat_i - qdot_i) + ell_i (q_hat_i - q_i) as defined before (27) (the OCR of
+    (39) reads "(q_hat + qdot)"; the definition of section 4.2 is the one the proof uses).
     """
     ell = np.asarray(ell, dtype=float)
-    e_r, e_o = V_r - V, V_hat - V
+    e_r, e_o = np.asarray(V_r) - V, np.asarray(V_hat) - V
     v_link = 0.5 * (np.einsum("tia,iab,tib->t", e_r, chain.M, e_r)
                     + np.einsum("tia,iab,tib->t", e_o, chain.M, e_o))
-    e_q, e_dq = q_hat - q, dq_hat - dq
+    e_q, e_dq = np.asarray(q_hat) - q, np.asarray(dq_hat) - dq
     s = e_dq + ell * e_q
-    v_joint = (0.5 * chain.I_m * (dq_r - dq) ** 2 + 0.5 * chain.I_m * e_dq ** 2
+    v_joint = (0.5 * chain.I_m * (np.asarray(dq_r) - dq) ** 2 + 0.5 * chain.I_m * e_dq ** 2
                + 0.5 * ell * e_q ** 2 + 0.5 * chain.I_m * s ** 2)
     return v_link + v_joint.sum(axis=-1)
 

@@ -14,6 +14,9 @@ MODEL = bn2dof.Coefficients()
 OTHER = bn2dof.Coefficients(phi11=5.0, phi12=0.3, phi22=1.1, phi_c=0.8, grav1=3.0, grav12=1.2,
                             g=9.81, Fv=np.array([0.4, 2.5]))
 MODELS = [pytest.param(MODEL, id="appendix"), pytest.param(OTHER, id="other")]
+# phi_c < 0 moves both inertia extremes from q2 = 0 to q2 = pi.
+FLIPPED = bn2dof.Coefficients(phi11=8.0, phi12=0.76, phi22=0.62, phi_c=-0.5)
+P1_MODELS = MODELS + [pytest.param(FLIPPED, id="negative-phi_c")]
 
 
 def random_states(n, seed):
@@ -39,7 +42,7 @@ def dinertia_dq(model, q, k, h=1e-6):
 
 
 # ----------------------------------------------------------------- P1 (2)
-@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("model", P1_MODELS)
 def test_P1_inertia_symmetric_positive_definite_within_bounds(model):
     phi_1, phi_2 = bn2dof.bounds_of_inertia(model)
     assert 0 < phi_1 < phi_2
@@ -54,7 +57,7 @@ def test_P1_inertia_symmetric_positive_definite_within_bounds(model):
         assert phi_1 - 1e-12 <= low and high <= phi_2 + 1e-12
 
 
-@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("model", P1_MODELS)
 def test_P1_bounds_match_closed_form_on_fine_grid(model):
     # Phi depends on q2 only; scan q2 finely and use the 2x2 eigenvalue formula.
     q2 = np.linspace(-np.pi, np.pi, 200_001)
@@ -70,6 +73,14 @@ def test_P1_bounds_match_closed_form_on_fine_grid(model):
     ends = [eig2_sym(bn2dof.inertia(model, np.array([0.0, v]))) for v in (0.0, np.pi)]
     np.testing.assert_allclose(expected, (min(e[0] for e in ends), max(e[1] for e in ends)),
                                rtol=1e-12)
+
+
+def test_P1_extremes_at_q2_pi_for_negative_phi_c():
+    # Phi(q2 = pi) = [[9, 1.26], [1.26, 0.62]] holds both extremes: 4.81 -+ sqrt(4.19^2 + 1.26^2)
+    phi_1, phi_2 = bn2dof.bounds_of_inertia(FLIPPED)
+    low, high = eig2_sym(np.array([[9.0, 1.26], [1.26, 0.62]]))
+    assert (phi_1, phi_2) == pytest.approx((low, high), rel=1e-12)
+    assert phi_1 < eig2_sym(bn2dof.inertia(FLIPPED, np.zeros(2)))[0]
 
 
 def test_P1_appendix_bounds_numbers():

@@ -246,7 +246,7 @@ def test_bn2dof_falls_under_gravity(fmu_path):
     assert np.all(dq1[1:np.count_nonzero(early)] < 0)
     t = result["time"][10]  # 10 ms
     assert q1[10] - 0.5 == pytest.approx(0.5 * ddq0[0] * t**2, rel=1e-2)
-    assert q1[-1] < 0.5 - 0.5  # it has fallen past 0 within the first second
+    assert q1[-1] < 0.0  # it has swung down past q1 = 0 within the first second
     assert np.all(np.isfinite(result["dq[2]"]))
 
 
@@ -434,7 +434,7 @@ def test_nan_state_fails_step_with_error_naming_the_state(instance):
     assert raised.value.function == "fmi2DoStep"
     assert raised.value.status == FMI_ERROR
     errors = plant.errors()
-    assert any(re.search(r"state x = \(q, dq\)\[1\] = (nan|-?inf) at t = 0.002 s.*diverged", text)
+    assert any(re.search(r"state q\[1\] = (nan|-?inf) at t = 0.002 s.*diverged", text)
                for text in errors), errors
 
 

@@ -110,7 +110,7 @@ def test_divergence_names_fmu_variable_and_time(fmu_dir):
     message = str(failure)
     # the observer integrates the same huge torque with its own model and may blow up first
     assert re.match(r"^(plant|observer): fmi2DoStep failed with status error at t = [0-9.e-]+ s: "
-                    r"state (x = \(q, dq\)|z)\[[12]\] = (nan|inf|-inf) at t = .* diverged", message), message
+                    r"state (d?q|z)\[[12]\] = (nan|inf|-inf) at t = .* diverged", message), message
     assert 0 < failure.time < 1.0
     assert failure.partial is not None and failure.partial["time"].iloc[-1] <= failure.time
     assert np.isfinite(failure.partial.drop(columns="time").to_numpy()).all()

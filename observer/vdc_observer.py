@@ -1,0 +1,156 @@
+"""Observer FMU ``VDCObserver<n>``: the decentralized velocity observers of Humaloja et al.,
+section 4 -- per link (17), per joint (25) with L_i = ell_i + 1/I_m,i.
+
+State per joint (q_hat_i, z_i), per link (^{B_i}P_hat, ^{B_i}Z). Inputs are the measurements
+of Assumption 4.1 and (17): q, the applied torque tau, and the plant's virtual sensors
+tau_a (14), ^{B_i}F* (11) and ^{B_i}P. Gravity G_B in (17b) is computed from the measured q.
+
+Outputs: q_hat (a state: no feedthrough); qdot_hat = z - L (q_hat - q) (25a), which feeds
+the measurement q through; ^{B_i}V_hat = Z - M_B^-1 L_B (P_hat - P) (17a), which feeds P
+through (M_B of (47) is block diagonal, so V_hat_x depends on P_x only and V_hat_y,
+V_hat_omega on P_y, P_phi).
+
+Initial state (the paper gives none besides q_hat(0) = q_d(0) in Theorem 6.3): q_hat(0) =
+q_hat0; z(0) such that qdot_hat(0) = dq_hat0 at the measured q(0); P_hat(0) = P(0) (the
+measurement at the initial communication point); Z(0) = V_hat(0) = the link velocities
+that dq_hat0 implies at the measured q(0) by (8).
+
+Measurement hold (``measurement_hold``): the observers multiply the measured q and P by
+high gains (L = 210 1/s in (25a), M_B^-1 L_B up to ~520 1/s in (17a)). Held constant over a
+communication step H, they are a staircase that leads or lags the true signal by H/2 on
+average, and the velocity estimates get a bias of about L H/2 qdot (10 % at H = 1 ms).
+q and P are smooth states of the plant, so the observer can instead interpolate them
+linearly over the step from their values at the previous and the current fmi2DoStep:
+'interpolate' when those are the values at the end of the step (Gauss-Seidel with the
+plant stepping before the observer), 'extrapolate' when they are the values at its start
+(Jacobi, or the observer stepping first). Both are second-order accurate; 'zero-order' is
+the plain hold. The default 'interpolate' fits the master's Gauss-Seidel order, which steps
+the plant (no feedthrough from its inputs to q, P) before the observer. tau, tau_a and F* stay held (tau is held by the plant too; tau_a and F*
+jump with tau), and G_B of (17b) is evaluated at the step's mid-point angles.
+"""
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
+
+from robomodels import vdc
+from robomodels.fmi import RobotFmu, require, require_finite
+from robomodels.integrate import check_method, check_step, integrate
+
+FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4}}
+
+HOLDS = ("zero-order", "interpolate", "extrapolate")
+
+
+class VDCObserver(RobotFmu):
+    description = ("Decentralized link (17) and joint (25) velocity observers of Humaloja et al. "
+                   "for virtual decomposition control of a planar n-link chain; uses the joint "
+                   "angles, the applied torques and the plant's virtual sensors tau_a, F*, P; "
+                   "carries its own robot model")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        n = self.n_joints
+        vdc.declare_model_parameters(self, n)
+        self.parameter("ell", 200.0, "N.m/rad", "Joint observer gain ell_i of (25b); L_i = ell_i + "
+                       "1/I_m,i in (25a) (SI numbers, as in the paper)", size=n)
+        self.parameter("L_B", 200.0, "N.m.s/rad", "Link observer gain L_B,i of (17a): L_B,i times the "
+                       "3x3 identity (Assumption 6.2; kg/s on the linear components)", size=n)
+        self.parameter("q_hat0", 0.0, "rad", "Initial joint angle estimate q_hat(0) (Theorem 6.3 "
+                       "assumes q_hat(0) = q_d(0))", size=n)
+        self.parameter("dq_hat0", 0.0, "rad/s", "Initial joint velocity estimate qdot_hat(0); the link "
+                       "velocity estimates start at the link velocities it implies", size=n)
+        self.parameter("V_bound", 5.0, "m/s", "Velocity bound M_v,i >= ||B_iV|| assumed in the check of "
+                       "(24) at initialisation (omega counted in rad/s)", size=n)
+        self.parameter("h_int", 1e-3, "s", "Largest internal step of the rk4 integrator")
+        self.string_parameter("measurement_hold", "interpolate",
+                              "How q and P are taken over a communication step: 'zero-order' (held), "
+                              "'interpolate' (linear between the previous and the current fmi2DoStep's "
+                              "values: the inputs are the measurements at the end of the step, e.g. "
+                              "Gauss-Seidel with the plant stepping first) or 'extrapolate' (the inputs "
+                              "are the measurements at the start of the step, e.g. Jacobi)")
+        self.string_parameter("integrator", "rk4",
+                              "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
+                              "or 'euler' (one forward-Euler step per communication step, as a "
+                              "discrete-time observer on a controller would run)")
+        self.input("q", "rad", "Measured joint angle", size=n)
+        self.input("tau", "N.m", "Applied joint torque tau_i", size=n)
+        self.input("tau_a", "N.m", "Measured joint actuation torque tau_a,i (14)", size=n)
+        self.input("Fstar_x", "N", "Measured net force B_iF* of link i, x component in B_i", size=n)
+        self.input("Fstar_y", "N", "Measured net force B_iF* of link i, y component in B_i", size=n)
+        self.input("Fstar_m", "N.m", "Measured net moment B_iF* of link i about joint i", size=n)
+        self.input("P_x", "m", "Measured link position B_iP, x component", size=n)
+        self.input("P_y", "m", "Measured link position B_iP, y component", size=n)
+        self.input("P_phi", "rad", "Measured link position B_iP, angular component", size=n)
+        self.output("q_hat", "rad", "Estimated joint angle q_hat (25)", size=n)
+        self.output("dq_hat", "rad/s", "Estimated joint velocity qdot_hat = z - L (q_hat - q) (25a)",
+                    size=n, depends_on=("q",))
+        self.output("V_hat_x", "m/s", "Estimated link velocity B_iV_hat (17a), x component in B_i",
+                    size=n, depends_on=("P_x",))
+        self.output("V_hat_y", "m/s", "Estimated link velocity B_iV_hat (17a), y component in B_i",
+                    size=n, depends_on=("P_y", "P_phi"))
+        self.output("V_hat_omega", "rad/s", "Estimated link angular velocity omega_hat_i (17a)",
+                    size=n, depends_on=("P_y", "P_phi"))
+        self.state = np.zeros(8 * n)
+        self._previous = np.zeros(4 * n)   # q, P at the previous fmi2DoStep (measurement_hold)
+        self.warnings: list[str] = []
+
+    def _measured_P(self):
+        return np.stack([self.P_x, self.P_y, self.P_phi], axis=1)
+
+    def setup(self):
+        self.chain = chain = vdc.chain_of(self)
+        check_step(self.h_int)
+        check_method(self.integrator)
+        vdc.check_gains(ell=self.ell, L_B=self.L_B, V_bound=self.V_bound)
+        self.L = chain.joint_observer_gain(self.ell)
+        self._gains = (self.L.tolist(), self.ell.tolist(), self.L_B.tolist())
+        self.warnings = vdc.observer_condition_violations(chain, self.L_B, self.ell, self.V_bound)
+        require(self.measurement_hold in HOLDS, f"measurement_hold = {self.measurement_hold!r}: expected "
+                f"one of {', '.join(HOLDS)}")
+        if self._in_initialization:
+            self._previous = np.concatenate([self.q, self._measured_P().ravel()])
+            z0 = self.dq_hat0 + self.L * (self.q_hat0 - self.q)
+            V0 = chain.outward(self.q, self.dq_hat0)
+            self.state = np.concatenate([self.q_hat0, z0, self._measured_P().ravel(), V0.ravel()])
+            require_finite("initial state (q_hat, z, P_hat, Z)", self.state, self.time)
+
+    def exit_initialization_mode(self):
+        super().exit_initialization_mode()
+        for message in self.warnings:
+            self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
+
+    def compute_outputs(self):
+        L, _, L_B = self._gains
+        q_hat, dq_hat, V_hat = self.chain.observer_outputs(self.state, self.q, self._measured_P(), L, L_B)
+        self.q_hat[:] = q_hat
+        self.dq_hat[:] = dq_hat
+        self.V_hat_x[:], self.V_hat_y[:], self.V_hat_omega[:] = V_hat[:, 0], V_hat[:, 1], V_hat[:, 2]
+
+    def advance(self, t, h):
+        chain = self.chain
+        L, ell, L_B = self._gains
+        n = self.n_joints
+        tau, tau_a = self.tau.tolist(), self.tau_a.tolist()
+        F_star = np.stack([self.Fstar_x, self.Fstar_y, self.Fstar_m], axis=1).ravel().tolist()
+        current = np.concatenate([self.q, self._measured_P().ravel()])
+        if self.measurement_hold == "zero-order":
+            q, P = current[:n].tolist(), current[n:].tolist()
+            G = chain.gravity(current[:n]).ravel().tolist()   # G_B of (17b) from the measured q
+
+            def rhs(_, x):
+                return np.array(chain.observer_rates(x.tolist(), q, tau, tau_a, F_star, P, G, L, ell, L_B)[0])
+        else:
+            # measurement at time s in [t, t+h]: current + (w - offset) (current - previous), w = (s-t)/h
+            offset = 1.0 if self.measurement_hold == "interpolate" else 0.0
+            change = current - self._previous
+            G = chain.gravity(current[:n] + (0.5 - offset) * change[:n]).ravel().tolist()
+
+            def rhs(s, x):
+                y = (current + ((s - t) / h - offset) * change).tolist()
+                return np.array(chain.observer_rates(x.tolist(), y[:n], tau, tau_a, F_star, y[n:], G,
+                                                     L, ell, L_B)[0])
+        self._previous = current
+
+        self.state = integrate(self.integrator, rhs, t, self.state, h, self.h_int)
+        require_finite("x_hat = (q_hat, z, P_hat, Z)", self.state, t + h)

@@ -1,0 +1,117 @@
+"""Plant FMU ``VDCRobot<n>``: a planar open chain of n revolute joints in the vertical plane,
+modelled link by link as in virtual decomposition control (Humaloja et al., sections 3, 7).
+
+Links (11) with M_B, C_B of (47) and the gravity wrench of each link from its absolute
+orientation; joints (15) with inertia I_m and friction f_c = Fc tanh(qdot / dq_c).
+The link and joint models are coupled through (8), (12)-(14); the plant solves them
+for qddot (see :meth:`robomodels.vdc.Chain._dynamics`).
+
+State x = (q, qdot, ^{B_i}P), integrated with fixed-step RK4 in ceil(H/h_int) equal
+substeps per communication step, torque held over the step.
+
+Virtual sensors (what the observer design assumes, Assumption 4.1 and (17)): besides the
+joint angles q, the plant outputs
+
+* the joint actuation torques tau_a,i = z_tau^T ^{B_i}F (14), i.e. the torque the joint
+  transmits to link i (a joint torque sensor between actuator and link);
+* each link's net force/moment ^{B_i}F* (11) in its frame {B_i} (the resultant of all
+  forces on the link except gravity, as a 6-axis wrench sensor pair would measure);
+* each link's "position" ^{B_i}P with d/dt ^{B_i}P = ^{B_i}V, integrated inside the plant
+  from ^{B_i}P(0) = (0, 0, theta_i(0)). Its angular component is the absolute link
+  angle theta_i; its linear components integrate the body-frame velocity and have no
+  geometric meaning (quasi-coordinates), which is all (17) needs.
+
+tau_a and F* depend on the applied torque directly (through qddot): they are the plant's
+only direct-feedthrough outputs. dq and the link velocities V are true values for
+evaluation; no observer or controller may use them.
+"""
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+
+from robomodels import vdc
+from robomodels.fmi import RobotFmu, require_finite
+from robomodels.integrate import check_step, rk4
+
+FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4}}
+
+
+class VDCRobot(RobotFmu):
+    description = ("Planar n-link open-chain robot in the vertical plane modelled by virtual "
+                   "decomposition (Humaloja et al., sections 3 and 7: link dynamics (11) with (47), "
+                   "joint dynamics (15) with tanh friction); outputs the virtual sensors of "
+                   "Assumption 4.1 and (17): joint actuation torques tau_a, link net "
+                   "forces/moments F* and link positions P; dq and V are for evaluation only")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=5.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        n = self.n_joints
+        vdc.declare_model_parameters(self, n)
+        self.parameter("q0", 0.0, "rad", "Initial joint angle (q_1 from the horizontal, q_i relative "
+                       "to link i-1)", size=n)
+        self.parameter("dq0", 0.0, "rad/s", "Initial joint velocity", size=n)
+        self.parameter("h_int", 1e-3, "s", "Largest internal RK4 step (each communication step is split "
+                       "into ceil(H/h_int) equal substeps)")
+        self.input("tau", "N.m", "Applied joint torque tau_i (15)", size=n)
+        self.output("q", "rad", "Joint angle (measured)", size=n)
+        self.output("dq", "rad/s", "True joint velocity (not measured; for evaluation only)", size=n)
+        self.output("tau_a", "N.m", "Virtual sensor: joint actuation torque tau_a,i = z^T B_iF (14), "
+                    "transmitted from joint i to link i", size=n, depends_on=("tau",))
+        self.output("Fstar_x", "N", "Virtual sensor: net force B_iF* of link i (11), x component in "
+                    "frame B_i (along the link)", size=n, depends_on=("tau",))
+        self.output("Fstar_y", "N", "Virtual sensor: net force B_iF* of link i (11), y component in "
+                    "frame B_i (normal to the link)", size=n, depends_on=("tau",))
+        self.output("Fstar_m", "N.m", "Virtual sensor: net moment B_iF* of link i (11) about the "
+                    "origin of B_i (joint i)", size=n, depends_on=("tau",))
+        self.output("P_x", "m", "Virtual sensor: link position B_iP, x component: integral of "
+                    "B_iV_x from 0 (a quasi-coordinate)", size=n)
+        self.output("P_y", "m", "Virtual sensor: link position B_iP, y component: integral of "
+                    "B_iV_y from 0 (a quasi-coordinate)", size=n)
+        self.output("P_phi", "rad", "Virtual sensor: link position B_iP, angular component: "
+                    "integral of omega_i, i.e. the absolute link angle q_1 + ... + q_i", size=n)
+        self.output("V_x", "m/s", "True link velocity B_iV, x component: velocity of joint i along "
+                    "link i (not measured; for evaluation only)", size=n)
+        self.output("V_y", "m/s", "True link velocity B_iV, y component: velocity of joint i normal "
+                    "to link i (not measured; for evaluation only)", size=n)
+        self.output("V_omega", "rad/s", "True link angular velocity omega_i = dq_1 + ... + dq_i "
+                    "(not measured; for evaluation only)", size=n)
+        self.state = np.zeros(5 * n)
+
+    def setup(self):
+        self.chain = vdc.chain_of(self)
+        check_step(self.h_int)
+        n = self.n_joints
+        P0 = np.zeros((n, 3))
+        P0[:, 2] = np.cumsum(self.q0)
+        self.state = np.concatenate([self.q0, self.dq0, P0.ravel()])
+        require_finite("q0/dq0", self.state, self.time)
+
+    def compute_outputs(self):
+        n = self.n_joints
+        x = self.state
+        signals = self.chain.plant_signals(x[:n], x[n:2 * n], self.tau)
+        self.q[:] = x[:n]
+        self.dq[:] = x[n:2 * n]
+        P = x[2 * n:].reshape(n, 3)
+        self.P_x[:], self.P_y[:], self.P_phi[:] = P[:, 0], P[:, 1], P[:, 2]
+        V, F = signals["V"], signals["F_star"]
+        self.V_x[:], self.V_y[:], self.V_omega[:] = V[:, 0], V[:, 1], V[:, 2]
+        self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F[:, 0], F[:, 1], F[:, 2]
+        self.tau_a[:] = signals["tau_a"]
+
+    def advance(self, t, h):
+        n = self.n_joints
+        chain = self.chain
+        tau = self.tau.tolist()
+
+        def rhs(_, x):
+            x = x.tolist()
+            dq = x[n:2 * n]
+            ddq, V = chain.plant_rates(x[:n], dq, tau)
+            rates = dq + ddq
+            for v in V:
+                rates.extend(v)          # d/dt B_iP = B_iV
+            return np.array(rates)
+
+        self.state = rk4(rhs, t, self.state, h, self.h_int)
+        require_finite("x = (q, dq, P)", self.state, t + h)
