@@ -6,23 +6,24 @@ The archive holds
   under ``resources/``) with a connector for every input and output of that FMU,
   one ``ssd:Connection`` per scalar connection (vector shorthand such as
   ``plant.q -> observer.q`` is expanded to ``q[1]``, ``q[2]``), the units of the
-  connectors, and the default experiment (start, stop; the communication step as
-  an OSP ``FixedStepAlgorithm`` annotation, which libcosim reads, and as a
-  robofmu annotation with the ordering);
-* ``resources/<instance>.ssv``: the instance's parameter values from the
-  scenario (an SSV 1.0 parameter set, bound to its component by an
-  ``ssd:ParameterBinding``; the names are the FMU variable names, as SSP
-  requires for FMU components). Instances without parameters get no binding.
+  connectors, and the default experiment: start and stop time, and the
+  communication step as an OSP ``FixedStepAlgorithm`` annotation (which libcosim
+  reads; SSP 1.0 itself has no field for it) and in a robofmu annotation together
+  with the scenario's ordering;
+* ``resources/<instance>.ssv``: the instance's parameter values from the scenario
+  as an SSV 1.0 parameter set, bound to its component by an ``ssd:ParameterBinding``.
+  The names are the FMU's variable names, as SSP requires for FMU components.
+  An instance without scenario parameters gets no binding (the FMU's defaults).
 
-What the importing tools make of it (measured, see docs/interoperability.md):
-libcosim reads the whole archive, parameter bindings and step included;
-fmpy's ``fmpy.ssp`` reads and validates it but its ``simulate_ssp`` ignores
-parameter bindings and takes a single parameter set with hierarchical names
-instead, which :func:`fmpy_parameter_set` builds from the bindings.
+What the importing tools make of it (measured; see docs/interoperability.md):
+libcosim reads all of it, parameter bindings and step included. fmpy's
+``fmpy.ssp`` reads and validates it, but ``simulate_ssp`` ignores parameter
+bindings; it takes one parameter set with hierarchical names
+(``plant.q0[1]``), which :func:`fmpy_parameter_set` builds from the bindings.
 
 libcosim's SSP reader (0.11) does not resolve XML namespaces: it looks for the
-literal prefixes ``ssd:``, ``ssc:``, ``ssv:`` and ``osp:``, so those are the
-prefixes written here.
+literal prefixes ``ssd:``, ``ssc:``, ``ssv:`` and ``osp:``, so exactly those
+prefixes are written.
 """
 from __future__ import annotations
 
@@ -32,7 +33,6 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-import numpy as np
 import pandas as pd
 
 from .errors import RobofmuError
@@ -43,13 +43,14 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
-    "robofmu": "https://github.com/robofmu/robofmu/ssp-annotations",
+    "robofmu": "urn:robofmu:ssp-annotations",
 }
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
 
 SSD_NAME = "SystemStructure.ssd"
-SCHEMAS = ("SystemStructureDescription.xsd", "SystemStructureParameterValues.xsd")
+OSP_ANNOTATION = "com.opensimulationplatform"
+ROBOFMU_ANNOTATION = "org.robofmu.experiment"
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 
@@ -58,23 +59,33 @@ def _q(prefix: str, tag: str) -> str:
 
 
 def _number(value: float) -> str:
-    """Shortest text that reads back as exactly the same double (xs:double and C++ parse it)."""
+    """Shortest text that reads back as exactly the same double (in Python, C++ and xs:double)."""
     return repr(float(value))
 
 
-def _system_name(scenario: Scenario) -> str:
+def system_name(scenario: Scenario) -> str:
     return scenario.path.stem if scenario.path else "robofmu"
 
 
-def _ssv_name(instance: str) -> str:
+def ssv_path(instance: str) -> str:
+    """Where an instance's parameter set lives inside the archive."""
     return f"resources/{instance}.ssv"
+
+
+def fmu_path(instance: Instance) -> str:
+    return f"resources/{instance.fmu.path.name}"
+
+
+def _units_of(instance: Instance) -> dict[str, str | None]:
+    return {v.name: v.unit or (v.declaredType.unit if v.declaredType else None)
+            for v in instance.fmu.model_description.modelVariables}
 
 
 def parameter_set(instance: Instance) -> ET.Element:
     """The instance's scenario parameters as an ``ssv:ParameterSet`` (FMU variable names)."""
     root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": instance.name})
     parameters = ET.SubElement(root, _q("ssv", "Parameters"))
-    units = _variable_units(instance)
+    units = _units_of(instance)
     for name, value in instance.real_parameters.items():
         p = ET.SubElement(parameters, _q("ssv", "Parameter"), {"name": name})
         attributes = {"value": _number(value)}
@@ -84,15 +95,194 @@ def parameter_set(instance: Instance) -> ET.Element:
     for name, value in instance.string_parameters.items():
         p = ET.SubElement(parameters, _q("ssv", "Parameter"), {"name": name})
         ET.SubElement(p, _q("ssv", "String"), {"value": value})
+    if any(units.get(n) for n in instance.real_parameters):
+        _add_units(root, [instance], only=set(instance.real_parameters), tag=_q("ssv", "Units"))
     return root
 
 
-def _variable_units(instance: Instance) -> dict[str, str]:
-    return {v.name: getattr(v, "unit", None) or (v.declaredType.unit if v.declaredType else None)
-            for v in instance.fmu.model_description.modelVariables}
+def _add_units(parent: ET.Element, instances, only: set[str] | None, tag: str) -> None:
+    """``<Units>`` with every unit the connectors/parameters use, from the FMUs' UnitDefinitions."""
+    used: dict[str, object] = {}
+    for instance in instances:
+        md = instance.fmu.model_description
+        definitions = {u.name: u for u in md.unitDefinitions}
+        for name, unit in _units_of(instance).items():
+            variable = instance.fmu.variables.get(name)
+            wanted = (name in only) if only is not None else (
+                variable is not None and variable.causality in ("input", "output"))
+            if unit and wanted and unit in definitions:
+                used.setdefault(unit, definitions[unit])
+    if not used:
+        return
+    units = ET.SubElement(parent, tag)
+    for name in sorted(used):
+        unit = ET.SubElement(units, _q("ssc", "Unit"), {"name": name})
+        base = used[name].baseUnit
+        attributes = {k: str(getattr(base, k)) for k in _BASE_UNITS if getattr(base, k, 0)}
+        if base is not None and base.factor != 1.0:
+            attributes["factor"] = _number(base.factor)
+        if base is not None and base.offset != 0.0:
+            attributes["offset"] = _number(base.offset)
+        ET.SubElement(unit, _q("ssc", "BaseUnit"), attributes)
+
+
+def _type_element(variable_type: str) -> str:
+    if variable_type not in ("Real", "Integer", "Boolean", "String"):
+        raise RobofmuError(f"SSP export: variables of type {variable_type} are not supported")
+    return _q("ssc", variable_type)
 
 
 def system_structure(scenario: Scenario) -> ET.Element:
     """The SSD of a scenario (see the module docstring)."""
-    name = _system_name(scenario)
-    from . import __version__ if False else None  # noqa: F401  (placeholder removed below)
+    from . import __version__
+
+    name = system_name(scenario)
+    root = ET.Element(_q("ssd", "SystemStructureDescription"),
+                      {"version": "1.0", "name": name, "generationTool": f"robofmu {__version__}"})
+    system_attributes = {"name": name}
+    if scenario.description:
+        system_attributes["description"] = " ".join(scenario.description.split())
+    system = ET.SubElement(root, _q("ssd", "System"), system_attributes)
+    elements = ET.SubElement(system, _q("ssd", "Elements"))
+    for instance in scenario.instances.values():
+        component = ET.SubElement(elements, _q("ssd", "Component"), {
+            "name": instance.name, "type": "application/x-fmu-sharedlibrary",
+            "source": fmu_path(instance), "implementation": "CoSimulation"})
+        connectors = ET.SubElement(component, _q("ssd", "Connectors"))
+        units = _units_of(instance)
+        for variable in instance.fmu.variables.values():
+            if variable.causality not in ("input", "output"):
+                continue
+            connector = ET.SubElement(connectors, _q("ssd", "Connector"),
+                                      {"name": variable.name, "kind": variable.causality})
+            attributes = {"unit": units[variable.name]} if variable.type == "Real" and units.get(
+                variable.name) else {}
+            ET.SubElement(connector, _type_element(variable.type), attributes)
+        if instance.real_parameters or instance.string_parameters:
+            bindings = ET.SubElement(component, _q("ssd", "ParameterBindings"))
+            ET.SubElement(bindings, _q("ssd", "ParameterBinding"), {
+                "type": "application/x-ssp-parameter-set", "source": ssv_path(instance.name)})
+    if scenario.connections:
+        connections = ET.SubElement(system, _q("ssd", "Connections"))
+        for c in scenario.connections:
+            ET.SubElement(connections, _q("ssd", "Connection"), {
+                "startElement": c.source, "startConnector": c.output,
+                "endElement": c.target, "endConnector": c.input})
+    _add_units(root, scenario.instances.values(), only=None, tag=_q("ssd", "Units"))
+
+    experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
+                               {"startTime": _number(scenario.start), "stopTime": _number(scenario.stop)})
+    annotations = ET.SubElement(experiment, _q("ssd", "Annotations"))
+    osp = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION})
+    algorithm = ET.SubElement(osp, _q("osp", "Algorithm"))
+    ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), {"baseStepSize": _number(scenario.step)})
+    ours = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ROBOFMU_ANNOTATION})
+    ET.SubElement(ours, _q("robofmu", "Experiment"), {
+        "stepSize": _number(scenario.step), "ordering": scenario.ordering,
+        "recordEvery": str(scenario.record_every),
+        "record": " ".join(f"{i}.{v}" for i, v in scenario.record)})
+    return root
+
+
+def _xml_bytes(root: ET.Element) -> bytes:
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+def export_ssp(scenario: Scenario, out) -> Path:
+    """Write ``scenario`` as an SSP archive at ``out`` (atomically); returns the path."""
+    out = Path(out)
+    if out.suffix != ".ssp":
+        raise RobofmuError(f"--out {out}: an SSP archive must end in .ssp")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr(SSD_NAME, _xml_bytes(system_structure(scenario)))
+            written = set()
+            for instance in scenario.instances.values():
+                if fmu_path(instance) not in written:
+                    archive.write(instance.fmu.path, fmu_path(instance))
+                    written.add(fmu_path(instance))
+                if instance.real_parameters or instance.string_parameters:
+                    archive.writestr(ssv_path(instance.name), _xml_bytes(parameter_set(instance)))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out
+
+
+# ------------------------------------------------------------------ checking
+def validate_ssp(path) -> list[str]:
+    """Validate the archive's SSD and SSVs against the SSP 1.0 schemas that fmpy ships.
+
+    Returns the problems (empty when valid); needs lxml (a dependency of fmpy.ssp).
+    """
+    from lxml import etree
+    import fmpy
+
+    schema_dir = Path(fmpy.__file__).parent / "ssp" / "schema"
+    schemas = {kind: etree.XMLSchema(etree.parse(str(schema_dir / name)))
+               for kind, name in (("ssd", "SystemStructureDescription.xsd"),
+                                  ("ssv", "SystemStructureParameterValues.xsd"))}
+    problems = []
+    with zipfile.ZipFile(path) as archive:
+        names = archive.namelist()
+        if SSD_NAME not in names:
+            return [f"{path}: no {SSD_NAME}"]
+        for name in names:
+            kind = "ssd" if name.endswith(".ssd") else "ssv" if name.endswith(".ssv") else None
+            if kind is None:
+                continue
+            document = etree.fromstring(archive.read(name))
+            if not schemas[kind].validate(document):
+                problems += [f"{name}:{e.line}: {e.message}" for e in schemas[kind].error_log]
+    return problems
+
+
+# --------------------------------------------------------------- fmpy.ssp
+def fmpy_parameter_set(ssp_path):
+    """The SSP's component parameter bindings as the one parameter set ``fmpy.ssp`` applies.
+
+    ``fmpy.ssp.simulation.simulate_ssp`` does not apply the bindings in the SSD;
+    it takes a ``ParameterSet`` whose names start with the component's path
+    (``plant.q0[1]``). This reads the SSD with fmpy's reader (which validates it
+    and the SSVs) and renames each bound parameter accordingly.
+    """
+    from fmpy.ssp.ssd import Parameter, ParameterSet, find_components, read_ssd
+
+    ssd = read_ssd(str(ssp_path))
+    merged = ParameterSet(name="robofmu")
+    for component in find_components(ssd.system):
+        for binding in component.parameterBindings:
+            for values in binding.parameterValues:
+                for p in values.parameters:
+                    if p.type != "Real":
+                        raise RobofmuError(f"{ssp_path}: {component.name}.{p.name} is a {p.type} "
+                                           "parameter; fmpy's simulate_ssp sets Real, Integer and "
+                                           "Boolean values only")
+                    parameter = Parameter(name=f"{component.name}.{p.name}")
+                    parameter.type, parameter.value = p.type, p.value
+                    merged.parameters.append(parameter)
+    return merged
+
+
+def simulate_with_fmpy(ssp_path, stop_time: float, step_size: float,
+                       start_time: float = 0.0) -> pd.DataFrame:
+    """Run the SSP with ``fmpy.ssp.simulation.simulate_ssp`` and the bound parameters.
+
+    fmpy's loop (0.3.32): every component sets its inputs, steps and reads its
+    outputs, then the connections are applied, Jacobi-style; inputs start at 0
+    and there is no exchange during initialisation; each row is labelled with the
+    *start* time t_k of the step but holds the values at t_k + H.
+    """
+    from fmpy.ssp.simulation import simulate_ssp
+
+    result = simulate_ssp(str(ssp_path), start_time=start_time, stop_time=stop_time,
+                          step_size=step_size, parameter_set=fmpy_parameter_set(ssp_path))
+    return pd.DataFrame({name: result[name] for name in result.dtype.names})

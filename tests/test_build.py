@@ -26,7 +26,7 @@ def test_every_model_is_built_with_unique_script_and_package_names(fmu_dir):
 
 
 def test_an_fmu_runs_its_packed_code_not_the_hosts(fmu_dir):
-    import robomodels  # the host has its own copy imported
+    import robomodels.control_laws  # the host has its own copy imported
 
     fmpy.simulate_fmu(str(fmu_dir / "PDGravity.fmu"), stop_time=0.01)
     package = packed_package_name("PDGravity")
