@@ -23,6 +23,7 @@ from robomodels.fmi import RobotFmu
 FMU_VARIANTS = {"VDCController2": {"n_joints": 2}, "VDCController4": {"n_joints": 4}}
 
 REFERENCE = ("q_ref", "dq_ref", "ddq_ref")
+INPUTS = REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_x", "V_hat_y", "V_hat_omega")
 
 
 class VDCController(RobotFmu):
@@ -58,7 +59,7 @@ class VDCController(RobotFmu):
         self.input("V_hat_y", "m/s", "Observed link velocity B_iV_hat (17a), y component", size=n)
         self.input("V_hat_omega", "rad/s", "Observed link angular velocity omega_hat_i (17a)", size=n)
         self.output("tau", "N.m", "Commanded joint torque tau_i (38b)", size=n,
-                    depends_on=REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_x", "V_hat_y", "V_hat_omega"))
+                    depends_on=INPUTS)
         self.output("dq_r", "rad/s", "Required joint velocity qdot_r (29)", size=n,
                     depends_on=("q_ref", "dq_ref", "q_hat"))
         self.output("V_r_x", "m/s", "Required link velocity B_iV_r (30), x component in B_i", size=n,
@@ -68,8 +69,11 @@ class VDCController(RobotFmu):
         self.output("V_r_omega", "rad/s", "Required link angular velocity (30): dq_r,1 + ... + dq_r,i",
                     size=n, depends_on=("q_ref", "dq_ref", "q_hat"))
         self.warnings: list[str] = []
+        self._inputs = [getattr(self, name) for name in INPUTS]
+        self._outputs_of = None   # the inputs the outputs were last computed for
 
     def setup(self):
+        self._outputs_of = None
         self.chain = chain = vdc.chain_of(self)
         vdc.check_gains(lam=self.lam, K_B=self.K_B, k=self.k, L_B=self.L_B, ell=self.ell,
                         V_bound=self.V_bound)
@@ -87,6 +91,11 @@ class VDCController(RobotFmu):
             self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
 
     def compute_outputs(self):
+        # A static law: the master reads tau twice per step with the same inputs; compute once.
+        key = b"".join(x.tobytes() for x in self._inputs)
+        if key == self._outputs_of:
+            return
+        self._outputs_of = key
         V_hat = np.stack([self.V_hat_x, self.V_hat_y, self.V_hat_omega], axis=1)
         out = vdc.control(self.chain, self.lam, self.K_B, self.k, self.q, self.q_hat, self.dq_hat, V_hat,
                           self.q_ref, self.dq_ref, self.ddq_ref)

@@ -20,17 +20,17 @@ class HighGainObserver(ObserverFmu):
         super().__init__(output_dependencies={"q_hat": (), "dq_hat": ()}, **kwargs)
         self.parameter("theta", 30.0, "1/s", "Design parameter theta (double observer pole at -theta)")
         self.parameter("q_hat0", 0.0, "rad", "Initial angle estimate", size=N)
-        self.state = np.zeros(2 * N)
+        self.state = [0.0] * (2 * N)
 
     def setup(self):
         super().setup()
-        self.k = high_gain.gain(self.theta)
+        self.k1, self.k2 = high_gain.gain(self.theta).tolist()
         if self._in_initialization:
-            self.state = np.concatenate([self.q_hat0, self.dq_hat0])
+            self.state = [*self.q_hat0.tolist(), *self.dq_hat0.tolist()]
 
     def compute_outputs(self):
         self.q_hat[:] = self.state[:N]
         self.dq_hat[:] = self.state[N:]
 
     def rate(self, t, x_hat):
-        return high_gain.state_rate(self.model, self.k, x_hat, self.q, self.tau)
+        return high_gain.state_rate_of(self.model, self.k1, self.k2, x_hat, self.held_q, self.held_tau)

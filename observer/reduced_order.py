@@ -26,10 +26,10 @@ class ReducedOrderObserver(ObserverFmu):
         self.design = reduced_order.design(self.R1, self.R2, self.N)
         if self._in_initialization:
             # z(0) follows the measurement at the initial communication point and dq_hat0.
-            self.state = reduced_order.initial_z(self.design, self.q, self.dq_hat0)
+            self.state = reduced_order.initial_z(self.design, self.q, self.dq_hat0).tolist()
 
     def compute_outputs(self):
-        self.q_hat[:], self.dq_hat[:] = reduced_order.estimate(self.design, self.state, self.q)
+        self.q_hat[:], self.dq_hat[:] = reduced_order.estimate(self.design, np.asarray(self.state), self.q)
 
     def rate(self, t, z):
-        return reduced_order.z_rate(self.design, self.model, z, self.q, self.tau)
+        return reduced_order.z_rate_of(self.design, self.model, z, self.held_q, self.held_tau)

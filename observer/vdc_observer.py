@@ -94,11 +94,13 @@ class VDCObserver(RobotFmu):
         self.state = np.zeros(8 * n)
         self._previous = np.zeros(4 * n)   # q, P at the previous fmi2DoStep (measurement_hold)
         self.warnings: list[str] = []
+        self._outputs_of = None   # (time, q, P) the outputs were last computed for
 
     def _measured_P(self):
         return np.stack([self.P_x, self.P_y, self.P_phi], axis=1)
 
     def setup(self):
+        self._outputs_of = None
         self.chain = chain = vdc.chain_of(self)
         check_step(self.h_int)
         check_method(self.integrator)
@@ -121,6 +123,10 @@ class VDCObserver(RobotFmu):
             self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
 
     def compute_outputs(self):
+        key = (self.time, self.q.tobytes(), self.P_x.tobytes(), self.P_y.tobytes(), self.P_phi.tobytes())
+        if key == self._outputs_of:
+            return
+        self._outputs_of = key
         L, _, L_B = self._gains
         q_hat, dq_hat, V_hat = self.chain.observer_outputs(self.state, self.q, self._measured_P(), L, L_B)
         self.q_hat[:] = q_hat
@@ -151,6 +157,7 @@ class VDCObserver(RobotFmu):
                 return np.array(chain.observer_rates(x.tolist(), y[:n], tau, tau_a, F_star, y[n:], G,
                                                      L, ell, L_B)[0])
         self._previous = current
+        self._outputs_of = None
 
         self.state = integrate(self.integrator, rhs, t, self.state, h, self.h_int)
         require_finite("x_hat = (q_hat, z, P_hat, Z)", self.state, t + h)

@@ -35,12 +35,12 @@ class BN2DoF(RobotFmu):
         self.input("tau", "N.m", "Applied joint torque Gamma", size=N)
         self.output("q", "rad", "Joint angle (measured)", size=N)
         self.output("dq", "rad/s", "True joint velocity (not measured; for evaluation only)", size=N)
-        self.state = np.zeros(2 * N)
+        self.state = [0.0] * (2 * N)
 
     def setup(self):
         self.model = bn2dof.coefficients_of(self)
         check_step(self.h_int)
-        self.state = np.concatenate([self.q0, self.dq0])
+        self.state = [*self.q0.tolist(), *self.dq0.tolist()]
         require_finite("x", self.state, self.time, STATE_NAMES)
 
     def compute_outputs(self):
@@ -48,9 +48,10 @@ class BN2DoF(RobotFmu):
         self.dq[:] = self.state[N:]
 
     def rhs(self, t, x):
-        q, dq = x[:N], x[N:]
-        return np.concatenate([dq, bn2dof.acceleration(self.model, q, dq, self.tau)])
+        q1, q2, dq1, dq2 = x
+        return [dq1, dq2, *bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.held_tau)]
 
     def advance(self, t, h):
+        self.held_tau = self.tau.tolist()
         self.state = rk4(self.rhs, t, self.state, h, self.h_int)
         require_finite("x", self.state, t + h, STATE_NAMES)

@@ -76,8 +76,10 @@ class VDCRobot(RobotFmu):
         self.output("V_omega", "rad/s", "True link angular velocity omega_i = dq_1 + ... + dq_i "
                     "(not measured; for evaluation only)", size=n)
         self.state = np.zeros(5 * n)
+        self._outputs_of = None   # (time, tau) the outputs were last computed for
 
     def setup(self):
+        self._outputs_of = None
         self.chain = vdc.chain_of(self)
         check_step(self.h_int)
         n = self.n_joints
@@ -87,6 +89,11 @@ class VDCRobot(RobotFmu):
         require_finite("q0/dq0", self.state, self.time)
 
     def compute_outputs(self):
+        # The master reads the outputs twice per step with the same inputs: compute once.
+        key = (self.time, self.tau.tobytes())
+        if key == self._outputs_of:
+            return
+        self._outputs_of = key
         n = self.n_joints
         x = self.state
         signals = self.chain.plant_signals(x[:n], x[n:2 * n], self.tau)
@@ -114,4 +121,5 @@ class VDCRobot(RobotFmu):
             return np.array(rates)
 
         self.state = rk4(rhs, t, self.state, h, self.h_int)
+        self._outputs_of = None
         require_finite("x = (q, dq, P)", self.state, t + h)

@@ -35,7 +35,12 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}.csv"
     started = time.perf_counter()
     try:
-        frame = simulate(scenario, progress=sys.stderr.isatty())
+        if args.engine == "libcosim":
+            from .libcosim import simulate_libcosim
+
+            frame = simulate_libcosim(scenario)
+        else:
+            frame = simulate(scenario, progress=sys.stderr.isatty())
     except RunFailed as failure:
         if failure.partial is not None and len(failure.partial):
             partial = write_result(failure.partial, failed_path(out))
@@ -45,17 +50,17 @@ def _run(args) -> int:
         raise RobofmuError(f"{scenario.label}: run failed: {failure}") from None
     elapsed = time.perf_counter() - started
     write_result(frame, out)
-    print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({scenario.ordering}) "
+    ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
+    print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({ordering}) "
           f"to t = {scenario.stop:g} s in {elapsed:.2f} s -> {out} ({len(frame)} rows, "
           f"{len(frame.columns) - 1} signals)")
     return 0
 
 
 def _compare(args) -> int:
-    from .compare import compare
-    from .results import read_result
+    from .compare import compare, load_result
 
-    result, reference = read_result(args.result), read_result(args.reference)
+    result, reference = load_result(args.result), load_result(args.reference)
     signals = [s for group in args.signals for s in group.split(",")] if args.signals else None
     comparison = compare(result, reference, signals, rtol=args.rtol, atol=args.atol,
                          labels=(args.result, args.reference))
@@ -67,6 +72,21 @@ def _compare(args) -> int:
     print(f"{verdict} tolerance (atol = {args.atol:g}, rtol = {args.rtol:g}) "
           f"for {int(comparison.table['within'].sum())} of {len(comparison.table)} signals")
     return 0 if comparison.within else 1
+
+
+def _export_ssp(args) -> int:
+    from .api import ensure_fmus
+    from .scenario import load_scenario, parse_setting, with_overrides
+    from .ssp import export_ssp
+
+    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
+    scenario = load_scenario(args.scenario, fmu_dir)
+    scenario = with_overrides(scenario, step=args.step, stop=args.stop,
+                              settings=dict(parse_setting(s) for s in args.set))
+    path = export_ssp(scenario, Path(args.out))
+    print(f"{scenario.label}: {len(scenario.instances)} components, {len(scenario.connections)} "
+          f"connections -> {path}")
+    return 0
 
 
 def _plot(args) -> int:
@@ -122,7 +142,19 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--every", type=int, help="record every m-th communication point (default: the scenario's)")
     run.add_argument("--out", help="result CSV (default: results/<scenario>.csv)")
     run.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    run.add_argument("--engine", choices=["robofmu", "libcosim"], default="robofmu",
+                     help="co-simulate with robofmu's master (default) or with libcosim via an SSP export")
     run.set_defaults(handler=_run)
+
+    ssp = commands.add_parser("export-ssp", help="write a scenario as an SSP 1.0 archive for other FMI tools")
+    ssp.add_argument("scenario", help="scenario TOML file")
+    ssp.add_argument("--out", required=True, help="SSP archive to write (FILE.ssp)")
+    ssp.add_argument("--step", type=float, help="communication step H in s (default: the scenario's)")
+    ssp.add_argument("--stop", type=float, help="stop time in s")
+    ssp.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                     help="set a parameter (repeatable)")
+    ssp.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    ssp.set_defaults(handler=_export_ssp)
 
     cmp_ = commands.add_parser("compare", help="per-signal maximum deviation between two result CSVs")
     cmp_.add_argument("result")

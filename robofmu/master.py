@@ -23,8 +23,8 @@ also when a run fails.
 """
 from __future__ import annotations
 
+import ctypes
 import heapq
-import math
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -54,7 +54,11 @@ class RunFailed(RobofmuError):
 
 @dataclass
 class _Action:
-    """One batched exchange of the feedthrough schedule: get outputs into slots, or set inputs from slots."""
+    """One batched exchange of a schedule: get outputs into slots, or set inputs from slots.
+
+    A get action's slots are contiguous, so the FMU writes straight into the
+    master's value bus.
+    """
 
     kind: str            # "get" or "set"
     instance: int
@@ -66,21 +70,46 @@ class AlgebraicLoop(RobofmuError):
     pass
 
 
-def feedthrough_schedule(scenario: Scenario) -> tuple[list[_Action], dict[tuple[str, str], int]]:
-    """Topological get/set schedule of the connected variables, and the slot of each connected output.
+@dataclass
+class Schedule:
+    """The exchange plan of a scenario, computed once before a run.
 
-    Nodes are connected outputs and connected inputs; edges go from an output to
-    the inputs it feeds and from an input to the outputs of the same FMU that
-    depend on it directly.
+    ``full``: every needed output got and every connected input set, in
+    topological order of the feedthrough graph. ``feedthrough``: only the part
+    whose values change when inputs change (inputs some output depends on, and
+    outputs that depend on inputs): what gauss-seidel must redo at t_k + H
+    after every FMU has stepped and read its outputs.
+    """
+
+    full: list[_Action]
+    feedthrough: list[_Action]
+    slot_of: dict[tuple[str, str], int]       # (instance, output) -> slot in the value bus
+    source_of: dict[tuple[str, str], tuple[str, str]]  # connected input -> its output
+
+
+def feedthrough_schedule(scenario: Scenario) -> Schedule:
+    """Topological get/set schedule of the connected and recorded variables.
+
+    Nodes are the outputs the run needs (connected or recorded) and the
+    connected inputs; edges go from an output to the inputs it feeds and from
+    an input to the outputs of the same FMU that depend on it directly.
     """
     names = list(scenario.instances)
     index = {n: i for i, n in enumerate(names)}
-    slot_of: dict[tuple[str, str], int] = {}
-    for c in scenario.connections:
-        slot_of.setdefault((c.source, c.output), len(slot_of))
     source_of = {(c.target, c.input): (c.source, c.output) for c in scenario.connections}
+    outputs: list[tuple[str, str]] = []
+    for c in scenario.connections:
+        if (c.source, c.output) not in outputs:
+            outputs.append((c.source, c.output))
+    for inst, var in scenario.record:
+        if scenario.instances[inst].fmu.variables[var].causality == "output" and (inst, var) not in outputs:
+            outputs.append((inst, var))
 
-    nodes = [("out", inst, var) for inst, var in slot_of] + [("in", t, i) for t, i in source_of]
+    def depends_on(inst, var):
+        return [i for i in scenario.instances[inst].fmu.output_dependencies.get(var, ())
+                if (inst, i) in source_of]
+
+    nodes = [("out", inst, var) for inst, var in outputs] + [("in", t, i) for t, i in source_of]
     successors: dict[tuple, list[tuple]] = {node: [] for node in nodes}
     indegree = {node: 0 for node in nodes}
 
@@ -90,10 +119,9 @@ def feedthrough_schedule(scenario: Scenario) -> tuple[list[_Action], dict[tuple[
 
     for (target, input_), (source, output) in source_of.items():
         edge(("out", source, output), ("in", target, input_))
-    for inst, var in slot_of:
-        for input_ in scenario.instances[inst].fmu.output_dependencies.get(var, ()):
-            if (inst, input_) in source_of:
-                edge(("in", inst, input_), ("out", inst, var))
+    for inst, var in outputs:
+        for input_ in depends_on(inst, var):
+            edge(("in", inst, input_), ("out", inst, var))
 
     # Kahn's algorithm; ties go to the earliest instance, sets before gets, so that
     # exchanges with one FMU batch into few calls.
@@ -114,17 +142,29 @@ def feedthrough_schedule(scenario: Scenario) -> tuple[list[_Action], dict[tuple[
         raise AlgebraicLoop(f"{scenario.label}: algebraic loop through direct feedthrough: "
                             f"{_describe_cycle([n for n in nodes if indegree[n] > 0], successors)}")
 
-    actions: list[_Action] = []
-    for kind, inst, var in order:
-        action_kind = "get" if kind == "out" else "set"
-        vr = scenario.instances[inst].fmu.variables[var].value_reference
-        slot = slot_of[(inst, var)] if kind == "out" else slot_of[source_of[(inst, var)]]
-        if actions and actions[-1].kind == action_kind and actions[-1].instance == index[inst]:
-            actions[-1].vrs.append(vr)
-            actions[-1].slots.append(slot)
-        else:
-            actions.append(_Action(action_kind, index[inst], [vr], [slot]))
-    return actions, slot_of
+    # Slots in the order the outputs are got, so each get action fills a contiguous run.
+    slot_of = {(inst, var): k for k, (inst, var) in
+               enumerate((inst, var) for kind, inst, var in order if kind == "out")}
+    feeds_through = {(inst, i) for inst, var in outputs for i in depends_on(inst, var)}
+
+    def actions_of(selected):
+        actions: list[_Action] = []
+        for kind, inst, var in selected:
+            action_kind = "get" if kind == "out" else "set"
+            vr = scenario.instances[inst].fmu.variables[var].value_reference
+            slot = slot_of[(inst, var)] if kind == "out" else slot_of[source_of[(inst, var)]]
+            last = actions[-1] if actions else None
+            if (last is not None and last.kind == action_kind and last.instance == index[inst]
+                    and (action_kind == "set" or last.slots[-1] + 1 == slot)):
+                last.vrs.append(vr)
+                last.slots.append(slot)
+            else:
+                actions.append(_Action(action_kind, index[inst], [vr], [slot]))
+        return actions
+
+    feedthrough_nodes = [n for n in order if (n[0] == "in" and (n[1], n[2]) in feeds_through)
+                         or (n[0] == "out" and depends_on(n[1], n[2]))]
+    return Schedule(actions_of(order), actions_of(feedthrough_nodes), slot_of, source_of)
 
 
 def _describe_cycle(remaining: list[tuple], successors: dict) -> str:
@@ -172,15 +212,14 @@ class _Log:
     """Collects the FMUs' log messages per instance (for error messages)."""
 
     def __init__(self):
-        self.messages: dict[str, list[tuple[int, str]]] = {}
+        self.count = 0
+        self.messages: dict[str, list[tuple[int, int, str]]] = {}
 
     def __call__(self, env, instance_name, status, category, message):
         name = instance_name.decode("utf-8", "replace") if instance_name else "?"
         text = message.decode("utf-8", "replace") if message else ""
-        self.messages.setdefault(name, []).append((status, text))
-
-    def mark(self, name: str) -> int:
-        return len(self.messages.get(name, ()))
+        self.messages.setdefault(name, []).append((self.count, status, text))
+        self.count += 1
 
     def problem_since(self, name: str, mark: int) -> str:
         """The FMU's own warning/error messages logged since ``mark``, on one line.
@@ -188,21 +227,28 @@ class _Log:
         pythonfmu adds a generic "Fatal py exception encountered ..." line after
         the model's own message; it is left out when the model said more.
         """
-        texts = [text for status, text in self.messages.get(name, [])[mark:] if status >= 1]
+        texts = [text for seq, status, text in self.messages.get(name, []) if seq >= mark and status >= 1]
         specific = [t for t in texts if not t.startswith("Fatal py exception encountered")]
         lines = [t.removeprefix(f"{name}: ") for t in (specific or texts)]
         return "; ".join(" ".join(t.split()) for t in lines)
 
 
 class CoSimulation:
-    """One run of a scenario. Use :func:`simulate` unless you need the pieces."""
+    """One run of a scenario. Use :func:`simulate` unless you need the pieces.
+
+    The hot loop calls the FMUs' ``fmi2GetReal``/``fmi2SetReal``/``fmi2DoStep``
+    through ctypes with arrays prepared once (value references, and views into
+    one value bus that get actions write into directly), so a step allocates
+    nothing and looks nothing up by name.
+    """
 
     def __init__(self, scenario: Scenario, progress: bool = False):
         self.scenario = scenario
         self.progress = progress
         self.names = list(scenario.instances)
-        self.schedule, self.slot_of = feedthrough_schedule(scenario)
-        self.values = [0.0] * len(self.slot_of)
+        self.schedule = feedthrough_schedule(scenario)
+        self.bus = (ctypes.c_double * max(1, len(self.schedule.slot_of)))()
+        self.bus_array = np.frombuffer(self.bus, dtype=np.float64)
         self.log = _Log()
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = fmi2CallbackLoggerTYPE(self.log)
@@ -213,65 +259,102 @@ class CoSimulation:
         self.slaves: list[FMU2Slave] = []
         self._instantiated: list[FMU2Slave] = []
         self._tmp = tempfile.mkdtemp(prefix="robofmu_run_")
+        self.order = [self.names.index(n) for n in stepping_order(scenario)]
 
-        index = {n: i for i, n in enumerate(self.names)}
-        gs_in: dict[int, _Action] = {i: _Action("set", i) for i in range(len(self.names))}
-        gs_out: dict[int, _Action] = {i: _Action("get", i) for i in range(len(self.names))}
-        for c in scenario.connections:
-            target = scenario.instances[c.target].fmu.variables[c.input]
-            gs_in[index[c.target]].vrs.append(target.value_reference)
-            gs_in[index[c.target]].slots.append(self.slot_of[(c.source, c.output)])
-        for (inst, var), slot in self.slot_of.items():
-            gs_out[index[inst]].vrs.append(scenario.instances[inst].fmu.variables[var].value_reference)
-            gs_out[index[inst]].slots.append(slot)
-        self.order = [index[n] for n in stepping_order(scenario)]
-        self.gs_in, self.gs_out = gs_in, gs_out
+        # Gauss-Seidel: an FMU's connected inputs are set right before its step,
+        # and its outputs got right after (the get actions of the full schedule
+        # that belong to it; their slots are contiguous runs).
+        self.gs_in: dict[int, list[_Action]] = {i: [] for i in range(len(self.names))}
+        self.gs_out: dict[int, list[_Action]] = {i: [] for i in range(len(self.names))}
+        for (target, input_), source in self.schedule.source_of.items():
+            i = self.names.index(target)
+            if not self.gs_in[i]:
+                self.gs_in[i].append(_Action("set", i))
+            self.gs_in[i][0].vrs.append(scenario.instances[target].fmu.variables[input_].value_reference)
+            self.gs_in[i][0].slots.append(self.schedule.slot_of[source])
+        # A get right after the step is needed only for outputs that the feedthrough pass
+        # at t_k + H does not get again, or that an FMU stepping later reads first.
+        refreshed = {slot for a in self.schedule.feedthrough if a.kind == "get" for slot in a.slots}
+        position = {i: k for k, i in enumerate(self.order)}
+        for action in self.schedule.full:
+            if action.kind != "get":
+                continue
+            read_later = {slot for j in self.order if position[j] > position[action.instance]
+                          for a in self.gs_in[j] for slot in a.slots}
+            if any(slot not in refreshed or slot in read_later for slot in action.slots):
+                self.gs_out[action.instance].append(action)
 
         self.columns = [f"{inst}.{var}" for inst, var in scenario.record]
-        self.record_groups: list[tuple[int, list[int], list[int]]] = []
-        for i, name in enumerate(self.names):
-            cols = [k for k, (inst, _) in enumerate(scenario.record) if inst == name]
-            if cols:
-                vrs = [scenario.instances[name].fmu.variables[scenario.record[k][1]].value_reference
-                       for k in cols]
-                self.record_groups.append((i, vrs, cols))
+        self.record_slots: list[int] = []
+        self.record_direct: list[tuple[int, int, int]] = []   # (instance, vr, column): got at record time
+        for column, (inst, var) in enumerate(scenario.record):
+            if (inst, var) in self.schedule.slot_of:
+                self.record_slots.append(self.schedule.slot_of[(inst, var)])
+            elif (inst, var) in self.schedule.source_of:
+                self.record_slots.append(self.schedule.slot_of[self.schedule.source_of[(inst, var)]])
+            else:  # an unconnected input or a parameter: constant, but read from the FMU
+                self.record_slots.append(0)
+                vr = scenario.instances[inst].fmu.variables[var].value_reference
+                self.record_direct.append((self.names.index(inst), vr, column))
+        self.record_slots_array = np.array(self.record_slots, dtype=np.intp)
+        self.name_of_slot = {slot: f"{inst}.{var}" for (inst, var), slot in self.schedule.slot_of.items()}
 
     # ----------------------------------------------------------------- pieces
     def _call(self, i: int, what: str, time: float, function, *args):
-        """Call an FMU function; an FMI error becomes RunFailed naming the instance, time and reason."""
-        name = self.names[i]
-        mark = self.log.mark(name)
+        """Call an FMU function through fmpy (outside the hot loop); an FMI error becomes
+        RunFailed naming the instance, time and reason."""
+        mark = self.log.count
         try:
             return function(*args)
         except FMICallException as error:
-            reason = self.log.problem_since(name, mark) or "no message from the FMU"
-            raise RunFailed(f"{name}: {what} failed with status {STATUS[error.status]} at "
-                            f"t = {time:.6g} s: {reason}", time) from None
+            raise self._failure(i, what, error.status, time, mark) from None
 
-    def _run_actions(self, actions, time: float) -> None:
-        values = self.values
-        for action in actions:
+    def _failure(self, i: int, what: str, status: int, time: float, mark: int) -> RunFailed:
+        name = self.names[i]
+        reason = self.log.problem_since(name, mark) or "no message from the FMU"
+        label = STATUS[status] if 0 <= status < len(STATUS) else f"{status} (illegal)"
+        return RunFailed(f"{name}: {what} failed with status {label} at t = {time:.6g} s: {reason}", time)
+
+    def _prepare(self) -> None:
+        """ctypes call plans for the hot loop, once the FMUs are instantiated."""
+        def plan(action: _Action):
             slave = self.slaves[action.instance]
+            n = len(action.vrs)
+            vrs = (ctypes.c_uint * n)(*action.vrs)
             if action.kind == "get":
-                got = self._call(action.instance, "fmi2GetReal", time, slave.getReal, action.vrs)
-                for slot, value in zip(action.slots, got):
-                    values[slot] = value
-            else:
-                self._call(action.instance, "fmi2SetReal", time, slave.setReal, action.vrs,
-                           [values[s] for s in action.slots])
+                values = (ctypes.c_double * n).from_buffer(self.bus, action.slots[0] * 8)
+                return (True, slave._functions["fmi2GetReal"], slave.component, vrs, n, values,
+                        (), action.instance)
+            return (False, slave._functions["fmi2SetReal"], slave.component, vrs, n,
+                    (ctypes.c_double * n)(), tuple(enumerate(action.slots)), action.instance)
+
+        self.plan_full = [plan(a) for a in self.schedule.full]
+        self.plan_feedthrough = [plan(a) for a in self.schedule.feedthrough]
+        self.plan_gs = [(i, self.slaves[i]._functions["fmi2DoStep"], self.slaves[i].component,
+                         [plan(a) for a in self.gs_in[i]], [plan(a) for a in self.gs_out[i]])
+                        for i in self.order]
+        self.plan_steps = [(i, s._functions["fmi2DoStep"], s.component) for i, s in enumerate(self.slaves)]
+
+    def _exchange(self, plans, time: float, mark: int) -> None:
+        bus = self.bus
+        for is_get, function, component, vrs, n, values, slots, i in plans:
+            if not is_get:
+                for j, slot in slots:
+                    values[j] = bus[slot]
+            status = function(component, vrs, n, values)
+            if status > 1:
+                raise self._failure(i, "fmi2GetReal" if is_get else "fmi2SetReal", status, time, mark)
 
     def _record(self, row: np.ndarray, time: float) -> None:
-        for i, vrs, cols in self.record_groups:
-            row[cols] = self._call(i, "fmi2GetReal", time, self.slaves[i].getReal, vrs)
-        if not np.all(np.isfinite(row)):
-            k = int(np.flatnonzero(~np.isfinite(row))[0])
-            raise RunFailed(f"{self.columns[k]} = {row[k]} at t = {time:.6g} s: the run diverged", time)
+        row[:] = self.bus_array[self.record_slots_array]
+        for i, vr, column in self.record_direct:
+            row[column] = self._call(i, "fmi2GetReal", time, self.slaves[i].getReal, [vr])[0]
 
-    def _check_connected(self, time: float) -> None:
-        for (inst, var), slot in self.slot_of.items():
-            if not math.isfinite(self.values[slot]):
-                raise RunFailed(f"{inst}.{var} = {self.values[slot]} at t = {time:.6g} s: "
-                                "the run diverged", time)
+    def _check_finite(self, time: float) -> None:
+        if not np.isfinite(self.bus_array).all():
+            slot = int(np.flatnonzero(~np.isfinite(self.bus_array))[0])
+            raise RunFailed(f"{self.name_of_slot[slot]} = {self.bus_array[slot]} at t = {time:.6g} s: "
+                            "the run diverged", time)
 
     def _instantiate(self) -> None:
         s = self.scenario
@@ -287,6 +370,7 @@ class CoSimulation:
             self.slaves.append(slave)
             self._call(i, "fmi2Instantiate", s.start, slave.instantiate, False, self._callbacks, False)
             self._instantiated.append(slave)
+        self._prepare()
 
     def _initialize(self) -> None:
         s = self.scenario
@@ -303,22 +387,32 @@ class CoSimulation:
                            [v.encode() for v in inst.string_parameters.values()])
         for i, slave in enumerate(self.slaves):
             self._call(i, "fmi2EnterInitializationMode", s.start, slave.enterInitializationMode)
-        self._run_actions(self.schedule, s.start)
+        # Inputs are set (and feedthrough resolved) in initialisation mode, so that
+        # FMUs whose initial state follows an input (the reduced-order observer's z(0)
+        # from q(0)) start consistent.
+        self._exchange(self.plan_full, s.start, self.log.count)
         for i, slave in enumerate(self.slaves):
             self._call(i, "fmi2ExitInitializationMode", s.start, slave.exitInitializationMode)
-        self._run_actions(self.schedule, s.start)
+        self._exchange(self.plan_full, s.start, self.log.count)
+        self._check_finite(s.start)
 
     def _step(self, t: float, h: float) -> None:
+        mark = self.log.count
         if self.scenario.ordering == "jacobi":
-            for i in range(len(self.slaves)):
-                self._call(i, "fmi2DoStep", t, self.slaves[i].doStep, t, h)
+            for i, do_step, component in self.plan_steps:
+                status = do_step(component, t, h, 1)
+                if status > 1:
+                    raise self._failure(i, "fmi2DoStep", status, t, mark)
+            self._exchange(self.plan_full, t + h, mark)
         else:
-            for i in self.order:
-                self._run_actions((self.gs_in[i],), t)
-                self._call(i, "fmi2DoStep", t, self.slaves[i].doStep, t, h)
-                self._run_actions((self.gs_out[i],), t + h)
-        self._run_actions(self.schedule, t + h)
-        self._check_connected(t + h)
+            for i, do_step, component, inputs, outputs in self.plan_gs:
+                self._exchange(inputs, t, mark)
+                status = do_step(component, t, h, 1)
+                if status > 1:
+                    raise self._failure(i, "fmi2DoStep", status, t, mark)
+                self._exchange(outputs, t + h, mark)
+            self._exchange(self.plan_feedthrough, t + h, mark)
+        self._check_finite(t + h)
 
     # -------------------------------------------------------------------- run
     def run(self) -> pd.DataFrame:

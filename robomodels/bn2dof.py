@@ -18,12 +18,18 @@ phi_c = 0.51), G = g [grav1 sin q1 + grav12 sin(q1+q2), grav12 sin(q1+q2)].
 The appendix's factor 10 is the gravity constant ``g``. Viscous friction
 Fv = diag(Fv1, Fv2) is not in the appendix; it is ours (default 1, 1).
 
-The functions take plain numpy arrays and work element-wise on the 2x2 case:
-for a 2x2 system closed-form expressions are both the clearest and the fastest.
+The matrix functions (inertia, coriolis, gravity, ...) take numpy arrays and
+serve the tests and the master's reference; the dynamics that the FMUs
+integrate, :func:`acceleration_of`, is written on plain floats: for a 2x2
+system the closed-form expressions are both the clearest and, run several
+times per communication step in every FMU, many times faster than numpy on
+2-element arrays. The tests check it against the matrix form of (1).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,7 +47,7 @@ class Coefficients:
     grav1: float = 7.6    # kg.m, sin(q1) coefficient of G1 / g
     grav12: float = 0.63  # kg.m, sin(q1+q2) coefficient / g
     g: float = 10.0       # m/s2, gravity constant (the appendix's factor 10)
-    Fv: np.ndarray = field(default_factory=lambda: np.ones(N_JOINTS))  # N.m.s/rad
+    Fv: tuple[float, ...] = (1.0, 1.0)  # N.m.s/rad, diag(Fv)
 
 
 # Model parameters an FMU declares to carry its own robot model:
@@ -71,11 +77,21 @@ def coefficients_of(fmu) -> Coefficients:
     for name in ("phi11", "phi12", "phi22", "phi_c", "grav1", "grav12", "g"):
         require(np.isfinite(getattr(fmu, name)), f"{name} = {getattr(fmu, name)}: must be finite")
     require(np.all(np.asarray(fmu.Fv) >= 0), f"Fv = {list(fmu.Fv)}: friction must be >= 0")
-    model = Coefficients(fmu.phi11, fmu.phi12, fmu.phi22, fmu.phi_c, fmu.grav1, fmu.grav12,
-                         fmu.g, np.array(fmu.Fv, dtype=float))
-    require(bounds_of_inertia(model)[0] > 0,
-            "phi11, phi12, phi22, phi_c: the inertia matrix Phi(q) is not positive definite")
+    model = Coefficients(float(fmu.phi11), float(fmu.phi12), float(fmu.phi22), float(fmu.phi_c),
+                         float(fmu.grav1), float(fmu.grav12), float(fmu.g), tuple(map(float, fmu.Fv)))
+    require(inertia_positive_definite(model),
+            "phi11, phi12, phi22, phi_c: the inertia matrix Phi(q) is not positive definite for every q")
     return model
+
+
+def inertia_positive_definite(model: Coefficients) -> bool:
+    """P1 (2) for every q, exactly: Phi depends on c = cos q2 only; det Phi(c) is a concave
+    quadratic in c (leading coefficient -phi_c^2), so it is positive on [-1, 1] iff it is at
+    c = +-1; with Phi22 > 0 that makes Phi positive definite."""
+    def det(c):
+        return (model.phi11 + 2 * model.phi_c * c) * model.phi22 - (model.phi12 + model.phi_c * c) ** 2
+
+    return model.phi22 > 0 and det(1.0) > 0 and det(-1.0) > 0
 
 
 def inertia(model: Coefficients, q: np.ndarray) -> np.ndarray:
@@ -116,14 +132,31 @@ def inverse_inertia(model: Coefficients, q: np.ndarray) -> np.ndarray:
     return np.array([[d, -b], [-b, a]]) / det
 
 
-def drift_acceleration(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    """alpha(x) of (11): Phi^-1 (-C(q,q')q' - Fv q' - G(q)), the acceleration at zero torque."""
-    return inverse_inertia(model, q) @ (-coriolis(model, q, dq) @ dq - model.Fv * dq - gravity(model, q))
+def acceleration_of(model: Coefficients, q1: float, q2: float, dq1: float, dq2: float,
+                    tau1: float, tau2: float) -> tuple[float, float]:
+    """q'' from (1) on floats: Phi(q)^-1 (Gamma - C(q, q') q' - Fv q' - G(q)), Phi^-1 in closed form."""
+    c2 = math.cos(q2)
+    h = model.phi_c * math.sin(q2)
+    phi11 = model.phi11 + 2.0 * model.phi_c * c2
+    phi12 = model.phi12 + model.phi_c * c2
+    phi22 = model.phi22
+    s12 = model.grav12 * math.sin(q1 + q2)
+    fv1, fv2 = model.Fv
+    # right-hand side Gamma - C q' - Fv q' - G, with C q' from the appendix's C
+    r1 = tau1 + h * dq2 * dq1 + h * (dq1 + dq2) * dq2 - fv1 * dq1 - model.g * (model.grav1 * math.sin(q1) + s12)
+    r2 = tau2 - h * dq1 * dq1 - fv2 * dq2 - model.g * s12
+    det = phi11 * phi22 - phi12 * phi12
+    return (phi22 * r1 - phi12 * r2) / det, (phi11 * r2 - phi12 * r1) / det
 
 
 def acceleration(model: Coefficients, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """q'' from (1): alpha(x) + Phi^-1(q) Gamma."""
-    return drift_acceleration(model, q, dq) + inverse_inertia(model, q) @ tau
+    """q'' from (1): alpha(x) + Phi^-1(q) Gamma (arrays)."""
+    return np.array(acceleration_of(model, q[0], q[1], dq[0], dq[1], tau[0], tau[1]))
+
+
+def drift_acceleration(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """alpha(x) of (11): Phi^-1 (-C(q,q')q' - Fv q' - G(q)), the acceleration at zero torque."""
+    return acceleration(model, q, dq, (0.0, 0.0))
 
 
 def bounds_of_inertia(model: Coefficients, samples: int = 721) -> tuple[float, float]:

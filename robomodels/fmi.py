@@ -77,11 +77,11 @@ def require_finite(name: str, values: np.ndarray, time: float, element_names=Non
     ``element_names`` (e.g. ``["q[1]", "q[2]", "dq[1]", "dq[2]"]``) names the elements
     as the FMU's variables; otherwise they are ``name[i]``.
     """
-    if not np.all(np.isfinite(values)):
-        index = int(np.flatnonzero(~np.isfinite(values))[0])
-        element = element_names[index] if element_names else f"{name}[{index + 1}]"
-        raise ModelError(f"state {element} = {values[index]} at t = {time:.6g} s: "
-                         "the integration diverged")
+    if all(map(math.isfinite, values)):
+        return
+    index = next(i for i, v in enumerate(values) if not math.isfinite(v))
+    element = element_names[index] if element_names else f"{name}[{index + 1}]"
+    raise ModelError(f"state {element} = {values[index]} at t = {time:.6g} s: the integration diverged")
 
 
 def substeps(step: float, h_max: float) -> int:
@@ -225,10 +225,14 @@ class RobotFmu(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         try:
-            # Overflow is detected by require_finite and reported as an error naming the
-            # state; numpy's own RuntimeWarnings would only add noise on the host's stderr.
-            with np.errstate(over="ignore", invalid="ignore"):
+            try:
                 self.advance(current_time, step_size)
+            except ModelError:
+                raise
+            except (ArithmeticError, ValueError) as error:
+                # float arithmetic that left the reals (math.sin(inf), overflow in math.exp)
+                raise ModelError(f"state left the finite range during the step from t = "
+                                 f"{current_time:.6g} s ({error}): the integration diverged") from None
         except ModelError as error:
             # Raising (not returning False, which pythonfmu reports as fmi2Discard) makes
             # the call fail; robofmu's binary shim reports it as fmi2Error.

@@ -33,11 +33,15 @@ def gain(theta: float) -> np.ndarray:
     return (np.linalg.solve(gauthier_S(theta), H_JOINT.T)).ravel()
 
 
+def state_rate_of(model: bn2dof.Coefficients, k1: float, k2: float, x_hat, q, tau) -> list[float]:
+    """x_hat' on floats for the stacked estimate x_hat = (q_hat, dq_hat), gain [k1, k2] per joint."""
+    q_hat1, q_hat2, dq_hat1, dq_hat2 = x_hat
+    e1, e2 = q_hat1 - q[0], q_hat2 - q[1]  # H x_hat - y
+    a1, a2 = bn2dof.acceleration_of(model, q_hat1, q_hat2, dq_hat1, dq_hat2, tau[0], tau[1])  # f + h u
+    return [dq_hat1 - k1 * e1, dq_hat2 - k1 * e2, a1 - k2 * e1, a2 - k2 * e2]
+
+
 def state_rate(model: bn2dof.Coefficients, k: np.ndarray, x_hat: np.ndarray, q: np.ndarray,
                tau: np.ndarray) -> np.ndarray:
-    """x_hat' for the stacked estimate x_hat = (q_hat, dq_hat), correction gain k = [k1, k2]."""
-    n = len(q)
-    q_hat, dq_hat = x_hat[:n], x_hat[n:]
-    innovation = q_hat - q  # H x_hat - y
-    ddq_hat = bn2dof.acceleration(model, q_hat, dq_hat, tau)  # f(x_hat) + h(x_hat) u
-    return np.concatenate([dq_hat - k[0] * innovation, ddq_hat - k[1] * innovation])
+    """x_hat' (arrays), correction gain k = [k1, k2]."""
+    return np.array(state_rate_of(model, float(k[0]), float(k[1]), list(x_hat), list(q), list(tau)))

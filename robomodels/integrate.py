@@ -2,6 +2,12 @@
 
 Inputs are held over the step (zero-order hold), so ``rhs`` is a function of
 time and state only: the caller closes over the held inputs.
+
+The state is a list of floats: for the few states of these models, list
+arithmetic on Python floats costs a fraction of numpy's per-operation
+overhead, and the integrator runs several times per communication step in
+every FMU. A numpy-array state is accepted as well (converted at the
+boundary; ``rhs`` then receives and returns arrays).
 """
 from __future__ import annotations
 
@@ -16,24 +22,34 @@ Rhs = Callable[[float, np.ndarray], np.ndarray]
 METHODS = ("rk4", "euler")
 
 
-def rk4(rhs: Rhs, t: float, x: np.ndarray, step: float, h_max: float) -> np.ndarray:
+def _on_lists(rhs: Rhs) -> Rhs:
+    """An array right-hand side seen as one on lists."""
+    return lambda t, x: np.asarray(rhs(t, np.asarray(x)), dtype=float).tolist()
+
+
+def rk4(rhs: Rhs, t: float, x, step: float, h_max: float):
     """Classical RK4 over [t, t+step] in ceil(step/h_max) equal substeps."""
+    if isinstance(x, np.ndarray):
+        return np.asarray(rk4(_on_lists(rhs), t, x.tolist(), step, h_max))
     n = substeps(step, h_max)
     h = step / n
+    half, sixth = 0.5 * h, h / 6.0
     for k in range(n):
         tk = t + k * h
         k1 = rhs(tk, x)
-        k2 = rhs(tk + 0.5 * h, x + 0.5 * h * k1)
-        k3 = rhs(tk + 0.5 * h, x + 0.5 * h * k2)
-        k4 = rhs(tk + h, x + h * k3)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        k2 = rhs(tk + half, [a + half * b for a, b in zip(x, k1)])
+        k3 = rhs(tk + half, [a + half * b for a, b in zip(x, k2)])
+        k4 = rhs(tk + h, [a + h * b for a, b in zip(x, k3)])
+        x = [a + sixth * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
     return x
 
 
-def euler(rhs: Rhs, t: float, x: np.ndarray, step: float) -> np.ndarray:
+def euler(rhs: Rhs, t: float, x, step: float):
     """One forward-Euler step per communication step: the discrete-time observer
     as it would run on a controller sampling at 1/step."""
-    return x + step * rhs(t, x)
+    if isinstance(x, np.ndarray):
+        return np.asarray(euler(_on_lists(rhs), t, x.tolist(), step))
+    return [a + step * b for a, b in zip(x, rhs(t, x))]
 
 
 def integrate(method: str, rhs: Rhs, t: float, x: np.ndarray, step: float, h_max: float) -> np.ndarray:

@@ -39,7 +39,7 @@ class ObserverFmu(RobotFmu):
                     depends_on=output_dependencies["q_hat"])
         self.output("dq_hat", "rad/s", "Estimated joint velocity", size=N,
                     depends_on=output_dependencies["dq_hat"])
-        self.state = np.zeros(N)
+        self.state = [0.0] * N
 
     def setup(self):
         self.model = bn2dof.coefficients_of(self)
@@ -47,9 +47,11 @@ class ObserverFmu(RobotFmu):
         check_method(self.integrator)
 
     def rate(self, t, state):
+        """The observer's state derivative on float lists, inputs held in ``self.held_q``/``held_tau``."""
         raise NotImplementedError
 
     def advance(self, t, h):
+        self.held_q, self.held_tau = self.q.tolist(), self.tau.tolist()
         self.state = integrate(self.integrator, self.rate, t, self.state, h, self.h_int)
         require_finite(self.state_name, self.state, t + h, self.state_element_names)
 

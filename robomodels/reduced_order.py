@@ -47,6 +47,7 @@ class Design:
     M: np.ndarray   # rows M_i^T (41), shape (n, 2)
     E: np.ndarray   # rows E_i^T (65), shape (n, 2)
     L: np.ndarray   # L_i (66)
+    per_joint: tuple[tuple[float, float, float, float], ...]  # (N_i, L_i, R_i2, 1/R_i2) as floats
 
 
 def design(R1, R2, N) -> Design:
@@ -62,7 +63,8 @@ def design(R1, R2, N) -> Design:
     M = np.column_stack([np.zeros_like(R2), 1.0 / R2])  # (41)
     E = np.column_stack([np.ones_like(N), -N])        # (65)
     L = -(R1 - k) ** 2 / R2                           # (66)
-    return Design(R1, R2, N, k, T, M, E, L)
+    per_joint = tuple((float(n), float(l), float(r), 1.0 / float(r)) for n, l, r in zip(N, L, R2))
+    return Design(R1, R2, N, k, T, M, E, L, per_joint)
 
 
 def initial_z(d: Design, q: np.ndarray, dq_hat: np.ndarray) -> np.ndarray:
@@ -77,10 +79,21 @@ def estimate(d: Design, z: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nd
     return q_hat, dq_hat
 
 
+def z_rate_of(d: Design, model: bn2dof.Coefficients, z, q, tau) -> list[float]:
+    """z' of (14) on floats, with g and j of (18), (19) from the observer's own robot model.
+
+    g_i + j_i u = R_i2 (alpha_i(x_hat) + b_i(y) u) (section 3.3), and as q_hat = y
+    (15) that is R_i2 times the model's acceleration at (y, dq_hat) under u.
+    The observer's model is the 2-DoF appendix robot.
+    """
+    (n1, l1, r1, m1), (n2, l2, r2, m2) = d.per_joint
+    q1, q2 = q
+    dq_hat1, dq_hat2 = m1 * z[0] - n1 * q1, m2 * z[1] - n2 * q2          # (15)
+    a1, a2 = bn2dof.acceleration_of(model, q1, q2, dq_hat1, dq_hat2, tau[0], tau[1])
+    return [n1 * z[0] + l1 * q1 + r1 * a1, n2 * z[1] + l2 * q2 + r2 * a2]
+
+
 def z_rate(d: Design, model: bn2dof.Coefficients, z: np.ndarray, q: np.ndarray,
            tau: np.ndarray) -> np.ndarray:
-    """z' of (14) with g and j of (18), (19) from the observer's own robot model."""
-    q_hat, dq_hat = estimate(d, z, q)
-    g = d.R2 * bn2dof.drift_acceleration(model, q_hat, dq_hat)   # (18): R_i2 alpha_i(x_hat)
-    j_u = d.R2 * (bn2dof.inverse_inertia(model, q) @ tau)        # (19): R_i2 b_i(y) u
-    return d.N * z + d.L * q + g + j_u
+    """z' of (14) (arrays)."""
+    return np.array(z_rate_of(d, model, list(z), list(q), list(tau)))

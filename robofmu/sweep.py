@@ -1,0 +1,675 @@
+"""``robofmu sweep``: communication-step sweeps of scenarios, in parallel or on a Dask cluster.
+
+One *run* is a scenario with one communication step H, one ordering and one value of
+every ``--vary`` parameter, on top of the fixed ``--set`` overrides. Runs are
+independent: they execute in a local pool of worker processes (``--workers``,
+default the number of cores) or, with ``--scheduler tcp://host:port``, as tasks on a
+Dask distributed cluster. The FMUs travel as files: the parent reads each FMU's
+bytes once; workers write them into their own temporary folder (once per worker
+process) and the master extracts them per run as usual, so no shared file system is
+assumed.
+
+Steps: ``--steps 1e-4:5e-2:25`` is 25 log-spaced values, ``--steps 1e-3,2e-3`` a list.
+The master needs stop - start to be a whole multiple of H, so each value is rounded
+to the nearest (stop - start)/n; metrics.csv keeps both (``step`` and
+``step_requested``).
+
+Output in ``--out DIR``:
+
+* ``runs/<scenario>-<ordering>-H<step>-<key>.csv``: each run's result (atomic, via
+  :func:`robofmu.results.write_result`); a failed run's partial result as
+  ``...FAILED.csv``; ``runs/<key>.json`` its metrics row (atomic).
+* ``metrics.csv``: one row per run of this sweep (identification, status and reason,
+  the metrics of :mod:`robofmu.metrics`, the predictions of :mod:`robofmu.theory`),
+  rewritten atomically after every finished run and at the end, so an interrupt
+  keeps what finished and nothing is ever half-written.
+
+A run's key is a hash of the scenario file's content, the overrides (``--set`` and
+the varied values), the stop time, the step and the ordering. A run whose
+``runs/<key>.json`` says it finished (``ok`` or ``failed``) is reused, so re-running
+the same command resumes an interrupted sweep; rows of status ``error`` (a worker
+process that died, a lost Dask worker) are run again. A run that diverges or whose
+FMU fails is a row with its reason, never the end of the sweep; so is a worker
+process that crashes (the local pool replaces it).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import RobofmuError
+
+KEY_VERSION = 1
+METRICS_FILE = "metrics.csv"
+RUNS_DIR = "runs"
+FINISHED = ("ok", "failed")
+
+
+# ------------------------------------------------------------------ arguments
+def parse_steps(text: str) -> list[float]:
+    """``a:b:n`` -> n log-spaced values from a to b; ``a,b,c`` -> a list; ``a`` -> [a]."""
+    try:
+        if ":" in text:
+            parts = text.split(":")
+            if len(parts) != 3:
+                raise ValueError
+            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if not (0 < a and 0 < b and n >= 1):
+                raise ValueError
+            if n == 1:
+                return [a]
+            return [a * (b / a) ** (k / (n - 1)) for k in range(n)]
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise RobofmuError(f"--steps {text!r}: expected FIRST:LAST:COUNT (log-spaced) or a comma-"
+                           "separated list of positive steps in s") from None
+    if not values or any(not (v > 0 and math.isfinite(v)) for v in values):
+        raise RobofmuError(f"--steps {text!r}: steps must be positive numbers of seconds")
+    return values
+
+
+def _split_top_level(text: str) -> list[str]:
+    """Split on commas outside brackets: ``rk4,euler`` / ``[-30,-30],[-60,-60]``."""
+    parts, depth, current = [], 0, ""
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += ch
+    parts.append(current)
+    return [p.strip() for p in parts if p.strip()]
+
+
+def parse_vary(text: str) -> tuple[str, list[object]]:
+    """``observer.integrator=rk4,euler`` -> ("observer.integrator", ["rk4", "euler"])."""
+    from .scenario import parse_setting
+
+    key, sep, raw = text.partition("=")
+    if not sep or "." not in key or not raw.strip():
+        raise RobofmuError(f"--vary {text!r}: expected instance.name=VALUE,VALUE,...")
+    return key.strip(), [parse_setting(f"{key.strip()}={v}")[1] for v in _split_top_level(raw)]
+
+
+def rounded_step(step: float, span: float) -> float:
+    """The step nearest to ``step`` that divides ``span`` into a whole number of steps."""
+    return span / max(1, round(span / step))
+
+
+# ---------------------------------------------------------------------- tasks
+@dataclass
+class Task:
+    key: str
+    scenario_path: str
+    stem: str
+    step: float
+    step_requested: float
+    ordering: str
+    stop: float
+    settings: dict                       # every override (fixed --set and varied)
+    varied: dict                         # the varied part, for the metrics columns
+    config: int                          # index into the sweep's configurations
+    payload: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def csv_name(self) -> str:
+        return f"{self.stem}-{self.ordering}-H{self.step:.4e}-{self.key}.csv"
+
+
+def run_key(scenario_text: str, settings: dict, stop: float, step: float, ordering: str) -> str:
+    canonical = json.dumps({"version": KEY_VERSION, "scenario": scenario_text,
+                            "settings": sorted((k, v) for k, v in settings.items()),
+                            "stop": repr(float(stop)), "step": repr(float(step)), "ordering": ordering},
+                           sort_keys=True, default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------- worker
+_LOCK = threading.Lock()          # one run at a time per process (Dask workers may have threads)
+_MATERIALIZED: dict[str, Path] = {}
+
+
+class _FmpyBytes(bytes):
+    """Bytes that survive a second ``.encode()``: fmpy 0.3.32's setString encodes str values
+    itself, while robofmu's master encodes them too (see the report's proposed diff). Works
+    whether or not the master encodes."""
+
+    def encode(self, *args, **kwargs):
+        return bytes(self)
+
+
+class _FmpyString(str):
+    def encode(self, encoding="utf-8", errors="strict"):
+        return _FmpyBytes(str.encode(self, encoding, errors))
+
+
+def _string_parameters_for_fmpy(scenario) -> None:
+    for inst in scenario.instances.values():
+        inst.string_parameters = {k: _FmpyString(v) for k, v in inst.string_parameters.items()}
+
+
+def _materialize(bundle: dict[str, bytes]) -> Path:
+    """Write the FMU files of a bundle into this process's own folder (once per content)."""
+    root = _MATERIALIZED.get("root")
+    if root is None:
+        root = Path(tempfile.mkdtemp(prefix="robofmu_sweep_fmus_"))
+        _MATERIALIZED["root"] = root
+    for name, data in bundle.items():
+        path = root / name
+        if name not in _MATERIALIZED:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".part")
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+            _MATERIALIZED[name] = path
+    return root
+
+
+def execute(payload: dict, bundle: dict[str, bytes]) -> dict:
+    """Run one task (in a worker process or a Dask worker): the scenario text with its FMUs
+    replaced by this process's copies, the overrides, then the metrics. Never raises for a
+    failing run: the result says ``failed`` (the master's RunFailed: divergence, FMU error)
+    or ``error`` (anything else) with the reason."""
+    import tomllib
+
+    from .master import RunFailed, simulate
+    from .metrics import run_metrics
+    from .scenario import parse_scenario, with_overrides
+
+    with _LOCK:
+        started = time.perf_counter()
+        frame, status, reason, failed_time, n_steps = None, "ok", "", None, None
+        try:
+            root = _materialize(bundle)
+            data = tomllib.loads(payload["scenario_text"])
+            for instance, name in payload["fmu_files"].items():
+                data["fmus"][instance]["fmu"] = str(root / name)
+            scenario = parse_scenario(data, Path(payload["scenario_path"]), root)
+            scenario = with_overrides(scenario, step=payload["step"], ordering=payload["ordering"],
+                                      stop=payload["stop"], settings=payload["settings"])
+            _string_parameters_for_fmpy(scenario)
+            n_steps = scenario.n_steps
+            try:
+                frame = simulate(scenario)
+            except RunFailed as failure:
+                frame, status, reason, failed_time = failure.partial, "failed", str(failure), failure.time
+        except RobofmuError as error:
+            status, reason = "failed", str(error)
+        except Exception as error:  # a bug or an environment problem: a row, not the end of the sweep
+            status = "error"
+            reason = f"{type(error).__name__}: {error} | " + " ".join(
+                traceback.format_exc().strip().splitlines()[-3:])
+        metrics = {}
+        if frame is not None and len(frame):
+            metrics = run_metrics(frame, failed_time, payload.get("options"))
+        elif status != "ok":
+            metrics = {"diverged": status == "failed" and failed_time is not None,
+                       "divergence_time": failed_time if failed_time is not None else math.nan}
+        return {"frame": frame, "status": status, "reason": " ".join(reason.split()),
+                "failed_time": failed_time, "metrics": metrics, "n_steps": n_steps,
+                "wall_time": time.perf_counter() - started, "host": f"{os.uname().nodename}:{os.getpid()}"}
+
+
+def _worker_main(conn, bundle) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides about interrupts
+    while True:
+        try:
+            payload = conn.recv()
+        except EOFError:
+            return
+        if payload is None:
+            return
+        conn.send(execute(payload, bundle))
+
+
+class LocalPool:
+    """Worker processes that each run one task at a time; a worker that dies (a crash in
+    an FMU's native code) is replaced and its task reported as an ``error`` row."""
+
+    def __init__(self, workers: int, bundle: dict[str, bytes]):
+        import multiprocessing
+
+        self.ctx = multiprocessing.get_context("spawn")
+        self.bundle = bundle
+        self.workers = [self._spawn() for _ in range(max(1, workers))]
+
+    def _spawn(self) -> dict:
+        parent, child = self.ctx.Pipe()
+        process = self.ctx.Process(target=_worker_main, args=(child, self.bundle), daemon=True)
+        process.start()
+        child.close()
+        return {"process": process, "conn": parent, "task": None}
+
+    def run(self, tasks):
+        """Yield (task, result) as runs finish."""
+        from multiprocessing.connection import wait
+
+        pending = list(reversed(tasks))
+        while pending or any(w["task"] for w in self.workers):
+            for w in self.workers:
+                if w["task"] is None and pending:
+                    w["task"] = pending.pop()
+                    w["conn"].send(w["task"].payload)
+            busy = [w for w in self.workers if w["task"] is not None]
+            ready = wait([w["conn"] for w in busy] + [w["process"].sentinel for w in busy])
+            for i, w in enumerate(self.workers):
+                if w["task"] is None:
+                    continue
+                task = w["task"]
+                if w["conn"] in ready or w["process"].sentinel in ready:
+                    result = None
+                    try:
+                        if w["conn"].poll():
+                            result = w["conn"].recv()
+                    except (EOFError, OSError):
+                        result = None
+                    if result is None:
+                        w["process"].join(timeout=1)
+                        code = w["process"].exitcode
+                        result = {"frame": None, "status": "error", "metrics": {}, "n_steps": None,
+                                  "reason": f"worker process died (exit code {code}) during the run",
+                                  "failed_time": None, "wall_time": math.nan, "host": ""}
+                        self.workers[i] = self._spawn()
+                    else:
+                        w["task"] = None
+                    yield task, result
+
+    def close(self, kill: bool = False) -> None:
+        for w in self.workers:
+            try:
+                if kill:
+                    w["process"].terminate()
+                else:
+                    w["conn"].send(None)
+            except (OSError, BrokenPipeError):
+                pass
+        for w in self.workers:
+            w["process"].join(timeout=5)
+            if w["process"].is_alive():
+                w["process"].kill()
+                w["process"].join()
+
+
+def _dask_results(tasks, bundle, scheduler):
+    """Yield (task, result) from a Dask cluster (an address or a distributed.Client)."""
+    from distributed import Client, as_completed
+
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    futures = []
+    try:
+        [bundle_future] = client.scatter([bundle], broadcast=True, hash=False)
+        by_future = {}
+        for task in tasks:
+            future = client.submit(execute, task.payload, bundle_future, pure=False,
+                                   key=f"robofmu-run-{task.key}-{os.urandom(4).hex()}")
+            futures.append(future)
+            by_future[future.key] = task
+        for future in as_completed(futures):
+            task = by_future[future.key]
+            try:
+                result = future.result()
+            except Exception as error:   # KilledWorker, a lost connection, ...
+                result = {"frame": None, "status": "error", "metrics": {}, "n_steps": None,
+                          "reason": f"Dask: {type(error).__name__}: {error}", "failed_time": None,
+                          "wall_time": math.nan, "host": ""}
+            yield task, result
+            future.release()
+    finally:
+        for future in futures:
+            future.cancel()
+        if own:
+            client.close()
+
+
+# --------------------------------------------------------------------- parent
+def _write_atomic_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_metrics(rows: list[dict], path: Path) -> None:
+    """metrics.csv, atomically; identification and status columns first."""
+    import pandas as pd
+
+    frame = pd.DataFrame(rows)
+    first = [c for c in ("scenario", "observer", "kind", "pole", "integrator", "ordering", "step",
+                         "step_requested", "stop", "settings", "status", "reason", "diverged",
+                         "divergence_time") if c in frame.columns]
+    frame = frame[first + [c for c in frame.columns if c not in first]]
+    _write_atomic_text(path, frame.to_csv(index=False, float_format="%.10g"))
+
+
+def read_metrics(out_dir) -> "pd.DataFrame":
+    import pandas as pd
+
+    path = Path(out_dir) / METRICS_FILE
+    if not path.is_file():
+        raise RobofmuError(f"{path}: no metrics.csv (run `robofmu sweep ... --out {out_dir}` first)")
+    return pd.read_csv(path)
+
+
+@dataclass
+class SweepResult:
+    rows: list[dict]
+    executed: int
+    reused: int
+    failed: int
+    wall_time: float
+    out: Path
+
+    @property
+    def table(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.rows)
+
+
+def _describe_observer(scenario) -> dict:
+    """Observer kind, pole and integrator of a Khelfi scenario (kind = model identifier otherwise)."""
+    from .monolithic import parameter_values
+
+    for inst in scenario.instances.values():
+        model = inst.fmu.model_description.coSimulation.modelIdentifier
+        if model in ("ReducedOrderObserver", "HighGainObserver") or "Observer" in model:
+            p = parameter_values(inst)
+            integrator = str(p.get("integrator", ""))
+            if model == "ReducedOrderObserver":
+                pole = float(p["N"][0])
+                return {"kind": "roo", "pole": pole, "integrator": integrator, "observer": f"roo N={pole:g}"}
+            if model == "HighGainObserver":
+                pole = float(p["theta"])
+                return {"kind": "hgo", "pole": pole, "integrator": integrator,
+                        "observer": f"hgo theta={pole:g}"}
+            return {"kind": model, "pole": math.nan, "integrator": integrator, "observer": model}
+    return {"kind": "", "pole": math.nan, "integrator": "", "observer": ""}
+
+
+class _Theory:
+    """Per configuration: the sampled loop (if the scenario has a set-point) and its boundaries."""
+
+    def __init__(self, scenario, info: dict):
+        from . import theory
+
+        self.info = info
+        self.loop = None
+        self.jacobians = None
+        self.boundaries: dict[str, float] = {}
+        if info["kind"] in ("roo", "hgo"):
+            try:
+                self.loop = theory.SampledLoop.from_scenario(scenario)
+                self.jacobians = self.loop.continuous_jacobians()
+            except (ValueError, KeyError):
+                self.loop = None
+
+    def columns(self, step: float, ordering: str, metrics: dict, n_steps: int | None) -> dict:
+        import numpy as np
+
+        from . import metrics as m
+        from . import theory
+
+        kind, pole, integrator = self.info["kind"], self.info["pole"], self.info["integrator"]
+        nan = math.nan
+        out = {"theory_bias": nan, "theory_floor": nan, "theory_rate": nan, "theory_fitted_rate": nan,
+               "theory_rho": nan, "theory_boundary": nan, "theory_euler_limit": nan}
+        if kind not in ("roo", "hgo") or integrator not in theory.INTEGRATORS:
+            return out
+        beta = theory.bias(kind, pole, step, ordering, integrator)
+        out["theory_bias"] = beta
+        out["theory_floor"] = abs(beta) * metrics.get("speed_rms_floor", nan)
+        out["theory_rate"] = theory.observer_rate(kind, pole, step, integrator)
+        if n_steps:
+            with np.errstate(all="ignore"):
+                e = theory.observer_error_signal(kind, pole, step, integrator, 1.0, int(n_steps))
+            if np.all(np.isfinite(e)):
+                t = step * np.arange(len(e))
+                out["theory_fitted_rate"] = m.decay_rate(t, e, floor=0.0)
+        if integrator == "euler":
+            out["theory_euler_limit"] = theory.euler_step_limit(kind, pole)
+        if self.loop is not None:
+            out["theory_rho"] = self.loop.spectral_radius(step, ordering, integrator, self.jacobians)
+            if ordering not in self.boundaries:
+                self.boundaries[ordering] = self.loop.stability_boundary(ordering, integrator, H_min=1e-4,
+                                                                          H_max=1.0, points=120)
+            out["theory_boundary"] = self.boundaries[ordering]
+        return out
+
+
+def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, fmu_dir=None,
+         options=None):
+    """Tasks of a sweep, the FMU bundle, and per configuration (scenario x varied values) its
+    loaded scenario and observer description."""
+    import itertools
+
+    from .scenario import load_scenario, with_overrides
+
+    settings = dict(settings or {})
+    vary = dict(vary or {})
+    bundle: dict[str, bytes] = {}
+    tasks: list[Task] = []
+    configs: list[dict] = []
+    seen = set()
+    combos = list(itertools.product(*vary.values())) if vary else [()]
+    for path in scenarios:
+        path = Path(path)
+        base = load_scenario(path, fmu_dir)
+        text = path.read_text()
+        fmu_files = {}
+        for name, inst in base.instances.items():
+            data = inst.fmu.path.read_bytes()
+            digest = hashlib.sha256(data).hexdigest()[:16]
+            ref = f"{digest}/{inst.fmu.path.name}"
+            bundle.setdefault(ref, data)
+            fmu_files[name] = ref
+        run_stop = base.stop if stop is None else float(stop)
+        span = run_stop - base.start
+        for combo in combos:
+            varied = dict(zip(vary, combo))
+            overrides = {**settings, **varied}
+            scenario = with_overrides(base, stop=run_stop, settings=overrides)
+            info = _describe_observer(scenario)
+            configs.append({"scenario": scenario, "info": info, "path": str(path)})
+            config = len(configs) - 1
+            for ordering in (orderings or [base.ordering]):
+                for requested in steps:
+                    step = rounded_step(requested, span)
+                    with_overrides(scenario, step=step, ordering=ordering)   # checks now, not in a worker
+                    key = run_key(text, overrides, run_stop, step, ordering)
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                    payload = {"scenario_text": text, "scenario_path": str(path), "fmu_files": fmu_files,
+                               "settings": overrides, "step": step, "ordering": ordering, "stop": run_stop,
+                               "options": options or {}}
+                    tasks.append(Task(key, str(path), path.stem, step, requested, ordering, run_stop,
+                                      overrides, varied, config, payload))
+    return tasks, bundle, configs
+
+
+def _settings_text(settings: dict) -> str:
+    return " ".join(f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in sorted(settings.items()))
+
+
+def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep",
+          workers: int | None = None, scheduler=None, fmu_dir=None, progress: bool = False,
+          options: dict | None = None, log=None) -> SweepResult:
+    """Run (or resume) a sweep; see the module docstring. ``scheduler`` is a Dask address or a
+    ``distributed.Client``; ``log`` receives one line per failed run (default: stderr)."""
+    from .results import failed_path, write_result
+
+    started = time.perf_counter()
+    out = Path(out)
+    runs_dir = out / RUNS_DIR
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    tasks, bundle, configs = plan(scenarios, steps, orderings, settings, vary, stop, fmu_dir, options)
+    theories: dict[int, _Theory] = {}
+
+    def theory_for(config: int) -> _Theory:
+        if config not in theories:
+            theories[config] = _Theory(configs[config]["scenario"], configs[config]["info"])
+        return theories[config]
+
+    rows: dict[str, dict] = {}
+    todo: list[Task] = []
+    for task in tasks:
+        row_path = runs_dir / f"{task.key}.json"
+        if row_path.is_file():
+            try:
+                row = json.loads(row_path.read_text())
+            except (OSError, ValueError):
+                row = None
+            if row and row.get("status") in FINISHED:
+                rows[task.key] = row
+                continue
+        todo.append(task)
+    reused = len(rows)
+    metrics_path = out / METRICS_FILE
+    ordered = lambda: [rows[t.key] for t in tasks if t.key in rows]  # noqa: E731
+    write_metrics(ordered(), metrics_path) if rows else None
+
+    emit = log or (lambda line: print(line, file=sys.stderr))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), initial=reused, unit="run", desc="sweep", dynamic_ncols=True)
+        emit_line = emit if log else bar.write
+    else:
+        emit_line = emit
+
+    executed = failed = 0
+    pool = None
+    try:
+        if todo:
+            if scheduler:
+                results = _dask_results(todo, bundle, scheduler)
+            else:
+                pool = LocalPool(min(workers or os.cpu_count() or 1, len(todo)), bundle)
+                results = pool.run(todo)
+            for task, result in results:
+                executed += 1
+                rows[task.key] = _finish(task, result, configs, theory_for, runs_dir, write_result, failed_path)
+                write_metrics(ordered(), metrics_path)
+                row = rows[task.key]
+                if row["status"] != "ok":
+                    failed += 1
+                    emit_line(f"{row['status'].upper()} {task.stem} {task.ordering} H={task.step:.4g} "
+                              f"{_settings_text(task.varied)}: {row['reason']}".replace("  ", " "))
+                if bar is not None:
+                    bar.update(1)
+    except BaseException:
+        if pool is not None:
+            pool.close(kill=True)
+            pool = None
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        if pool is not None:
+            pool.close()
+    write_metrics(ordered(), metrics_path)
+    return SweepResult(ordered(), executed, reused, failed, time.perf_counter() - started, out)
+
+
+def _finish(task: Task, result: dict, configs, theory_for, runs_dir: Path, write_result, failed_path) -> dict:
+    """Write the run's CSV and row (atomically); return the row."""
+    info = configs[task.config]["info"]
+    csv_path = runs_dir / task.csv_name
+    frame = result.get("frame")
+    run_csv = ""
+    if frame is not None and len(frame):
+        target = csv_path if result["status"] == "ok" else failed_path(csv_path)
+        write_result(frame, target)
+        run_csv = f"{RUNS_DIR}/{target.name}"
+    row = {"scenario": task.stem, "observer": info["observer"], "kind": info["kind"], "pole": info["pole"],
+           "integrator": info["integrator"], "ordering": task.ordering, "step": task.step,
+           "step_requested": task.step_requested, "stop": task.stop,
+           "settings": _settings_text(task.settings), "status": result["status"], "reason": result["reason"]}
+    for k, v in task.varied.items():
+        row[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
+    metrics = dict(result.get("metrics") or {})
+    row["diverged"] = bool(metrics.pop("diverged", result["status"] != "ok"))
+    row["divergence_time"] = metrics.pop("divergence_time", math.nan)
+    row.update(metrics)
+    if result["status"] != "error":
+        try:
+            row.update(theory_for(task.config).columns(task.step, task.ordering, metrics, result.get("n_steps")))
+        except Exception as error:  # the theory must never cost a finished run
+            row["theory_error"] = f"{type(error).__name__}: {error}"
+    row.update({"n_steps": result.get("n_steps"), "wall_time": result.get("wall_time"),
+                "host": result.get("host", ""), "run_csv": run_csv, "key": task.key,
+                "scenario_path": task.scenario_path})
+    row = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+    _write_atomic_text(runs_dir / f"{task.key}.json", json.dumps(row, default=_json_default))
+    return row
+
+
+def _json_default(value):
+    try:
+        return value.item()     # numpy scalars
+    except AttributeError:
+        return str(value)
+
+
+# ------------------------------------------------------------------------ CLI
+def add_parser(commands) -> None:
+    p = commands.add_parser("sweep", help="communication-step sweep of scenarios (parallel, resumable)",
+                            description=__doc__.split("\n\n")[0])
+    p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario TOML files")
+    p.add_argument("--steps", required=True,
+                   help="FIRST:LAST:COUNT (log-spaced) or a comma-separated list of steps H in s")
+    p.add_argument("--ordering", help="comma-separated orderings (default: each scenario's own)")
+    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                   help="fixed parameter override, as for `robofmu run` (repeatable)")
+    p.add_argument("--vary", action="append", default=[], metavar="INSTANCE.NAME=V1,V2,...",
+                   help="sweep a parameter over values too, e.g. observer.integrator=rk4,euler (repeatable)")
+    p.add_argument("--stop", type=float, help="stop time in s (default: each scenario's)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster, e.g. tcp://host:8786")
+    p.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    p.add_argument("--out", required=True, help="output folder (metrics.csv and runs/)")
+    p.set_defaults(handler=main)
+
+
+def main(args) -> int:
+    from .api import ensure_fmus
+    from .scenario import ORDERINGS, parse_setting
+
+    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
+    steps = parse_steps(args.steps)
+    orderings = None
+    if args.ordering:
+        orderings = [o.strip() for o in args.ordering.split(",") if o.strip()]
+        for o in orderings:
+            if o not in ORDERINGS:
+                raise RobofmuError(f"--ordering {o!r}: expected one of {', '.join(ORDERINGS)}")
+    settings = dict(parse_setting(s) for s in args.set)
+    vary = dict(parse_vary(v) for v in args.vary)
+    result = sweep(args.scenarios, steps, orderings, settings, vary, args.stop, Path(args.out),
+                   workers=args.workers, scheduler=args.scheduler, fmu_dir=fmu_dir,
+                   progress=sys.stderr.isatty())
+    print(f"{len(result.rows)} runs ({result.executed} executed, {result.reused} reused, "
+          f"{result.failed} not ok) in {result.wall_time:.1f} s -> {result.out / METRICS_FILE}")
+    return 0

@@ -1,0 +1,126 @@
+"""SSP export: schema validity, contents, and fmpy's SSP reader and simulator running the archive."""
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from robofmu.cli import main
+from robofmu.libcosim import simulate_once_per_step
+from robofmu.master import simulate
+from robofmu.scenario import load_scenario, with_overrides
+from robofmu.ssp import NS, SSD_NAME, export_ssp, fmpy_parameter_set, simulate_with_fmpy, validate_ssp
+
+SCENARIOS = sorted((Path(__file__).parent.parent / "scenarios").glob("khelfi_*.toml"))
+
+
+def scenario(name, fmu_dir, **overrides):
+    return with_overrides(load_scenario(Path(__file__).parent.parent / "scenarios" / f"{name}.toml", fmu_dir),
+                          **overrides)
+
+
+@pytest.fixture(scope="module")
+def roo_ssp(fmu_dir, tmp_path_factory):
+    s = scenario("khelfi_p2p_roo", fmu_dir, stop=0.5, ordering="jacobi")
+    return s, export_ssp(s, tmp_path_factory.mktemp("ssp") / "p2p_roo.ssp")
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_every_khelfi_export_validates_against_the_ssp_1_0_schemas(path, fmu_dir, tmp_path):
+    ssp = export_ssp(load_scenario(path, fmu_dir), tmp_path / f"{path.stem}.ssp")
+    assert validate_ssp(ssp) == []
+    with zipfile.ZipFile(ssp) as archive:
+        names = set(archive.namelist())
+    assert {SSD_NAME, "resources/BN2DoF.fmu", "resources/plant.ssv", "resources/observer.ssv"} <= names
+
+
+def test_the_validator_rejects_a_broken_ssd(roo_ssp, tmp_path):
+    _, ssp = roo_ssp
+    broken = tmp_path / "broken.ssp"
+    with zipfile.ZipFile(ssp) as source, zipfile.ZipFile(broken, "w") as target:
+        for item in source.infolist():
+            data = source.read(item)
+            if item.filename == SSD_NAME:
+                data = data.replace(b'kind="input"', b'kind="sideways"', 1)
+            target.writestr(item, data)
+    problems = validate_ssp(broken)
+    assert problems and "sideways" in problems[0]
+
+
+def test_connections_are_expanded_to_scalar_connectors_and_parameters_are_exact(roo_ssp):
+    s, ssp = roo_ssp
+    with zipfile.ZipFile(ssp) as archive:
+        ssd = ET.fromstring(archive.read(SSD_NAME))
+        ssvs = {name: ET.fromstring(archive.read(name)) for name in archive.namelist() if name.endswith(".ssv")}
+        fmus = {name: archive.read(name) for name in archive.namelist() if name.endswith(".fmu")}
+    q = lambda p, t: f"{{{NS[p]}}}{t}"  # noqa: E731
+    connections = {(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+                   for c in ssd.iter(q("ssd", "Connection"))}
+    # 8 vector shorthand lines in the scenario become 16 scalar connections
+    assert len(connections) == 16 == len(s.connections)
+    assert ("plant", "q[2]", "observer", "q[2]") in connections
+    assert ("controller", "tau[1]", "plant", "tau[1]") in connections
+    components = {c.get("name"): c for c in ssd.iter(q("ssd", "Component"))}
+    assert list(components) == ["reference", "plant", "observer", "controller"]
+    for name, component in components.items():
+        assert fmus[component.get("source")] == s.instances[name].fmu.path.read_bytes()
+        connectors = {c.get("name"): c.get("kind") for c in component.iter(q("ssd", "Connector"))}
+        fmu = s.instances[name].fmu
+        assert connectors == {n: fmu.variables[n].causality for n in fmu.inputs + fmu.outputs}
+    for name, instance in s.instances.items():
+        values = {p.get("name"): float(p.find(q("ssv", "Real")).get("value"))
+                  for p in ssvs[f"resources/{name}.ssv"].iter(q("ssv", "Parameter"))}
+        assert values == instance.real_parameters  # exact: repr round-trips every double
+    assert components["observer"].find(f"{q('ssd', 'ParameterBindings')}/{q('ssd', 'ParameterBinding')}"
+                                       ).get("source") == "resources/observer.ssv"
+    experiment = ssd.find(q("ssd", "DefaultExperiment"))
+    assert (float(experiment.get("startTime")), float(experiment.get("stopTime"))) == (0.0, 0.5)
+    step = experiment.find(f".//{q('osp', 'FixedStepAlgorithm')}")
+    assert float(step.get("baseStepSize")) == 1e-3
+
+
+def test_fmpy_reads_the_archive_and_its_parameter_bindings(roo_ssp):
+    from fmpy.ssp.ssd import find_components, read_ssd
+
+    s, ssp = roo_ssp
+    ssd = read_ssd(str(ssp))  # validates the SSD (and each SSV) against fmpy's schemas
+    assert [c.name for c in find_components(ssd.system)] == list(s.instances)
+    assert len(ssd.system.connections) == 16
+    parameters = {p.name: float(p.value) for p in fmpy_parameter_set(ssp).parameters}
+    assert parameters["plant.q0[1]"] == 3.0 and parameters["observer.N[2]"] == -30.0
+    assert len(parameters) == sum(len(i.real_parameters) for i in s.instances.values())
+
+
+def test_fmpy_simulates_the_archive_exactly_as_robofmu_in_fmpys_semantics(roo_ssp):
+    """fmpy.ssp's loop: no exchange at initialisation, inputs 0.0 in the first step, Jacobi with one
+    exchange per step, row k labelled t_k holding the values at t_k+1. robofmu's master run in that
+    semantics (OncePerStepExchange(initial_exchange=False)) gives the same numbers; the scenario's
+    parameters therefore reached every FMU through the SSV bindings."""
+    s, ssp = roo_ssp
+    fmpy_result = simulate_with_fmpy(ssp, stop_time=0.5, step_size=1e-3)
+    ours = simulate_once_per_step(s, initial_exchange=False)
+    assert len(fmpy_result) == 500 and len(ours) == 501
+    np.testing.assert_allclose(fmpy_result["time"], ours["time"][:-1], rtol=0, atol=1e-12)
+    columns = [c for c in ours.columns if c != "time"]
+    deviation = np.abs(fmpy_result[columns].to_numpy() - ours[columns].to_numpy()[1:])
+    assert deviation.max() <= 1e-9
+    # the plant starts where the SSV says (q0 = (3, -2)), not at the FMU default 0.5
+    assert abs(fmpy_result["plant.q[1]"].iloc[0] - 3.0) < 0.01
+    # and that semantics is not robofmu's: without the initial exchange the reduced-order
+    # observer starts from q = 0 and its first velocity estimate is wildly off
+    native = simulate(s)
+    assert abs(fmpy_result["observer.dq_hat[1]"].iloc[0] - native["observer.dq_hat[1]"].iloc[1]) > 10
+
+
+def test_cli_export_ssp(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "traj.ssp"
+    code = main(["export-ssp", str(SCENARIOS[0]), "--out", str(out), "--stop", "2", "--fmus", str(fmu_dir),
+                 "--set", "plant.q0=[1.0,0.5]"])
+    assert code == 0 and "-> " in capsys.readouterr().out
+    assert validate_ssp(out) == []
+    with zipfile.ZipFile(out) as archive:
+        plant = ET.fromstring(archive.read("resources/plant.ssv"))
+    values = {p.get("name"): p.find(f"{{{NS['ssv']}}}Real").get("value") for p in plant.iter(f"{{{NS['ssv']}}}Parameter")}
+    assert values["q0[1]"] == "1.0" and values["q0[2]"] == "0.5"
+    assert main(["export-ssp", str(SCENARIOS[0]), "--out", str(tmp_path / "x.zip"), "--fmus", str(fmu_dir)]) == 2
