@@ -32,7 +32,8 @@ class Reference(RobotFmu):
             values = getattr(self, name)
             for i, v in enumerate(values):
                 require(np.isfinite(v), f"{name}[{i + 1}] = {v}: must be finite")
+        self.coefficients = (self.a.tolist(), self.b.tolist(), self.omega.tolist())
 
     def compute_outputs(self):
-        self.q_ref[:], self.dq_ref[:], self.ddq_ref[:] = control_laws.reference(
-            self.a, self.b, self.omega, self.time)
+        self.q_ref[:], self.dq_ref[:], self.ddq_ref[:] = control_laws.reference_of(
+            self.coefficients[0], self.coefficients[1], self.coefficients[2], self.time)

@@ -12,5 +12,6 @@ class TrajectoryTracking(ControllerFmu):
         super().__init__(tau_depends_on=("q", "dq_hat", "q_ref", "dq_ref", "ddq_ref"), **kwargs)
 
     def compute_outputs(self):
-        self.tau[:] = control_laws.trajectory_tracking(self.model, self.Kp, self.Kv, self.q, self.dq_hat,
-                                                       self.q_ref, self.dq_ref, self.ddq_ref)
+        self.tau[:] = control_laws.trajectory_tracking_of(
+            self.model, self.gains_p, self.gains_v, self.q.tolist(), self.dq_hat.tolist(),
+            self.q_ref.tolist(), self.dq_ref.tolist(), self.ddq_ref.tolist())

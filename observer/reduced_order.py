@@ -29,7 +29,9 @@ class ReducedOrderObserver(ObserverFmu):
             self.state = reduced_order.initial_z(self.design, self.q, self.dq_hat0).tolist()
 
     def compute_outputs(self):
-        self.q_hat[:], self.dq_hat[:] = reduced_order.estimate(self.design, np.asarray(self.state), self.q)
+        # (15): q_hat = q (E_i1 = 1, M_i1 = 0), dq_hat = z/R2 - N q
+        self.q_hat[:] = self.q
+        self.dq_hat[:] = reduced_order.velocity_estimate_of(self.design, self.state, self.q.tolist())
 
     def rate(self, t, z):
         return reduced_order.z_rate_of(self.design, self.model, z, self.held_q, self.held_tau)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import heapq
+import math
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -260,6 +261,7 @@ class CoSimulation:
         self._instantiated: list[FMU2Slave] = []
         self._tmp = tempfile.mkdtemp(prefix="robofmu_run_")
         self.order = [self.names.index(n) for n in stepping_order(scenario)]
+        self._touched = [False] * len(self.names)
 
         # Gauss-Seidel: an FMU's connected inputs are set right before its step,
         # and its outputs got right after (the get actions of the full schedule
@@ -329,10 +331,26 @@ class CoSimulation:
                     (ctypes.c_double * n)(), tuple(enumerate(action.slots)), action.instance)
 
         self.plan_full = [plan(a) for a in self.schedule.full]
-        self.plan_feedthrough = [plan(a) for a in self.schedule.feedthrough]
+        gs_in_plans = {i: [plan(a) for a in self.gs_in[i]] for i in self.order}
         self.plan_gs = [(i, self.slaves[i]._functions["fmi2DoStep"], self.slaves[i].component,
-                         [plan(a) for a in self.gs_in[i]], [plan(a) for a in self.gs_out[i]])
-                        for i in self.order]
+                         gs_in_plans[i], [plan(a) for a in self.gs_out[i]]) for i in self.order]
+
+        # The gauss-seidel feedthrough pass at t_k + H often repeats what the steps just
+        # did: a set whose values equal those the FMU's pre-step set sent, a get from an
+        # FMU that nothing was sent to since its post-step get. Those calls are skipped,
+        # by comparing values, so what every FMU sees is unchanged.
+        def feedthrough_plan(action: _Action):
+            base = plan(action)
+            if action.kind == "set":
+                sent_before = self.gs_in[action.instance][0]
+                position = {vr: j for j, vr in enumerate(sent_before.vrs)}
+                previous = gs_in_plans[action.instance][0][5]
+                compare = tuple((position[vr], slot) for vr, slot in zip(action.vrs, action.slots))
+                return base + (previous, compare)
+            fetched_after_step = any(a is action for a in self.gs_out[action.instance])
+            return base + (fetched_after_step, ())
+
+        self.plan_feedthrough = [feedthrough_plan(a) for a in self.schedule.feedthrough]
         self.plan_steps = [(i, s._functions["fmi2DoStep"], s.component) for i, s in enumerate(self.slaves)]
 
     def _exchange(self, plans, time: float, mark: int) -> None:
@@ -345,12 +363,39 @@ class CoSimulation:
             if status > 1:
                 raise self._failure(i, "fmi2GetReal" if is_get else "fmi2SetReal", status, time, mark)
 
+    def _feedthrough_after_steps(self, time: float, mark: int) -> None:
+        """Gauss-Seidel's feedthrough pass, skipping calls that would change nothing."""
+        bus = self.bus
+        touched = self._touched
+        for k in range(len(touched)):
+            touched[k] = False
+        for is_get, function, component, vrs, n, values, slots, i, previous, compare in self.plan_feedthrough:
+            if is_get:
+                if previous and not touched[i]:
+                    continue  # got right after the step, and nothing was set since
+            else:
+                for j, slot in compare:
+                    if previous[j] != bus[slot]:
+                        break
+                else:
+                    continue  # the same values the FMU received before its step
+                for j, slot in slots:
+                    values[j] = bus[slot]
+                touched[i] = True
+            status = function(component, vrs, n, values)
+            if status > 1:
+                raise self._failure(i, "fmi2GetReal" if is_get else "fmi2SetReal", status, time, mark)
+
     def _record(self, row: np.ndarray, time: float) -> None:
         row[:] = self.bus_array[self.record_slots_array]
         for i, vr, column in self.record_direct:
             row[column] = self._call(i, "fmi2GetReal", time, self.slaves[i].getReal, [vr])[0]
 
     def _check_finite(self, time: float) -> None:
+        # One float sum is finite iff every value is (barring an overflow of the sum,
+        # which the exact check below then clears); much cheaper than numpy per step.
+        if math.isfinite(sum(self.bus)):
+            return
         if not np.isfinite(self.bus_array).all():
             slot = int(np.flatnonzero(~np.isfinite(self.bus_array))[0])
             raise RunFailed(f"{self.name_of_slot[slot]} = {self.bus_array[slot]} at t = {time:.6g} s: "
@@ -411,7 +456,7 @@ class CoSimulation:
                 if status > 1:
                     raise self._failure(i, "fmi2DoStep", status, t, mark)
                 self._exchange(outputs, t + h, mark)
-            self._exchange(self.plan_feedthrough, t + h, mark)
+            self._feedthrough_after_steps(t + h, mark)
         self._check_finite(t + h)
 
     # -------------------------------------------------------------------- run

@@ -94,23 +94,40 @@ def inertia_positive_definite(model: Coefficients) -> bool:
     return model.phi22 > 0 and det(1.0) > 0 and det(-1.0) > 0
 
 
+def inertia_of(model: Coefficients, q2: float) -> tuple[float, float, float]:
+    """(Phi11, Phi12, Phi22) of the appendix's Phi(q) (it depends on q2 only)."""
+    c2 = math.cos(q2)
+    return (model.phi11 + 2.0 * model.phi_c * c2, model.phi12 + model.phi_c * c2, model.phi22)
+
+
+def coriolis_product_of(model: Coefficients, q2: float, x1: float, x2: float,
+                        y1: float, y2: float) -> tuple[float, float]:
+    """C(q, x) y with the appendix's C(q, x) = [[-h x2, -h (x1 + x2)], [h x1, 0]], h = phi_c sin q2."""
+    h = model.phi_c * math.sin(q2)
+    return (-h * (x2 * y1 + (x1 + x2) * y2), h * x1 * y1)
+
+
+def gravity_of(model: Coefficients, q1: float, q2: float) -> tuple[float, float]:
+    """G(q), appendix."""
+    s12 = model.grav12 * math.sin(q1 + q2)
+    return (model.g * (model.grav1 * math.sin(q1) + s12), model.g * s12)
+
+
 def inertia(model: Coefficients, q: np.ndarray) -> np.ndarray:
-    """Phi(q), appendix."""
-    c2 = np.cos(q[1])
-    m12 = model.phi12 + model.phi_c * c2
-    return np.array([[model.phi11 + 2.0 * model.phi_c * c2, m12], [m12, model.phi22]])
+    """Phi(q), appendix (matrix)."""
+    m11, m12, m22 = inertia_of(model, q[1])
+    return np.array([[m11, m12], [m12, m22]])
 
 
 def coriolis(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    """C(q, q'), appendix (Christoffel form, so that P2 and P3 hold)."""
+    """C(q, q'), appendix (Christoffel form, so that P2 and P3 hold) (matrix)."""
     h = model.phi_c * np.sin(q[1])
     return np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
 
 
 def gravity(model: Coefficients, q: np.ndarray) -> np.ndarray:
-    """G(q), appendix."""
-    s12 = model.grav12 * np.sin(q[0] + q[1])
-    return model.g * np.array([model.grav1 * np.sin(q[0]) + s12, s12])
+    """G(q), appendix (array)."""
+    return np.array(gravity_of(model, q[0], q[1]))
 
 
 def potential_energy(model: Coefficients, q: np.ndarray) -> float:
@@ -124,27 +141,19 @@ def kinetic_energy(model: Coefficients, q: np.ndarray, dq: np.ndarray) -> float:
 
 def inverse_inertia(model: Coefficients, q: np.ndarray) -> np.ndarray:
     """Phi(q)^-1 in closed form; its rows are the b_i(y) of (12)."""
-    c2 = np.cos(q[1])
-    a = model.phi11 + 2.0 * model.phi_c * c2
-    b = model.phi12 + model.phi_c * c2
-    d = model.phi22
-    det = a * d - b * b
-    return np.array([[d, -b], [-b, a]]) / det
+    a, b, d = inertia_of(model, q[1])
+    return np.array([[d, -b], [-b, a]]) / (a * d - b * b)
 
 
 def acceleration_of(model: Coefficients, q1: float, q2: float, dq1: float, dq2: float,
                     tau1: float, tau2: float) -> tuple[float, float]:
     """q'' from (1) on floats: Phi(q)^-1 (Gamma - C(q, q') q' - Fv q' - G(q)), Phi^-1 in closed form."""
-    c2 = math.cos(q2)
-    h = model.phi_c * math.sin(q2)
-    phi11 = model.phi11 + 2.0 * model.phi_c * c2
-    phi12 = model.phi12 + model.phi_c * c2
-    phi22 = model.phi22
-    s12 = model.grav12 * math.sin(q1 + q2)
+    phi11, phi12, phi22 = inertia_of(model, q2)
+    c1, c2 = coriolis_product_of(model, q2, dq1, dq2, dq1, dq2)
+    g1, g2 = gravity_of(model, q1, q2)
     fv1, fv2 = model.Fv
-    # right-hand side Gamma - C q' - Fv q' - G, with C q' from the appendix's C
-    r1 = tau1 + h * dq2 * dq1 + h * (dq1 + dq2) * dq2 - fv1 * dq1 - model.g * (model.grav1 * math.sin(q1) + s12)
-    r2 = tau2 - h * dq1 * dq1 - fv2 * dq2 - model.g * s12
+    r1 = tau1 - c1 - fv1 * dq1 - g1
+    r2 = tau2 - c2 - fv2 * dq2 - g2
     det = phi11 * phi22 - phi12 * phi12
     return (phi22 * r1 - phi12 * r2) / det, (phi11 * r2 - phi12 * r1) / det
 

@@ -1,6 +1,8 @@
 """Observer-based control laws of Khelfi et al. (1996), section 4, and the reference q_d(t)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import bn2dof
@@ -14,23 +16,51 @@ def check_gains(Kp: np.ndarray, Kv: np.ndarray) -> None:
             require(value >= 0 and np.isfinite(value), f"{name}[{i + 1}] = {value}: gains must be >= 0")
 
 
+def pd_gravity_of(model: bn2dof.Coefficients, Kp, Kv, q, dq_hat, q_d) -> list[float]:
+    """(68) on floats: Gamma = G(q) - Kp (q - q_d) - Kv q_hat'."""
+    g1, g2 = bn2dof.gravity_of(model, q[0], q[1])
+    return [g1 - Kp[0] * (q[0] - q_d[0]) - Kv[0] * dq_hat[0],
+            g2 - Kp[1] * (q[1] - q_d[1]) - Kv[1] * dq_hat[1]]
+
+
+def trajectory_tracking_of(model: bn2dof.Coefficients, Kp, Kv, q, dq_hat, q_d, dq_d, ddq_d) -> list[float]:
+    """(79) on floats, with the estimate q_hat' in place of q' wherever it appears:
+    Gamma = Phi(q) q_d'' + C(q, q_hat') q_d' + Fv q_d' + G(q) - Kp (q - q_d) - Kv (q_hat' - q_d')."""
+    m11, m12, m22 = bn2dof.inertia_of(model, q[1])
+    c1, c2 = bn2dof.coriolis_product_of(model, q[1], dq_hat[0], dq_hat[1], dq_d[0], dq_d[1])
+    g1, g2 = bn2dof.gravity_of(model, q[0], q[1])
+    fv1, fv2 = model.Fv
+    return [m11 * ddq_d[0] + m12 * ddq_d[1] + c1 + fv1 * dq_d[0] + g1
+            - Kp[0] * (q[0] - q_d[0]) - Kv[0] * (dq_hat[0] - dq_d[0]),
+            m12 * ddq_d[0] + m22 * ddq_d[1] + c2 + fv2 * dq_d[1] + g2
+            - Kp[1] * (q[1] - q_d[1]) - Kv[1] * (dq_hat[1] - dq_d[1])]
+
+
 def pd_gravity(model: bn2dof.Coefficients, Kp, Kv, q, dq_hat, q_d) -> np.ndarray:
-    """(68): Gamma = G(q) - Kp (q - q_d) - Kv q_hat'."""
-    return bn2dof.gravity(model, q) - Kp * (q - q_d) - Kv * dq_hat
+    """(68) (arrays)."""
+    return np.array(pd_gravity_of(model, Kp, Kv, q, dq_hat, q_d))
 
 
 def trajectory_tracking(model: bn2dof.Coefficients, Kp, Kv, q, dq_hat, q_d, dq_d, ddq_d) -> np.ndarray:
-    """(79) with the estimate q_hat' in place of q' wherever it appears:
-    Gamma = Phi(q) q_d'' + C(q, q_hat') q_d' + Fv q_d' + G(q) - Kp (q - q_d) - Kv (q_hat' - q_d')."""
-    return (bn2dof.inertia(model, q) @ ddq_d + bn2dof.coriolis(model, q, dq_hat) @ dq_d
-            + model.Fv * dq_d + bn2dof.gravity(model, q) - Kp * (q - q_d) - Kv * (dq_hat - dq_d))
+    """(79) with q_hat' for q' (arrays)."""
+    return np.array(trajectory_tracking_of(model, Kp, Kv, q, dq_hat, q_d, dq_d, ddq_d))
 
 
-def reference(a, b, omega, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """q_d(t) = a - b cos(omega t) and its analytic first and second derivatives.
+def reference_of(a, b, omega, t: float) -> tuple[list[float], list[float], list[float]]:
+    """q_d(t) = a - b cos(omega t) and its analytic first and second derivatives, on floats.
 
     b = 0 gives the constant set-point a; Khelfi section 5 and Humaloja section 7
     use a = 0.8, b = 1, omega = (pi/4, pi/5).
     """
-    c, s = np.cos(omega * t), np.sin(omega * t)
-    return a - b * c, b * omega * s, b * omega**2 * c
+    q_d, dq_d, ddq_d = [], [], []
+    for a_i, b_i, w_i in zip(a, b, omega):
+        c, s = math.cos(w_i * t), math.sin(w_i * t)
+        q_d.append(a_i - b_i * c)
+        dq_d.append(b_i * w_i * s)
+        ddq_d.append(b_i * w_i * w_i * c)
+    return q_d, dq_d, ddq_d
+
+
+def reference(a, b, omega, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q_d(t), q_d'(t), q_d''(t) (arrays)."""
+    return tuple(np.array(v) for v in reference_of(a, b, omega, t))

@@ -76,3 +76,4 @@ class ControllerFmu(RobotFmu):
     def setup(self):
         self.model = bn2dof.coefficients_of(self)
         control_laws.check_gains(self.Kp, self.Kv)
+        self.gains_p, self.gains_v = self.Kp.tolist(), self.Kv.tolist()

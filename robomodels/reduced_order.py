@@ -72,6 +72,11 @@ def initial_z(d: Design, q: np.ndarray, dq_hat: np.ndarray) -> np.ndarray:
     return d.T[:, 0] * q + d.T[:, 1] * dq_hat
 
 
+def velocity_estimate_of(d: Design, z, q) -> list[float]:
+    """dq_hat = M_i2 z_i + E_i2 y_i = z_i / R_i2 - N_i q_i (15), on floats."""
+    return [m * z_i - n * q_i for (n, _, _, m), z_i, q_i in zip(d.per_joint, z, q)]
+
+
 def estimate(d: Design, z: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(q_hat, dq_hat) = x_hat = M z + E y (15). q_hat = q exactly (E_i1 = 1, M_i1 = 0)."""
     q_hat = d.M[:, 0] * z + d.E[:, 0] * q
@@ -86,9 +91,9 @@ def z_rate_of(d: Design, model: bn2dof.Coefficients, z, q, tau) -> list[float]:
     (15) that is R_i2 times the model's acceleration at (y, dq_hat) under u.
     The observer's model is the 2-DoF appendix robot.
     """
-    (n1, l1, r1, m1), (n2, l2, r2, m2) = d.per_joint
+    (n1, l1, r1, _), (n2, l2, r2, _) = d.per_joint
     q1, q2 = q
-    dq_hat1, dq_hat2 = m1 * z[0] - n1 * q1, m2 * z[1] - n2 * q2          # (15)
+    dq_hat1, dq_hat2 = velocity_estimate_of(d, z, q)                      # (15)
     a1, a2 = bn2dof.acceleration_of(model, q1, q2, dq_hat1, dq_hat2, tau[0], tau[1])
     return [n1 * z[0] + l1 * q1 + r1 * a1, n2 * z[1] + l2 * q2 + r2 * a2]
 
