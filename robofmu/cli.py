@@ -23,7 +23,7 @@ def _run(args) -> int:
     import time
 
     from .api import ensure_fmus
-    from .master import RunFailed, simulate
+    from .master import CoSimulation, RunFailed
     from .results import failed_path, write_result
     from .scenario import load_scenario, parse_setting, with_overrides
 
@@ -33,6 +33,8 @@ def _run(args) -> int:
     scenario = with_overrides(scenario, step=args.step, ordering=args.ordering, stop=args.stop,
                               settings=settings, every=args.every)
     out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}.csv"
+    if args.profile and args.engine != "robofmu":
+        raise RobofmuError("--profile: only the robofmu engine can be profiled")
     started = time.perf_counter()
     try:
         if args.engine == "libcosim":
@@ -40,7 +42,8 @@ def _run(args) -> int:
 
             frame = simulate_libcosim(scenario)
         else:
-            frame = simulate(scenario, progress=sys.stderr.isatty())
+            cosimulation = CoSimulation(scenario, progress=sys.stderr.isatty(), profile=args.profile)
+            frame = cosimulation.run()
     except RunFailed as failure:
         if failure.partial is not None and len(failure.partial):
             partial = write_result(failure.partial, failed_path(out))
@@ -54,6 +57,11 @@ def _run(args) -> int:
     print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({ordering}) "
           f"to t = {scenario.stop:g} s in {elapsed:.2f} s -> {out} ({len(frame)} rows, "
           f"{len(frame.columns) - 1} signals)")
+    if args.profile:
+        table = cosimulation.profile_table()
+        print("where a step's time goes (FMI calls with the model inside them, and the master):")
+        for part, row in table.iterrows():
+            print(f"  {part:16s} {row['us_per_step']:9.1f} us/step  {100 * row['share']:5.1f} %")
     return 0
 
 
@@ -142,6 +150,8 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--every", type=int, help="record every m-th communication point (default: the scenario's)")
     run.add_argument("--out", help="result CSV (default: results/<scenario>.csv)")
     run.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    run.add_argument("--profile", action="store_true",
+                     help="report the share of a step spent in each FMU and in the master")
     run.add_argument("--engine", choices=["robofmu", "libcosim"], default="robofmu",
                      help="co-simulate with robofmu's master (default) or with libcosim via an SSP export")
     run.set_defaults(handler=_run)

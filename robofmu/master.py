@@ -28,6 +28,7 @@ import heapq
 import math
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -243,9 +244,12 @@ class CoSimulation:
     nothing and looks nothing up by name.
     """
 
-    def __init__(self, scenario: Scenario, progress: bool = False):
+    def __init__(self, scenario: Scenario, progress: bool = False, profile: bool = False):
         self.scenario = scenario
         self.progress = progress
+        self.profile = profile
+        self.seconds_in_fmu = [0.0] * len(scenario.instances)  # filled when profiling
+        self.seconds_in_loop = 0.0
         self.names = list(scenario.instances)
         self.schedule = feedthrough_schedule(scenario)
         self.bus = (ctypes.c_double * max(1, len(self.schedule.slot_of)))()
@@ -317,6 +321,21 @@ class CoSimulation:
         label = STATUS[status] if 0 <= status < len(STATUS) else f"{status} (illegal)"
         return RunFailed(f"{name}: {what} failed with status {label} at t = {time:.6g} s: {reason}", time)
 
+    def _function(self, i: int, name: str):
+        """An FMU's raw ctypes function; when profiling, wrapped to add its time to instance i."""
+        function = self.slaves[i]._functions[name]
+        if not self.profile:
+            return function
+        clock, seconds = time.perf_counter, self.seconds_in_fmu
+
+        def timed(*args):
+            started = clock()
+            status = function(*args)
+            seconds[i] += clock() - started
+            return status
+
+        return timed
+
     def _prepare(self) -> None:
         """ctypes call plans for the hot loop, once the FMUs are instantiated."""
         def plan(action: _Action):
@@ -325,14 +344,14 @@ class CoSimulation:
             vrs = (ctypes.c_uint * n)(*action.vrs)
             if action.kind == "get":
                 values = (ctypes.c_double * n).from_buffer(self.bus, action.slots[0] * 8)
-                return (True, slave._functions["fmi2GetReal"], slave.component, vrs, n, values,
-                        (), action.instance)
-            return (False, slave._functions["fmi2SetReal"], slave.component, vrs, n,
+                return (True, self._function(action.instance, "fmi2GetReal"), slave.component, vrs, n,
+                        values, (), action.instance)
+            return (False, self._function(action.instance, "fmi2SetReal"), slave.component, vrs, n,
                     (ctypes.c_double * n)(), tuple(enumerate(action.slots)), action.instance)
 
         self.plan_full = [plan(a) for a in self.schedule.full]
         gs_in_plans = {i: [plan(a) for a in self.gs_in[i]] for i in self.order}
-        self.plan_gs = [(i, self.slaves[i]._functions["fmi2DoStep"], self.slaves[i].component,
+        self.plan_gs = [(i, self._function(i, "fmi2DoStep"), self.slaves[i].component,
                          gs_in_plans[i], [plan(a) for a in self.gs_out[i]]) for i in self.order]
 
         # The gauss-seidel feedthrough pass at t_k + H often repeats what the steps just
@@ -351,7 +370,7 @@ class CoSimulation:
             return base + (fetched_after_step, ())
 
         self.plan_feedthrough = [feedthrough_plan(a) for a in self.schedule.feedthrough]
-        self.plan_steps = [(i, s._functions["fmi2DoStep"], s.component) for i, s in enumerate(self.slaves)]
+        self.plan_steps = [(i, self._function(i, "fmi2DoStep"), s.component) for i, s in enumerate(self.slaves)]
 
     def _exchange(self, plans, time: float, mark: int) -> None:
         bus = self.bus
@@ -479,6 +498,7 @@ class CoSimulation:
             self._record(data[0], s.start)
             rows = 1
             update = max(1, n_steps // 200)
+            loop_started = time.perf_counter()
             for k in range(n_steps):
                 t = s.start + k * s.step
                 self._step(t, s.step)
@@ -487,6 +507,7 @@ class CoSimulation:
                     rows += 1
                 if bar is not None and (k + 1) % update == 0:
                     bar.update(update)
+            self.seconds_in_loop = time.perf_counter() - loop_started
         except RunFailed as failure:
             failure.partial = self._frame(times[:rows], data[:rows])
             raise
@@ -495,6 +516,17 @@ class CoSimulation:
                 bar.close()
             self.close()
         return self._frame(times, data)
+
+    def profile_table(self) -> pd.DataFrame:
+        """Where a step's time went (after a run with ``profile=True``): each FMU's FMI calls
+        (get, set, doStep, with the model arithmetic inside them) and the master's own work."""
+        steps = max(1, self.scenario.n_steps)
+        rows = [(name, seconds) for name, seconds in zip(self.names, self.seconds_in_fmu)]
+        rows.append(("master", self.seconds_in_loop - sum(self.seconds_in_fmu)))
+        table = pd.DataFrame(rows, columns=["part", "seconds"]).set_index("part")
+        table["us_per_step"] = table["seconds"] / steps * 1e6
+        table["share"] = table["seconds"] / max(self.seconds_in_loop, 1e-12)
+        return table
 
     def _frame(self, times: np.ndarray, data: np.ndarray) -> pd.DataFrame:
         frame = pd.DataFrame(data, columns=self.columns)

@@ -77,3 +77,14 @@ def test_plot_writes_png(two_runs, tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code, _, stderr = robofmu("plot", two_runs[0], "--signals", "plant.nope", "--out", out)
     assert code == 2 and "no signal plant.nope" in stderr
+
+
+def test_profile_reports_every_fmu_and_the_master(fmu_dir, tmp_path):
+    code, stdout, stderr = robofmu("run", SCENARIO, "--stop", "0.2", "--profile", "--out", tmp_path / "p.csv",
+                                   "--fmus", fmu_dir)
+    assert code == 0, stderr
+    lines = stdout.splitlines()[2:]
+    parts = {line.split()[0]: float(line.split()[-2]) for line in lines}
+    assert set(parts) == {"reference", "plant", "observer", "controller", "master"}
+    assert 99.0 < sum(parts.values()) < 101.0  # shares in percent add up
+    assert parts["observer"] > parts["reference"]  # the observer integrates, the reference only evaluates
