@@ -4,8 +4,9 @@ Prints, measured in one run:
 * the master on ``khelfi_p2p_roo`` (H = 1 ms);
 * the monolithic reference of the same scenario (scipy solve_ivp);
 * the master on three trivial FMUs (benchmarks/integrator.py, x' = u in a ring)
-  for the same number of steps, and a plain fmpy loop over the same three FMUs
-  (one get, one set, one doStep each per step): the cost floor;
+  for the same number of steps, a plain fmpy loop over the same three FMUs
+  (one get, one set, one doStep each per step), and fmpy's native container
+  FMU running them: the cost floor;
 and the ratios between them. A benchmark, not a test: it asserts nothing.
 """
 from __future__ import annotations
@@ -23,6 +24,67 @@ def build_trivial(out_dir: Path) -> Path:
     from .build import ModelSource, build_fmu
 
     return build_fmu(ModelSource("benchmarks", TRIVIAL_SOURCE), out_dir, shim_so=None)
+
+
+def build_container(fmu: Path, out_dir: Path, step: float) -> Path:
+    """fmpy's container FMU (native, Jacobi, fixed step) over three copies of ``fmu`` in a ring.
+
+    fmpy 0.3.32's container writer emits connection type "Real" for FMI 2
+    components, which its own runtime rejects; "Float64" works, so the written
+    configuration is patched.
+    """
+    import json
+    import shutil
+    import zipfile
+
+    from fmpy import read_model_description
+    from fmpy.container_fmu.cli import create_container_fmu
+    from fmpy.container_fmu.config import Component, Configuration, Connection
+    from fmpy.model_description import CoSimulation, ModelDescription, ModelVariable
+
+    components = []
+    for name in "abc":
+        copy = out_dir / f"{name}.fmu"
+        shutil.copy(fmu, copy)
+        components.append(Component(name=name, filename=copy, modelDescription=read_model_description(str(copy))))
+
+    def variable(component, name):
+        return next(v for v in component.modelDescription.modelVariables if v.name == name)
+
+    connections = [Connection(components[i], [variable(components[i], "y")],
+                              components[(i + 1) % 3], [variable(components[(i + 1) % 3], "u")]) for i in range(3)]
+    md = ModelDescription()
+    md.fmiVersion, md.modelName, md.instantiationToken = "3.0", "Ring", "{robofmu-bench-ring}"
+    md.coSimulation = CoSimulation()
+    md.coSimulation.modelIdentifier, md.coSimulation.fixedInternalStepSize = "container_fmu", step
+    md.modelVariables = [ModelVariable(type="Float64", variability="continuous", causality="independent",
+                                       name="time", valueReference=0)]
+    unzipped = out_dir / "container"
+    unzipped.mkdir()
+    written = out_dir / "written.fmu"
+    create_container_fmu(Configuration(parallelDoStep=False, modelDescription=md, components=components,
+                                       connections=connections, variableMappings={}), unzipped, written)
+    container = out_dir / "Container.fmu"
+    with zipfile.ZipFile(written) as source, zipfile.ZipFile(container, "w", zipfile.ZIP_DEFLATED) as target:
+        for item in source.infolist():
+            data = source.read(item.filename)
+            if item.filename == "resources/container.json":
+                configuration = json.loads(data)
+                for connection in configuration["connections"]:
+                    if connection["variableType"] == "Real":
+                        connection["variableType"] = "Float64"
+                data = json.dumps(configuration, indent=2).encode()
+            target.writestr(item, data)
+    return container
+
+
+def container_run(container: Path, n_steps: int, step: float) -> float:
+    """Seconds for fmpy.simulate_fmu of the container over ``n_steps`` (one output point)."""
+    from fmpy import simulate_fmu
+
+    started = time.perf_counter()
+    simulate_fmu(str(container), stop_time=n_steps * step, step_size=step, output_interval=n_steps * step)
+    return time.perf_counter() - started
 
 
 def trivial_scenario(fmu: Path, n_steps: int, step: float):
@@ -91,15 +153,19 @@ def main(args) -> int:
         trivial = build_trivial(Path(tmp))
         floor_master, _ = timed(simulate, trivial_scenario(trivial, n, scenario.step))
         floor_fmpy = plain_fmpy_loop(trivial, n, scenario.step)
+        container = build_container(trivial, Path(tmp), scenario.step)
+        floor_container = container_run(container, n, scenario.step)
     us = 1e6 / n
     print(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
     print(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
     print(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
     print(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
     print(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
+    print(f"  3 trivial FMUs, fmpy container FMU  {floor_container:8.3f} s  {floor_container * us:8.1f} us/step")
     print("ratios:")
     print(f"  real scenario / plain fmpy floor    {real / floor_fmpy:8.2f}")
     print(f"  real scenario / master floor        {real / floor_master:8.2f}")
     print(f"  real scenario / monolithic          {real / mono:8.2f}")
     print(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
+    print(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
     return 0
