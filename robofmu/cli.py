@@ -52,6 +52,9 @@ def _run(args) -> int:
                                f"in {partial})") from None
         raise RobofmuError(f"{scenario.label}: run failed: {failure}") from None
     elapsed = time.perf_counter() - started
+    if args.engine == "robofmu":
+        for warning in cosimulation.log.warnings():
+            print(f"robofmu: warning: {warning}", file=sys.stderr)
     write_result(frame, out)
     ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
     print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({ordering}) "

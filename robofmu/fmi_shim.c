@@ -422,7 +422,10 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
             category = "logStatusError";
         }
     }
-    if (status == fmi2Error || status == fmi2Fatal || category_enabled(w, category))
+    /* Warnings, errors and fatal errors always reach the host, logging on or off:
+     * a model's warning (e.g. a violated design condition) is what the user must see. */
+    if (status == fmi2Warning || status == fmi2Error || status == fmi2Fatal
+        || category_enabled(w, category))
         log_to_host(&w->host, w->instanceName, status, category, message);
 }
 

@@ -223,6 +223,11 @@ class _Log:
         self.messages.setdefault(name, []).append((self.count, status, text))
         self.count += 1
 
+    def warnings(self) -> list[str]:
+        """Every warning the FMUs logged, as ``instance: message``."""
+        return [f"{name}: {' '.join(text.removeprefix(name + ': ').split())}"
+                for name, messages in self.messages.items() for _, status, text in messages if status == 1]
+
     def problem_since(self, name: str, mark: int) -> str:
         """The FMU's own warning/error messages logged since ``mark``, on one line.
 
@@ -447,8 +452,9 @@ class CoSimulation:
                            list(inst.real_parameters.values()))
             if inst.string_parameters:
                 vrs = [inst.fmu.variables[n].value_reference for n in inst.string_parameters]
+                # fmpy's setString encodes the str values itself
                 self._call(i, "setting parameters", s.start, slave.setString, vrs,
-                           [v.encode() for v in inst.string_parameters.values()])
+                           list(inst.string_parameters.values()))
         for i, slave in enumerate(self.slaves):
             self._call(i, "fmi2EnterInitializationMode", s.start, slave.enterInitializationMode)
         # Inputs are set (and feedthrough resolved) in initialisation mode, so that

@@ -154,3 +154,13 @@ def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
 def test_stop_not_multiple_of_step_is_an_error(fmu_dir):
     with pytest.raises(RobofmuError, match="not a whole multiple"):
         robofmu.run(SCENARIOS / "khelfi_p2p_roo.toml", step=3e-3, fmu_dir=fmu_dir, build=False)
+
+
+def test_string_parameters_reach_the_fmu(fmu_dir):
+    s = with_overrides(load_scenario(SCENARIOS / "khelfi_p2p_hgo60.toml", fmu_dir), stop=0.02)
+    rk4 = simulate(s)
+    euler = simulate(with_overrides(s, settings={"observer.integrator": "euler"}))
+    difference = np.max(np.abs(rk4["observer.dq_hat[1]"] - euler["observer.dq_hat[1]"]))
+    assert 1e-4 < difference < 1.0  # a different integrator, the same observer
+    with pytest.raises(RunFailed, match="integrator = 'midpoint'"):
+        simulate(with_overrides(s, settings={"observer.integrator": "midpoint"}))
