@@ -1,0 +1,165 @@
+"""The simulation figures of Humaloja et al. (VDC with decentralized observers), section 7.
+
+From runs of the shipped scenarios ``humaloja_vdc2`` (the paper's 2-link case) and
+``humaloja_vdc4`` (the same design on 4 links), recorded at every communication point:
+
+* Fig. 2: joint angles q_i and the desired q_d,i;
+* Fig. 3: tracking errors e_i = q_i - q_d,i, with the detail for t >= 1 s in red axes;
+* Fig. 4: velocities of the observer: the OCR'd caption reads "q_i' - q_id'" and the text
+  says "thereafter the observed velocities are in accordance with the desired velocities",
+  so the solid lines are qdot_hat_i - qdot_d,i (hat restored); the dashed lines are the
+  observer errors proper, qdot_hat_i - qdot_i. Detail for t >= 1 s in red axes;
+* the Lyapunov function v of (42) along both runs (log scale), which the paper only uses
+  in the proof of Theorem 6.3.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .build import REPO
+
+SCENARIOS = {"humaloja": REPO / "scenarios" / "humaloja_vdc2.toml",
+             "humaloja4": REPO / "scenarios" / "humaloja_vdc4.toml"}
+DETAIL_FROM = 1.0   # s, the red detail axes of Figs 3 and 4
+
+
+def _run(path: str, fmu_dir: str | None) -> pd.DataFrame:
+    from .api import run
+    from .scenario import load_scenario
+
+    scenario = load_scenario(path, fmu_dir)
+    scenario.record_every = 1
+    return run(scenario)
+
+
+def vdc_runs(fmu_dir: Path | None = None) -> dict[str, pd.DataFrame]:
+    """Both shipped VDC scenarios, run in parallel, every communication point recorded."""
+    from .api import ensure_fmus
+
+    fmu_dir = ensure_fmus(fmu_dir, quiet=True)
+    names = list(SCENARIOS)
+    with ProcessPoolExecutor(max_workers=min(len(names), os.cpu_count() or 1)) as pool:
+        frames = pool.map(_run, [str(SCENARIOS[n]) for n in names], [str(fmu_dir)] * len(names))
+        return dict(zip(names, frames))
+
+
+def joints(frame: pd.DataFrame) -> int:
+    return sum(1 for c in frame.columns if c.startswith("plant.q["))
+
+
+def _signal(frame, base, n):
+    return np.stack([frame[f"{base}[{i}]"].to_numpy() for i in range(1, n + 1)], axis=1)
+
+
+def lyapunov_of(frame: pd.DataFrame, ell: float = 200.0) -> np.ndarray:
+    """v of (42) from a recorded run of a shipped scenario (default model: l = m = I = 1, I_m = 0.1)."""
+    from robomodels import vdc
+
+    n = joints(frame)
+    chain = vdc.make_chain([1.0] * n, [1.0] * n, [1.0] * n, [0.1] * n)
+
+    def link(prefix):
+        return np.stack([_signal(frame, f"{prefix}_{c}", n) for c in ("x", "y", "omega")], axis=2)
+
+    return vdc.lyapunov(chain, np.full(n, ell), link("controller.V_r"), link("plant.V"),
+                        link("observer.V_hat"), _signal(frame, "controller.dq_r", n),
+                        _signal(frame, "plant.dq", n), _signal(frame, "observer.dq_hat", n),
+                        _signal(frame, "observer.q_hat", n), _signal(frame, "plant.q", n))
+
+
+def _detail(ax, t, curves, styles):
+    """Red inset axes with the curves for t >= DETAIL_FROM (Figs 3 and 4 of the paper)."""
+    inset = ax.inset_axes([0.35, 0.45, 0.6, 0.45])
+    mask = t >= DETAIL_FROM
+    for y, (label, style) in zip(curves, styles):
+        inset.plot(t[mask], y[mask], style, lw=0.9, label=label)
+    inset.set_xlim(DETAIL_FROM, t[-1])
+    for spine in inset.spines.values():
+        spine.set_color("red")
+    inset.tick_params(colors="red", labelsize=7)
+    inset.yaxis.get_offset_text().set_color("red")
+    inset.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    inset.set_title(f"t >= {DETAIL_FROM:g} s", color="red", fontsize=8)
+
+
+STYLES = ["C0-", "C1-", "C2-", "C3-", "C4-", "C5-"]
+
+
+def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
+                runs: dict[str, pd.DataFrame] | None = None) -> list[Path]:
+    """Figs 2-4 of Humaloja et al. for the 2-link (``humaloja_fig*.png``) and 4-link
+    (``humaloja4_fig*.png``) scenarios, and ``humaloja_lyapunov.png``; returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = runs or vdc_runs(fmu_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    def save(fig, name):
+        path = out_dir / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+
+    for key, frame in runs.items():
+        n = joints(frame)
+        t = frame["time"].to_numpy()
+        q, q_d = _signal(frame, "plant.q", n), _signal(frame, "reference.q_ref", n)
+        dq, dq_d = _signal(frame, "plant.dq", n), _signal(frame, "reference.dq_ref", n)
+        dq_hat = _signal(frame, "observer.dq_hat", n)
+        where = f"{n} links"
+
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for i in range(n):
+            ax.plot(t, q[:, i], STYLES[i], lw=1.2, label=f"q_{i + 1}")
+            ax.plot(t, q_d[:, i], STYLES[i][:2] + "--", lw=1.0, label=f"q_{i + 1}d")
+        ax.set(xlabel="t [s]", ylabel="rad", xlim=(t[0], t[-1]),
+               title=f"Fig. 2. Joint angle trajectories and their desired values ({where})")
+        ax.legend(fontsize=8, ncol=2)
+        ax.grid(alpha=0.3)
+        save(fig, f"{key}_fig2.png")
+
+        e = q - q_d
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for i in range(n):
+            ax.plot(t, e[:, i], STYLES[i], lw=1.2, label=f"e_{i + 1} = q_{i + 1} - q_{i + 1}d")
+        _detail(ax, t, [e[:, i] for i in range(n)], [(f"e_{i + 1}", STYLES[i]) for i in range(n)])
+        ax.set(xlabel="t [s]", ylabel="rad", xlim=(t[0], t[-1]),
+               title=f"Fig. 3. Tracking errors ({where})")
+        ax.legend(fontsize=8, loc="lower left")
+        ax.grid(alpha=0.3)
+        save(fig, f"{key}_fig3.png")
+
+        fig, ax = plt.subplots(figsize=(7, 4))
+        curves, styles = [], []
+        for i in range(n):
+            ax.plot(t, dq_hat[:, i] - dq_d[:, i], STYLES[i], lw=1.2, label=f"dq_hat_{i + 1} - dq_{i + 1}d")
+            ax.plot(t, dq_hat[:, i] - dq[:, i], STYLES[i][:2] + "--", lw=1.0,
+                    label=f"dq_hat_{i + 1} - dq_{i + 1} (observer error)")
+            curves += [dq_hat[:, i] - dq_d[:, i], dq_hat[:, i] - dq[:, i]]
+            styles += [(None, STYLES[i]), (None, STYLES[i][:2] + "--")]
+        _detail(ax, t, curves, styles)
+        ax.set(xlabel="t [s]", ylabel="rad/s", xlim=(t[0], t[-1]),
+               title=f"Fig. 4. Observed velocities: errors to desired and true ({where})")
+        ax.legend(fontsize=7, loc="lower left")
+        ax.grid(alpha=0.3)
+        save(fig, f"{key}_fig4.png")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, frame in runs.items():
+        ax.semilogy(frame["time"], lyapunov_of(frame), lw=1.2, label=f"{joints(frame)} links")
+    ax.set(xlabel="t [s]", ylabel="v", title="Lyapunov function v of (42) along the runs")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    save(fig, "humaloja_lyapunov.png")
+    return paths
