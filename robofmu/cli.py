@@ -192,6 +192,11 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
     bench.add_argument("--stop", type=float, default=10.0, help="simulated time of the scenario run (s)")
     bench.set_defaults(handler=_bench)
+
+    from . import report, sweep  # the discretization study (issue 5)
+
+    sweep.add_parser(commands)
+    report.add_parser(commands)
     return parser
 
 

@@ -34,25 +34,9 @@ def compile_shim(build_dir: Path) -> Path:
 
     Raises RuntimeError if no C compiler is available or compilation fails.
     """
-    compiler = shutil.which("cc") or shutil.which("gcc")
-    if compiler is None:
-        raise RuntimeError(
-            "robofmu build needs a C compiler (cc) to install the FMI error shim"
-        )
-    build_dir = Path(build_dir)
-    build_dir.mkdir(parents=True, exist_ok=True)
-    output = build_dir / "fmi_shim.so"
-    command = [
-        compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
-        "-o", str(output), str(SHIM_SOURCE), "-ldl",
-    ]
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise RuntimeError(
-            f"compiling the FMI error shim failed ({' '.join(command)}):\n"
-            f"{result.stderr}"
-        )
-    return output
+    from .native import compile_c
+
+    return compile_c(SHIM_SOURCE, Path(build_dir) / "fmi_shim.so", "the FMI error shim")
 
 
 def _model_identifier(fmu: zipfile.ZipFile) -> str:

@@ -43,6 +43,59 @@ from .errors import RobofmuError
 from .scenario import Scenario
 
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+RUN_OK = 0
+
+
+# ctypes mirrors of the structs in robofmu/loop.c (keep in sync).
+class ActionStruct(ctypes.Structure):
+    _fields_ = [("kind", ctypes.c_int), ("instance", ctypes.c_int), ("function", ctypes.c_void_p),
+                ("component", ctypes.c_void_p), ("vrs", ctypes.POINTER(ctypes.c_uint)), ("n", ctypes.c_size_t),
+                ("values", ctypes.POINTER(ctypes.c_double)), ("slots", ctypes.POINTER(ctypes.c_int)),
+                ("skippable", ctypes.c_int), ("previous", ctypes.POINTER(ctypes.c_double)),
+                ("previous_index", ctypes.POINTER(ctypes.c_int))]
+
+
+class GaussSeidelStruct(ctypes.Structure):
+    _fields_ = [("instance", ctypes.c_int), ("do_step", ctypes.c_void_p), ("component", ctypes.c_void_p),
+                ("inputs", ctypes.POINTER(ActionStruct)), ("n_inputs", ctypes.c_int),
+                ("outputs", ctypes.POINTER(ActionStruct)), ("n_outputs", ctypes.c_int)]
+
+
+class LoopStruct(ctypes.Structure):
+    _fields_ = [("gauss_seidel", ctypes.c_int), ("n_instances", ctypes.c_int),
+                ("full", ctypes.POINTER(ActionStruct)), ("n_full", ctypes.c_int),
+                ("feedthrough", ctypes.POINTER(ActionStruct)), ("n_feedthrough", ctypes.c_int),
+                ("order", ctypes.POINTER(GaussSeidelStruct)), ("n_order", ctypes.c_int),
+                ("do_step", ctypes.POINTER(ctypes.c_void_p)), ("component", ctypes.POINTER(ctypes.c_void_p)),
+                ("bus", ctypes.POINTER(ctypes.c_double)), ("n_bus", ctypes.c_int),
+                ("record_slots", ctypes.POINTER(ctypes.c_int)), ("n_record", ctypes.c_int),
+                ("data", ctypes.POINTER(ctypes.c_double)), ("record_every", ctypes.c_int),
+                ("start", ctypes.c_double), ("step", ctypes.c_double),
+                ("seconds", ctypes.POINTER(ctypes.c_double)), ("touched", ctypes.POINTER(ctypes.c_int)),
+                ("failed_instance", ctypes.c_int), ("failed_kind", ctypes.c_int),
+                ("failed_status", ctypes.c_int), ("failed_slot", ctypes.c_int), ("failed_time", ctypes.c_double)]
+
+
+_library = None
+
+
+def _native():
+    """robofmu/loop.c, compiled once per source version (see robofmu.native).
+
+    Loaded as a PyDLL: the GIL stays held while the loop runs, so pythonfmu's
+    PyGILState_Ensure in every FMI call finds it already taken (cheap) instead
+    of re-acquiring it from scratch.
+    """
+    global _library
+    if _library is None:
+        from .native import cached_library
+
+        library = ctypes.PyDLL(str(cached_library(Path(__file__).with_name("loop.c"), "the master's loop")))
+        library.run_steps.argtypes = [ctypes.POINTER(LoopStruct), ctypes.c_long, ctypes.c_long,
+                                      ctypes.POINTER(ctypes.c_long)]
+        library.resolve.argtypes = [ctypes.POINTER(LoopStruct), ctypes.c_double]
+        _library = library
+    return _library
 
 
 class RunFailed(RobofmuError):
@@ -257,8 +310,6 @@ class CoSimulation:
         self.seconds_in_loop = 0.0
         self.names = list(scenario.instances)
         self.schedule = feedthrough_schedule(scenario)
-        self.bus = (ctypes.c_double * max(1, len(self.schedule.slot_of)))()
-        self.bus_array = np.frombuffer(self.bus, dtype=np.float64)
         self.log = _Log()
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = fmi2CallbackLoggerTYPE(self.log)
@@ -270,7 +321,6 @@ class CoSimulation:
         self._instantiated: list[FMU2Slave] = []
         self._tmp = tempfile.mkdtemp(prefix="robofmu_run_")
         self.order = [self.names.index(n) for n in stepping_order(scenario)]
-        self._touched = [False] * len(self.names)
 
         # Gauss-Seidel: an FMU's connected inputs are set right before its step,
         # and its outputs got right after (the get actions of the full schedule
@@ -296,19 +346,24 @@ class CoSimulation:
                 self.gs_out[action.instance].append(action)
 
         self.columns = [f"{inst}.{var}" for inst, var in scenario.record]
+        self.name_of_slot = {slot: f"{inst}.{var}" for (inst, var), slot in self.schedule.slot_of.items()}
         self.record_slots: list[int] = []
-        self.record_direct: list[tuple[int, int, int]] = []   # (instance, vr, column): got at record time
-        for column, (inst, var) in enumerate(scenario.record):
+        # Recorded unconnected inputs and parameters are constant: read once after
+        # initialisation into bus slots of their own, past the outputs.
+        self.record_constants: list[tuple[int, int, int]] = []   # (instance, vr, slot)
+        for inst, var in scenario.record:
             if (inst, var) in self.schedule.slot_of:
                 self.record_slots.append(self.schedule.slot_of[(inst, var)])
             elif (inst, var) in self.schedule.source_of:
                 self.record_slots.append(self.schedule.slot_of[self.schedule.source_of[(inst, var)]])
-            else:  # an unconnected input or a parameter: constant, but read from the FMU
-                self.record_slots.append(0)
+            else:
+                slot = len(self.name_of_slot)
+                self.name_of_slot[slot] = f"{inst}.{var}"
                 vr = scenario.instances[inst].fmu.variables[var].value_reference
-                self.record_direct.append((self.names.index(inst), vr, column))
-        self.record_slots_array = np.array(self.record_slots, dtype=np.intp)
-        self.name_of_slot = {slot: f"{inst}.{var}" for (inst, var), slot in self.schedule.slot_of.items()}
+                self.record_constants.append((self.names.index(inst), vr, slot))
+                self.record_slots.append(slot)
+        self.bus = (ctypes.c_double * max(1, len(self.name_of_slot)))()
+        self.bus_array = np.frombuffer(self.bus, dtype=np.float64)
 
     # ----------------------------------------------------------------- pieces
     def _call(self, i: int, what: str, time: float, function, *args):
@@ -326,100 +381,99 @@ class CoSimulation:
         label = STATUS[status] if 0 <= status < len(STATUS) else f"{status} (illegal)"
         return RunFailed(f"{name}: {what} failed with status {label} at t = {time:.6g} s: {reason}", time)
 
-    def _function(self, i: int, name: str):
-        """An FMU's raw ctypes function; when profiling, wrapped to add its time to instance i."""
-        function = self.slaves[i]._functions[name]
-        if not self.profile:
-            return function
-        clock, seconds = time.perf_counter, self.seconds_in_fmu
-
-        def timed(*args):
-            started = clock()
-            status = function(*args)
-            seconds[i] += clock() - started
-            return status
-
-        return timed
-
     def _prepare(self) -> None:
-        """ctypes call plans for the hot loop, once the FMUs are instantiated."""
-        def plan(action: _Action):
-            slave = self.slaves[action.instance]
-            n = len(action.vrs)
-            vrs = (ctypes.c_uint * n)(*action.vrs)
-            if action.kind == "get":
-                values = (ctypes.c_double * n).from_buffer(self.bus, action.slots[0] * 8)
-                return (True, self._function(action.instance, "fmi2GetReal"), slave.component, vrs, n,
-                        values, (), action.instance)
-            return (False, self._function(action.instance, "fmi2SetReal"), slave.component, vrs, n,
-                    (ctypes.c_double * n)(), tuple(enumerate(action.slots)), action.instance)
+        """The C loop's plan (robofmu/loop.c), once the FMUs are instantiated.
 
-        self.plan_full = [plan(a) for a in self.schedule.full]
-        gs_in_plans = {i: [plan(a) for a in self.gs_in[i]] for i in self.order}
-        self.plan_gs = [(i, self._function(i, "fmi2DoStep"), self.slaves[i].component,
-                         gs_in_plans[i], [plan(a) for a in self.gs_out[i]]) for i in self.order]
+        Every array the plan points into is kept alive on ``self._keep``.
+        """
+        keep = self._keep = []
+
+        def array(ctype, values):
+            values = list(values)
+            result = (ctype * max(1, len(values)))(*values)
+            keep.append(result)
+            return result
+
+        def action(a: _Action, previous=None) -> ActionStruct:
+            slave = self.slaves[a.instance]
+            n = len(a.vrs)
+            function = slave._functions["fmi2GetReal" if a.kind == "get" else "fmi2SetReal"]
+            struct = ActionStruct(kind=0 if a.kind == "get" else 1, instance=a.instance,
+                                  function=ctypes.cast(function, ctypes.c_void_p), component=slave.component,
+                                  vrs=array(ctypes.c_uint, a.vrs), n=n)
+            if a.kind == "get":
+                struct.values = ctypes.cast(ctypes.byref(self.bus, a.slots[0] * 8), ctypes.POINTER(ctypes.c_double))
+            else:
+                struct.values = array(ctypes.c_double, [0.0] * n)
+                struct.slots = array(ctypes.c_int, a.slots)
+            return struct
+
+        def actions(items: list[ActionStruct]):
+            result = (ActionStruct * max(1, len(items)))(*items)
+            keep.append(result)
+            return result, len(items)
+
+        full, n_full = actions([action(a) for a in self.schedule.full])
+        self._full = (full, n_full)
+        gs_inputs = {i: actions([action(a) for a in self.gs_in[i]]) for i in self.order}
+        gs_outputs = {i: actions([action(a) for a in self.gs_out[i]]) for i in self.order}
+        order = [GaussSeidelStruct(instance=i,
+                                   do_step=ctypes.cast(self.slaves[i]._functions["fmi2DoStep"], ctypes.c_void_p),
+                                   component=self.slaves[i].component,
+                                   inputs=gs_inputs[i][0], n_inputs=gs_inputs[i][1],
+                                   outputs=gs_outputs[i][0], n_outputs=gs_outputs[i][1]) for i in self.order]
 
         # The gauss-seidel feedthrough pass at t_k + H often repeats what the steps just
         # did: a set whose values equal those the FMU's pre-step set sent, a get from an
-        # FMU that nothing was sent to since its post-step get. Those calls are skipped,
-        # by comparing values, so what every FMU sees is unchanged.
-        def feedthrough_plan(action: _Action):
-            base = plan(action)
-            if action.kind == "set":
-                sent_before = self.gs_in[action.instance][0]
-                position = {vr: j for j, vr in enumerate(sent_before.vrs)}
-                previous = gs_in_plans[action.instance][0][5]
-                compare = tuple((position[vr], slot) for vr, slot in zip(action.vrs, action.slots))
-                return base + (previous, compare)
-            fetched_after_step = any(a is action for a in self.gs_out[action.instance])
-            return base + (fetched_after_step, ())
-
-        self.plan_feedthrough = [feedthrough_plan(a) for a in self.schedule.feedthrough]
-        self.plan_steps = [(i, self._function(i, "fmi2DoStep"), s.component) for i, s in enumerate(self.slaves)]
-
-    def _exchange(self, plans, time: float, mark: int) -> None:
-        bus = self.bus
-        for is_get, function, component, vrs, n, values, slots, i in plans:
-            if not is_get:
-                for j, slot in slots:
-                    values[j] = bus[slot]
-            status = function(component, vrs, n, values)
-            if status > 1:
-                raise self._failure(i, "fmi2GetReal" if is_get else "fmi2SetReal", status, time, mark)
-
-    def _feedthrough_after_steps(self, time: float, mark: int) -> None:
-        """Gauss-Seidel's feedthrough pass, skipping calls that would change nothing."""
-        bus = self.bus
-        touched = self._touched
-        for k in range(len(touched)):
-            touched[k] = False
-        for is_get, function, component, vrs, n, values, slots, i, previous, compare in self.plan_feedthrough:
-            if is_get:
-                if previous and not touched[i]:
-                    continue  # got right after the step, and nothing was set since
+        # FMU that nothing was sent to since its post-step get. The loop skips those, by
+        # comparing values, so what every FMU sees is unchanged.
+        feedthrough = []
+        for a in self.schedule.feedthrough:
+            struct = action(a)
+            if a.kind == "set":
+                before = self.gs_in[a.instance][0]
+                position = {vr: j for j, vr in enumerate(before.vrs)}
+                struct.skippable = 1
+                struct.previous = gs_inputs[a.instance][0][0].values
+                struct.previous_index = array(ctypes.c_int, [position[vr] for vr in a.vrs])
             else:
-                for j, slot in compare:
-                    if previous[j] != bus[slot]:
-                        break
-                else:
-                    continue  # the same values the FMU received before its step
-                for j, slot in slots:
-                    values[j] = bus[slot]
-                touched[i] = True
-            status = function(component, vrs, n, values)
-            if status > 1:
-                raise self._failure(i, "fmi2GetReal" if is_get else "fmi2SetReal", status, time, mark)
+                struct.skippable = int(any(g is a for g in self.gs_out[a.instance]))
+            feedthrough.append(struct)
+        feedthrough, n_feedthrough = actions(feedthrough)
 
-    def _record(self, row: np.ndarray, time: float) -> None:
-        row[:] = self.bus_array[self.record_slots_array]
-        for i, vr, column in self.record_direct:
-            row[column] = self._call(i, "fmi2GetReal", time, self.slaves[i].getReal, [vr])[0]
+        self.seconds = (ctypes.c_double * len(self.slaves))()
+        self.loop = LoopStruct(
+            gauss_seidel=int(self.scenario.ordering == "gauss-seidel"), n_instances=len(self.slaves),
+            full=full, n_full=n_full, feedthrough=feedthrough, n_feedthrough=n_feedthrough,
+            order=array(GaussSeidelStruct, order), n_order=len(order),
+            do_step=array(ctypes.c_void_p, [ctypes.cast(s._functions["fmi2DoStep"], ctypes.c_void_p).value
+                                            for s in self.slaves]),
+            component=array(ctypes.c_void_p, [s.component for s in self.slaves]),
+            bus=self.bus, n_bus=len(self.bus),
+            record_slots=array(ctypes.c_int, self.record_slots), n_record=len(self.record_slots),
+            record_every=self.scenario.record_every, start=self.scenario.start, step=self.scenario.step,
+            seconds=self.seconds if self.profile else None,
+            touched=array(ctypes.c_int, [0] * len(self.slaves)))
+
+    def _resolve(self, time: float) -> None:
+        """The full feedthrough schedule (initialisation and t_0)."""
+        mark = self.log.count
+        if _native().resolve(ctypes.byref(self.loop), ctypes.c_double(time)) != RUN_OK:
+            raise self._loop_failure(mark)
+
+    def _loop_failure(self, mark: int) -> RunFailed:
+        loop = self.loop
+        if loop.failed_kind == -1:  # diverged
+            slot = loop.failed_slot
+            return RunFailed(f"{self.name_of_slot.get(slot, f'slot {slot}')} = {self.bus[slot]} at "
+                             f"t = {loop.failed_time:.6g} s: the run diverged", loop.failed_time)
+        what = ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep")[loop.failed_kind]
+        return self._failure(loop.failed_instance, what, loop.failed_status, loop.failed_time, mark)
+
+    def _record_row(self, row: np.ndarray) -> None:
+        row[:] = self.bus_array[self.record_slots]
 
     def _check_finite(self, time: float) -> None:
-        # One float sum is finite iff every value is (barring an overflow of the sum,
-        # which the exact check below then clears); much cheaper than numpy per step.
-        if math.isfinite(sum(self.bus)):
-            return
         if not np.isfinite(self.bus_array).all():
             slot = int(np.flatnonzero(~np.isfinite(self.bus_array))[0])
             raise RunFailed(f"{self.name_of_slot[slot]} = {self.bus_array[slot]} at t = {time:.6g} s: "
@@ -460,29 +514,13 @@ class CoSimulation:
         # Inputs are set (and feedthrough resolved) in initialisation mode, so that
         # FMUs whose initial state follows an input (the reduced-order observer's z(0)
         # from q(0)) start consistent.
-        self._exchange(self.plan_full, s.start, self.log.count)
+        self._resolve(s.start)
         for i, slave in enumerate(self.slaves):
             self._call(i, "fmi2ExitInitializationMode", s.start, slave.exitInitializationMode)
-        self._exchange(self.plan_full, s.start, self.log.count)
+        self._resolve(s.start)
+        for i, vr, slot in self.record_constants:
+            self.bus[slot] = self._call(i, "fmi2GetReal", s.start, self.slaves[i].getReal, [vr])[0]
         self._check_finite(s.start)
-
-    def _step(self, t: float, h: float) -> None:
-        mark = self.log.count
-        if self.scenario.ordering == "jacobi":
-            for i, do_step, component in self.plan_steps:
-                status = do_step(component, t, h, 1)
-                if status > 1:
-                    raise self._failure(i, "fmi2DoStep", status, t, mark)
-            self._exchange(self.plan_full, t + h, mark)
-        else:
-            for i, do_step, component, inputs, outputs in self.plan_gs:
-                self._exchange(inputs, t, mark)
-                status = do_step(component, t, h, 1)
-                if status > 1:
-                    raise self._failure(i, "fmi2DoStep", status, t, mark)
-                self._exchange(outputs, t + h, mark)
-            self._feedthrough_after_steps(t + h, mark)
-        self._check_finite(t + h)
 
     # -------------------------------------------------------------------- run
     def run(self) -> pd.DataFrame:
@@ -492,7 +530,7 @@ class CoSimulation:
         n_rows = n_steps // every + 1
         data = np.empty((n_rows, len(self.columns)))
         times = s.start + s.step * np.arange(0, n_rows * every, every)
-        rows = 0
+        rows = ctypes.c_long(0)
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -501,21 +539,25 @@ class CoSimulation:
         try:
             self._instantiate()
             self._initialize()
-            self._record(data[0], s.start)
-            rows = 1
-            update = max(1, n_steps // 200)
-            loop_started = time.perf_counter()
-            for k in range(n_steps):
-                t = s.start + k * s.step
-                self._step(t, s.step)
-                if (k + 1) % every == 0:
-                    self._record(data[rows], t + s.step)
-                    rows += 1
-                if bar is not None and (k + 1) % update == 0:
-                    bar.update(update)
-            self.seconds_in_loop = time.perf_counter() - loop_started
+            self._record_row(data[0])
+            rows.value = 1
+            self.loop.data = data.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+            run_steps = _native().run_steps
+            # Chunks of about 1 % of the run: the progress bar moves and Ctrl-C is
+            # noticed between them; a chunk runs entirely in C.
+            chunk = max(1, n_steps // 100)
+            started = time.perf_counter()
+            for begin in range(0, n_steps, chunk):
+                end = min(n_steps, begin + chunk)
+                mark = self.log.count
+                if run_steps(ctypes.byref(self.loop), begin, end, ctypes.byref(rows)) != RUN_OK:
+                    raise self._loop_failure(mark)
+                if bar is not None:
+                    bar.update(end - begin)
+            self.seconds_in_loop = time.perf_counter() - started
+            self.seconds_in_fmu = list(self.seconds)
         except RunFailed as failure:
-            failure.partial = self._frame(times[:rows], data[:rows])
+            failure.partial = self._frame(times[:rows.value], data[:rows.value])
             raise
         finally:
             if bar is not None:

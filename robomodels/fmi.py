@@ -87,9 +87,11 @@ def require_finite(name: str, values: np.ndarray, time: float, element_names=Non
 def substeps(step: float, h_max: float) -> int:
     """Number of equal substeps of at most ``h_max`` that cover ``step`` (ceil(H/h_int)).
 
-    The relative slack keeps 1e-3/1e-4 at 10 substeps instead of 11.
+    The relative slack keeps 1e-3/1e-4 at 10 substeps instead of 11, also when a
+    host passes H give or take an ulp of t (libcosim computes the step size as a
+    difference of two times: 1.8e-12 H off at t = 8 s for H = 1 ms).
     """
-    return max(1, math.ceil(step / h_max * (1.0 - 1e-12)))
+    return max(1, math.ceil(step / h_max * (1.0 - 1e-9)))
 
 
 class RobotFmu(Fmi2Slave):

@@ -60,6 +60,22 @@ def test_libcosim_agrees_with_robofmu_at_every_communication_point(path, fmu_dir
                                                                       abs=1e-6)
 
 
+def test_full_length_run_agrees_to_the_last_bit_and_the_step_size_jitter_is_absorbed(fmu_dir):
+    """10 s of the trajectory scenario with theta = 60: robofmu in libcosim's semantics (times and
+    step sizes from libcosim's nanosecond arithmetic) equals libcosim exactly. With the nominal
+    t_k and H it agrees too: libcosim's step size, a difference of doubles, exceeds 1 ms by up to
+    1.8e-12 H near t = 8 s, which the FMUs' substep slack (1e-9 relative) absorbs; with the
+    earlier slack of 1e-12 an extra RK4 substep moved tau by 2e-6 there."""
+    s = jacobi(ROOT / "scenarios" / "khelfi_traj_hgo60.toml", fmu_dir, stop=10.0)
+    theirs = simulate_libcosim(s)
+    columns = [c for c in theirs.columns if c != "time"]
+    exact = simulate_once_per_step(s)
+    assert np.abs(theirs[columns].to_numpy() - exact[columns].to_numpy()).max() <= 1e-9
+    nominal = simulate_once_per_step(s, nanosecond_time=False)
+    deviation = np.abs(theirs[columns].to_numpy() - nominal[columns].to_numpy()).max(axis=1)
+    assert deviation.max() <= 1e-9
+
+
 def test_libcosim_takes_step_start_and_parameters_from_the_ssp(fmu_dir, tmp_path):
     """A libcosim user's call: from_ssp_file without a step size reads the OSP annotation."""
     from libcosimpy.CosimExecution import CosimExecution

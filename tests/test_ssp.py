@@ -108,9 +108,11 @@ def test_fmpy_simulates_the_archive_exactly_as_robofmu_in_fmpys_semantics(roo_ss
     # the plant starts where the SSV says (q0 = (3, -2)), not at the FMU default 0.5
     assert abs(fmpy_result["plant.q[1]"].iloc[0] - 3.0) < 0.01
     # and that semantics is not robofmu's: without the initial exchange the reduced-order
-    # observer starts from q = 0 and its first velocity estimate is wildly off
+    # observer's z(0) follows q = 0 instead of q(0) = (3, -2), and once q arrives its
+    # velocity estimate is off by tens of rad/s
     native = simulate(s)
-    assert abs(fmpy_result["observer.dq_hat[1]"].iloc[0] - native["observer.dq_hat[1]"].iloc[1]) > 10
+    early = np.abs(fmpy_result["observer.dq_hat[1]"].to_numpy()[:5] - native["observer.dq_hat[1]"].to_numpy()[1:6])
+    assert early.max() > 10
 
 
 def test_cli_export_ssp(fmu_dir, tmp_path, capsys):

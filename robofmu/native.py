@@ -1,0 +1,40 @@
+"""Compiling robofmu's small C libraries (the FMUs' error shim, the master's hot loop)."""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+
+def compile_c(source: Path, output: Path, what: str) -> Path:
+    """``cc -shared -fPIC -O2 -std=c99 -Wall -Wextra source -o output -ldl``.
+
+    Raises RuntimeError if there is no C compiler or the compilation fails.
+    """
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        raise RuntimeError(f"robofmu needs a C compiler (cc) to build {what}")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    command = [compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
+               "-o", str(output), str(source), "-ldl", "-lm"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(f"compiling {what} failed ({' '.join(command)}):\n{result.stderr}")
+    return output
+
+
+def cached_library(source: Path, what: str) -> Path:
+    """The compiled ``source``, built once per source content into the user's cache folder
+    (``$XDG_CACHE_HOME/robofmu``, default ``~/.cache/robofmu``) and reused."""
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "robofmu"
+    library = cache / f"{source.stem}-{digest}.so"
+    if not library.is_file():
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            built = compile_c(source, Path(tmp) / library.name, what)
+            os.replace(built, library)  # atomic: concurrent runs never load a half-written file
+    return library
