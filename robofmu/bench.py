@@ -143,11 +143,21 @@ def main(args) -> int:
     from .monolithic import solve
     from .scenario import load_scenario, with_overrides
 
+    from .compare import compare
+    from .results import read_result
+
     fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
     scenario = with_overrides(load_scenario(REPO / "scenarios" / "khelfi_p2p_roo.toml", fmu_dir),
                               stop=args.stop)
     n = scenario.n_steps
-    real, _ = timed(simulate, scenario)
+    real, result = timed(simulate, scenario)
+    try:
+        from .libcosim import simulate_libcosim
+
+        libcosim, _ = timed(simulate_libcosim, with_overrides(scenario, ordering="jacobi"))
+        ours_jacobi, _ = timed(simulate, with_overrides(scenario, ordering="jacobi"))
+    except ImportError:  # libcosimpy is an optional extra
+        libcosim = ours_jacobi = None
     mono, _ = timed(solve, scenario)
     with tempfile.TemporaryDirectory() as tmp:
         trivial = build_trivial(Path(tmp))
@@ -155,6 +165,13 @@ def main(args) -> int:
         floor_fmpy = plain_fmpy_loop(trivial, n, scenario.step)
         container = build_container(trivial, Path(tmp), scenario.step)
         floor_container = container_run(container, n, scenario.step)
+    # numerics: the internal steps behind these numbers, and the shipped reference
+    finer = simulate(with_overrides(scenario, settings={"plant.h_int": 1e-4, "observer.h_int": 1e-4}))
+    angles = [c for c in result.columns if c.startswith("plant.q[")]
+    finer_deviation = float((result[angles] - finer[angles]).abs().to_numpy().max())
+    reference = read_result(REPO / "scenarios" / "reference" / "khelfi_p2p_roo.csv")
+    reference_check = compare(result, reference[reference["time"] <= scenario.stop + 1e-12],
+                              rtol=1e-7, atol=1e-9)
     us = 1e6 / n
     print(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
     print(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
@@ -162,10 +179,20 @@ def main(args) -> int:
     print(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
     print(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
     print(f"  3 trivial FMUs, fmpy container FMU  {floor_container:8.3f} s  {floor_container * us:8.1f} us/step")
+    if libcosim is not None:
+        print(f"  khelfi_p2p_roo jacobi, libcosim     {libcosim:8.3f} s  {libcosim * us:8.1f} us/step (end to end)")
+        print(f"  khelfi_p2p_roo jacobi, robofmu      {ours_jacobi:8.3f} s  {ours_jacobi * us:8.1f} us/step (end to end)")
     print("ratios:")
     print(f"  real scenario / plain fmpy floor    {real / floor_fmpy:8.2f}")
     print(f"  real scenario / master floor        {real / floor_master:8.2f}")
     print(f"  real scenario / monolithic          {real / mono:8.2f}")
     print(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
     print(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
+    if libcosim is not None:
+        print(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
+    print("numerics:")
+    print(f"  max |q - q(h_int = 1e-4)| = {finer_deviation:.2e} rad (default h_int = 1e-3 s)")
+    print(f"  against scenarios/reference/khelfi_p2p_roo.csv (rtol 1e-7, atol 1e-9): "
+          f"{'within' if reference_check.within else 'NOT within'}, "
+          f"max deviation {reference_check.table['max_abs'].max():.2e}")
     return 0
