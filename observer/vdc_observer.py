@@ -35,6 +35,7 @@ from pythonfmu.enums import Fmi2Status
 from robomodels import vdc
 from robomodels.fmi import RobotFmu, require, require_finite
 from robomodels.integrate import check_method, check_step, integrate
+from robomodels.integrate import declare_parameters as integrate_parameters
 
 FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4}}
 
@@ -62,17 +63,13 @@ class VDCObserver(RobotFmu):
                        "velocity estimates start at the link velocities it implies", size=n)
         self.parameter("V_bound", 5.0, "m/s", "Velocity bound M_v,i >= ||B_iV|| assumed in the check of "
                        "(24) at initialisation (omega counted in rad/s)", size=n)
-        self.parameter("h_int", 1e-3, "s", "Largest internal step of the rk4 integrator")
+        integrate_parameters(self)
         self.string_parameter("measurement_hold", "interpolate",
                               "How q and P are taken over a communication step: 'zero-order' (held), "
                               "'interpolate' (linear between the previous and the current fmi2DoStep's "
                               "values: the inputs are the measurements at the end of the step, e.g. "
                               "Gauss-Seidel with the plant stepping first) or 'extrapolate' (the inputs "
                               "are the measurements at the start of the step, e.g. Jacobi)")
-        self.string_parameter("integrator", "rk4",
-                              "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
-                              "or 'euler' (one forward-Euler step per communication step, as a "
-                              "discrete-time observer on a controller would run)")
         self.input("q", "rad", "Measured joint angle", size=n)
         self.input("tau", "N.m", "Applied joint torque tau_i", size=n)
         self.input("tau_a", "N.m", "Measured joint actuation torque tau_a,i (14)", size=n)

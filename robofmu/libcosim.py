@@ -315,17 +315,7 @@ class OncePerStepExchange(CoSimulation):
         if self.initial_exchange:
             super()._initialize()  # robofmu's feedthrough resolution = libcosim's fixed point at t0
         else:
-            for i, name in enumerate(self.names):
-                inst, slave = s.instances[name], self.slaves[i]
-                self._call(i, "fmi2SetupExperiment", s.start, slave.setupExperiment, None, s.start, s.stop)
-                if inst.real_parameters:
-                    vrs = [inst.fmu.variables[n].value_reference for n in inst.real_parameters]
-                    self._call(i, "setting parameters", s.start, slave.setReal, vrs,
-                               list(inst.real_parameters.values()))
-                if inst.string_parameters:
-                    vrs = [inst.fmu.variables[n].value_reference for n in inst.string_parameters]
-                    self._call(i, "setting parameters", s.start, slave.setString, vrs,
-                               list(inst.string_parameters.values()))  # fmpy encodes str itself
+            self._apply_parameters()
             for i, slave in enumerate(self.slaves):
                 self._call(i, "fmi2EnterInitializationMode", s.start, slave.enterInitializationMode)
             for i, slave in enumerate(self.slaves):

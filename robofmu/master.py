@@ -495,7 +495,8 @@ class CoSimulation:
             self._instantiated.append(slave)
         self._prepare()
 
-    def _initialize(self) -> None:
+    def _apply_parameters(self) -> None:
+        """fmi2SetupExperiment and the scenario's parameter values, for every instance."""
         s = self.scenario
         for i, name in enumerate(self.names):
             inst, slave = s.instances[name], self.slaves[i]
@@ -509,6 +510,10 @@ class CoSimulation:
                 # fmpy's setString encodes the str values itself
                 self._call(i, "setting parameters", s.start, slave.setString, vrs,
                            list(inst.string_parameters.values()))
+
+    def _initialize(self) -> None:
+        s = self.scenario
+        self._apply_parameters()
         for i, slave in enumerate(self.slaves):
             self._call(i, "fmi2EnterInitializationMode", s.start, slave.enterInitializationMode)
         # Inputs are set (and feedthrough resolved) in initialisation mode, so that

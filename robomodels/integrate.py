@@ -59,6 +59,15 @@ def integrate(method: str, rhs: Rhs, t: float, x: np.ndarray, step: float, h_max
     return euler(rhs, t, x, step)
 
 
+def declare_parameters(fmu, h_int: float = 1e-3) -> None:
+    """The ``h_int`` and ``integrator`` parameters of an observer FMU."""
+    fmu.parameter("h_int", h_int, "s", "Largest internal step of the rk4 integrator")
+    fmu.string_parameter("integrator", "rk4",
+                         "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
+                         "or 'euler' (one forward-Euler step per communication step, as a "
+                         "discrete-time observer on a controller would run)")
+
+
 def check_method(method: str) -> None:
     require(method in METHODS, f"integrator = {method!r}: expected one of {', '.join(METHODS)}")
 

@@ -13,6 +13,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from . import bn2dof, control_laws
 from .fmi import RobotFmu, require_finite
 from .integrate import check_method, check_step, integrate
+from .integrate import declare_parameters as integrate_parameters
 
 N = bn2dof.N_JOINTS
 
@@ -28,11 +29,7 @@ class ObserverFmu(RobotFmu):
         super().__init__(**kwargs)
         bn2dof.declare_model_parameters(self)
         self.parameter("dq_hat0", 0.0, "rad/s", "Initial velocity estimate", size=N)
-        self.parameter("h_int", 1e-3, "s", "Largest internal step of the rk4 integrator")
-        self.string_parameter("integrator", "rk4",
-                              "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
-                              "or 'euler' (one forward-Euler step per communication step, as a "
-                              "discrete-time observer on a controller would run)")
+        integrate_parameters(self)
         self.input("q", "rad", "Measured joint angle y", size=N)
         self.input("tau", "N.m", "Applied joint torque u", size=N)
         self.output("q_hat", "rad", "Estimated joint angle", size=N,
