@@ -4,13 +4,16 @@ Definitions (t the communication grid, e(t) = q_hat' - q' the velocity observer 
 ||e|| its Euclidean norm over the joints; every metric is computed for the norm and
 per joint):
 
-* **decay rate** lambda (1/s), :func:`decay_rate`: least-squares slope of
-  -ln env(t) over the *transient window*, where env(t) = max_{s >= t} |e(s)| is the
-  upper envelope (it removes zero crossings of oscillating errors). The window
-  starts at the peak of |e| and ends when env first drops below
-  max(lo * peak, floor_factor * floor) (lo = 1e-3, floor_factor = 10, floor = the
-  error floor below), so the fit sees the exponential part only, not the floor.
-  NaN with fewer than ``min_points`` samples in the window.
+* **decay rate** lambda (1/s), :func:`decay_rate`: the upper envelope
+  env(t) = max_{s >= t} |e(s)| (it removes zero crossings of oscillating errors and
+  of a bias that changes sign) is fitted, from the peak of |e| at t_p on, by
+  A exp(-lambda s) + B + C s, s = t - t_p, in least squares (lambda by a bounded
+  1-D search, A, B, C linear). B + C s absorbs the slowly varying error floor (a
+  hold bias proportional to the velocity) that would otherwise flatten a plain
+  log-linear fit. The *transient window* is [t_p, t_p + 7/lambda] (the exponential
+  part falls by e^-7 ~ 1e-3), found by iterating from [t_p, first time env <
+  lo * peak] (lo = 1e-3; half the remaining run if never). NaN with fewer than
+  ``min_points`` samples or a non-positive amplitude A.
 * **error floor** (rad/s), :func:`error_floor`: RMS of |e| over the last
   ``last`` = 20 % of the run.
 * **settling time** (s), :func:`settling_time`: the earliest t after which
@@ -37,7 +40,7 @@ import math
 import numpy as np
 import pandas as pd
 
-DEFAULTS = {"lo": 1e-3, "floor_factor": 10.0, "last": 0.2, "tol": 1e-2, "early": 0.2, "min_points": 5}
+DEFAULTS = {"lo": 1e-3, "last": 0.2, "tol": 1e-2, "early": 0.2, "min_points": 5}
 
 
 def envelope(e: np.ndarray) -> np.ndarray:
@@ -58,35 +61,65 @@ def error_floor(t, e, last: float = DEFAULTS["last"]) -> float:
     return float(np.sqrt(np.mean(e[keep] ** 2)))
 
 
-def decay_window(t, e, floor: float | None = None, lo: float = DEFAULTS["lo"],
-                 floor_factor: float = DEFAULTS["floor_factor"]) -> tuple[int, int]:
-    """Index range [i0, i1) of the transient window (see the module docstring)."""
+def _fit_exponential(s: np.ndarray, y: np.ndarray, lam_bounds: tuple[float, float]) -> tuple[float, float]:
+    """Least squares y ~ A exp(-lam s) + B + C s over lam (variable projection); returns (lam, A)."""
+    from scipy.optimize import minimize_scalar
+
+    def solve(log_lam):
+        X = np.column_stack([np.exp(-np.exp(log_lam) * s), np.ones_like(s), s])
+        coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+        return float(np.sum((X @ coef - y) ** 2)), coef
+
+    grid = np.linspace(np.log(lam_bounds[0]), np.log(lam_bounds[1]), 61)
+    costs = [solve(g)[0] for g in grid]
+    k = int(np.argmin(costs))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    best = minimize_scalar(lambda g: solve(g)[0], bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-6}).x if hi > lo else grid[k]
+    return float(np.exp(best)), float(solve(best)[1][0])
+
+
+def decay_window(t, e, lo: float = DEFAULTS["lo"], iterations: int = 5,
+                 min_points: int = DEFAULTS["min_points"]) -> tuple[int, int, float]:
+    """(i0, i1, rate): the transient window [i0, i1) and the rate fitted on it (module docstring)."""
     t = np.asarray(t, dtype=float)
     env = envelope(e)
-    if floor is None:
-        floor = error_floor(t, e)
     i0 = int(np.argmax(np.abs(np.asarray(e, dtype=float))))
-    peak = env[i0]
-    threshold = max(lo * peak, floor_factor * floor)
-    below = np.flatnonzero(env[i0:] < threshold)
-    i1 = i0 + int(below[0]) if len(below) else len(t)
-    return i0, i1
+    s = t[i0:] - t[i0]
+    y = env[i0:]
+    peak = y[0]
+    n = len(s)
+    if n < min_points or not peak > 0:
+        return i0, i0 + n, math.nan
+    dt = float(np.min(np.diff(t))) if len(t) > 1 else 1.0
+    lam_bounds = (0.1 / max(s[-1], dt), 20.0 / dt)
+    below = np.flatnonzero(y < lo * peak)
+    end = s[below[0]] if len(below) else 0.5 * s[-1]
+    lam = math.nan
+    for _ in range(iterations):
+        i1 = int(np.searchsorted(s, end, side="right"))
+        if i1 < min_points:
+            i1 = min(min_points, n)
+        lam, amplitude = _fit_exponential(s[:i1], y[:i1], lam_bounds)
+        if not amplitude > 0:
+            return i0, i0 + i1, math.nan
+        new_end = min(7.0 / lam, s[-1])       # the exponential part decays by e^-7 ~ 1e-3
+        if abs(new_end - end) <= 0.02 * end:
+            break
+        end = new_end
+    return i0, i0 + i1, lam
 
 
-def decay_rate(t, e, floor: float | None = None, lo: float = DEFAULTS["lo"],
-               floor_factor: float = DEFAULTS["floor_factor"],
-               min_points: int = DEFAULTS["min_points"]) -> float:
-    """Exponential convergence rate (1/s) fitted on the transient window of |e|."""
+def decay_rate(t, e, lo: float = DEFAULTS["lo"], min_points: int = DEFAULTS["min_points"]) -> float:
+    """Exponential convergence rate (1/s) of |e| fitted on its transient window (module docstring)."""
     t = np.asarray(t, dtype=float)
     e = np.asarray(e, dtype=float)
     if len(t) < min_points or not np.all(np.isfinite(e)):
         return math.nan
-    i0, i1 = decay_window(t, e, floor, lo, floor_factor)
-    env = envelope(e)[i0:i1]
-    if i1 - i0 < min_points or env[-1] <= 0 or env[0] <= 0:
+    i0, i1, lam = decay_window(t, e, lo, min_points=min_points)
+    if i1 - i0 < min_points:
         return math.nan
-    slope = np.polyfit(t[i0:i1], np.log(env), 1)[0]
-    return float(-slope)
+    return lam
 
 
 def settling_time(t, e, tol: float = DEFAULTS["tol"]) -> float:
@@ -181,8 +214,9 @@ def run_metrics(frame: pd.DataFrame, failed_time: float | None = None, options: 
 
     Keys: ``rate``, ``floor``, ``settling_time``, ``iae``, ``tracking_rms``, ``tracking_max``,
     ``diverged``, ``divergence_time`` for the norm, and ``<metric>_<i>`` per joint i for the
-    observer metrics; ``speed_rms_floor``, the RMS of ||q'|| over the floor window (what
-    the theory's bias per unit velocity is multiplied by).
+    observer metrics; ``vv_floor``, ``va_floor``, ``aa_floor``: the window means of q'.q',
+    q'.q'' and q''.q'' (summed over the joints; q'' by finite differences) over the floor
+    window, with which :func:`robofmu.theory.predicted_floor` predicts the floor.
     """
     o = {**DEFAULTS, **(options or {})}
     cols = signal_columns(frame)
@@ -197,12 +231,16 @@ def run_metrics(frame: pd.DataFrame, failed_time: float | None = None, options: 
     signals.update({f"_{i + 1}": E[:, i] for i in range(E.shape[1])})
     for suffix, e in signals.items():
         floor = error_floor(t, e, o["last"])
-        out[f"rate{suffix}"] = decay_rate(t, e, floor, o["lo"], o["floor_factor"], o["min_points"])
+        out[f"rate{suffix}"] = decay_rate(t, e, o["lo"], o["min_points"])
         out[f"floor{suffix}"] = floor
         out[f"settling_time{suffix}"] = settling_time(t, e, o["tol"])
         out[f"iae{suffix}"] = integral_abs(t, e)
-    speed = np.linalg.norm(frame[cols["dq"]].to_numpy(dtype=float), axis=1)
-    out["speed_rms_floor"] = float(np.sqrt(np.mean(speed[_last(t, o["last"])] ** 2)))
+    V = frame[cols["dq"]].to_numpy(dtype=float)
+    A = np.gradient(V, t, axis=0)
+    window = _last(t, o["last"])
+    out["vv_floor"] = float(np.mean(np.sum(V[window] ** 2, axis=1)))
+    out["va_floor"] = float(np.mean(np.sum(V[window] * A[window], axis=1)))
+    out["aa_floor"] = float(np.mean(np.sum(A[window] ** 2, axis=1)))
     if cols["q_ref"] and len(cols["q_ref"]) == len(cols["q"]):
         Q = frame[cols["q"]].to_numpy(dtype=float) - frame[cols["q_ref"]].to_numpy(dtype=float)
         track = np.linalg.norm(Q, axis=1)

@@ -212,13 +212,19 @@ def execute(payload: dict, bundle: dict[str, bytes]) -> dict:
             status = "error"
             reason = f"{type(error).__name__}: {error} | " + " ".join(
                 traceback.format_exc().strip().splitlines()[-3:])
-        metrics = {}
+        metrics, written = {}, None
         if frame is not None and len(frame):
             metrics = run_metrics(frame, failed_time, payload.get("options"))
+            if payload.get("write_to"):     # local pool: the worker writes its own CSV, in parallel
+                from .results import failed_path, write_result
+
+                target = Path(payload["write_to"])
+                written = str(write_result(frame, target if status == "ok" else failed_path(target)))
+                frame = None
         elif status != "ok":
             metrics = {"diverged": status == "failed" and failed_time is not None,
                        "divergence_time": failed_time if failed_time is not None else math.nan}
-        return {"frame": frame, "status": status, "reason": " ".join(reason.split()),
+        return {"frame": frame, "written": written, "status": status, "reason": " ".join(reason.split()),
                 "failed_time": failed_time, "metrics": metrics, "n_steps": n_steps,
                 "wall_time": time.perf_counter() - started, "host": f"{os.uname().nodename}:{os.getpid()}"}
 
@@ -244,7 +250,10 @@ class LocalPool:
     def __init__(self, workers: int, bundle: dict[str, bytes]):
         import multiprocessing
 
-        self.ctx = multiprocessing.get_context("spawn")
+        # fork (as robofmu.figures' pool): no re-import of the caller's __main__, instant start;
+        # the parent never holds FMU instances while the pool runs.
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        self.ctx = multiprocessing.get_context(method)
         self.bundle = bundle
         self.workers = [self._spawn() for _ in range(max(1, workers))]
 
@@ -436,16 +445,20 @@ class _Theory:
                "theory_rho": nan, "theory_boundary": nan, "theory_euler_limit": nan}
         if kind not in ("roo", "hgo") or integrator not in theory.INTEGRATORS:
             return out
-        beta = theory.bias(kind, pole, step, ordering, integrator)
-        out["theory_bias"] = beta
-        out["theory_floor"] = abs(beta) * metrics.get("speed_rms_floor", nan)
+        beta_v, beta_a = theory.bias_coefficients(kind, pole, step, ordering, integrator)
+        out["theory_bias"] = beta_v
+        out["theory_bias_accel"] = beta_a
+        if all(isinstance(metrics.get(k), float) for k in ("vv_floor", "va_floor", "aa_floor")):
+            out["theory_floor"] = theory.predicted_floor(kind, pole, step, ordering, integrator,
+                                                         metrics["vv_floor"], metrics["va_floor"],
+                                                         metrics["aa_floor"])
         out["theory_rate"] = theory.observer_rate(kind, pole, step, integrator)
         if n_steps:
             with np.errstate(all="ignore"):
                 e = theory.observer_error_signal(kind, pole, step, integrator, 1.0, int(n_steps))
             if np.all(np.isfinite(e)):
                 t = step * np.arange(len(e))
-                out["theory_fitted_rate"] = m.decay_rate(t, e, floor=0.0)
+                out["theory_fitted_rate"] = m.decay_rate(t, e)
         if integrator == "euler":
             out["theory_euler_limit"] = theory.euler_step_limit(kind, pole)
         if self.loop is not None:
@@ -566,6 +579,8 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
             if scheduler:
                 results = _dask_results(todo, bundle, scheduler)
             else:
+                for task in todo:    # a local pool shares this file system: workers write the CSVs
+                    task.payload["write_to"] = str((runs_dir / task.csv_name).resolve())
                 pool = LocalPool(min(workers or os.cpu_count() or 1, len(todo)), bundle)
                 results = pool.run(todo)
             for task, result in results:
@@ -598,7 +613,7 @@ def _finish(task: Task, result: dict, configs, theory_for, runs_dir: Path, write
     info = configs[task.config]["info"]
     csv_path = runs_dir / task.csv_name
     frame = result.get("frame")
-    run_csv = ""
+    run_csv = f"{RUNS_DIR}/{Path(result['written']).name}" if result.get("written") else ""
     if frame is not None and len(frame):
         target = csv_path if result["status"] == "ok" else failed_path(csv_path)
         write_result(frame, target)
@@ -667,9 +682,14 @@ def main(args) -> int:
                 raise RobofmuError(f"--ordering {o!r}: expected one of {', '.join(ORDERINGS)}")
     settings = dict(parse_setting(s) for s in args.set)
     vary = dict(parse_vary(v) for v in args.vary)
-    result = sweep(args.scenarios, steps, orderings, settings, vary, args.stop, Path(args.out),
-                   workers=args.workers, scheduler=args.scheduler, fmu_dir=fmu_dir,
-                   progress=sys.stderr.isatty())
+    try:
+        result = sweep(args.scenarios, steps, orderings, settings, vary, args.stop, Path(args.out),
+                       workers=args.workers, scheduler=args.scheduler, fmu_dir=fmu_dir,
+                       progress=sys.stderr.isatty())
+    except KeyboardInterrupt:
+        print(f"robofmu sweep: interrupted; the finished runs are kept in {Path(args.out) / METRICS_FILE}; "
+              "run the same command again to resume", file=sys.stderr)
+        return 130
     print(f"{len(result.rows)} runs ({result.executed} executed, {result.reused} reused, "
           f"{result.failed} not ok) in {result.wall_time:.1f} s -> {result.out / METRICS_FILE}")
     return 0

@@ -205,6 +205,73 @@ def bias_order(kind: str, ordering: str, integrator: str) -> int | None:
     return 2 if integrator == "rk4" else None
 
 
+def bias_coefficients(kind: str, pole: float, H: float, ordering: str,
+                      integrator: str = "rk4") -> tuple[float, float]:
+    """(beta_v, beta_a): quasi-steady velocity-estimate bias b = beta_v q' + beta_a q'' at the
+    communication points, for motion with a slowly varying velocity and a constant acceleration.
+
+    Extends the steady-motion analysis (beta_v equals :func:`bias`) to q(t_k + s) =
+    q_k + v_k s + a s^2/2. Both observers' errors obey, from one communication point
+    to the next, eps_{k+1} = Phi eps_k + g_v v_k + g_a a (the model term evaluates
+    the true acceleration under the "linear part dominant" assumption), and v_{k+1} =
+    v_k + a H; the quasi-steady solution eps_k = beta_v v_k + beta_a a gives
+
+        beta_v = (I - Phi)^{-1} g_v,      beta_a = (I - Phi)^{-1} (g_a - H beta_v).
+
+    *ROO* (scalar, w = z/R2, eps = w - N q - v): Phi = c, g_v = c - 1 - N H - G0 N^2 dv,
+    g_a = G0 - N H^2/2 - H - G0 N^2 da, with G0 = (c - 1)/N and the held-measurement
+    offset y_bar - q_k = dv v_k + da a (dv = da = 0 jacobi; dv = H, da = H^2/2
+    gauss-seidel). *HGO* (exact): Phi = e^{FH}, g_v = dv G0 K - I1 K, g_a = da G0 K -
+    I2 K with I1 = int e^{F(H-s)} s ds, I2 = int e^{F(H-s)} s^2/2 ds. *HGO Euler*:
+    Phi = I + H F, g_v = H K dv, g_a = H K da - (H^2/2, 0).
+
+    The hold acts like a delay of H/2 (jacobi) or an advance of H/2 (gauss-seidel) of
+    the measurement: an observer that tracks q(t -+ H/2) estimates q'(t -+ H/2), so the
+    high-gain observer's beta_a = -+ H/2 + O(H^2) -- *first order in H* whenever the
+    robot accelerates, with opposite signs for the two orderings -- although its
+    steady-motion bias beta_v is second order.
+    """
+    _check(ordering, integrator)
+    dv, da = (0.0, 0.0) if ordering == "jacobi" else (H, H * H / 2)
+    if kind == "roo":
+        N = float(pole)
+        c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H
+        G0 = (c - 1.0) / N
+        g_v = c - 1.0 - N * H - G0 * N * N * dv
+        g_a = G0 - N * H * H / 2 - H - G0 * N * N * da
+        beta_v = g_v / (1.0 - c)
+        beta_a = (g_a - H * beta_v) / (1.0 - c)
+        return float(beta_v), float(beta_a)
+    if kind != "hgo":
+        raise ValueError(f"observer kind {kind!r}: expected roo or hgo")
+    F, K, n = hgo_F(pole), high_gain.gain(pole), 2
+    if integrator == "rk4":
+        M = np.zeros((4 * n, 4 * n))
+        M[:n, :n] = F
+        for b in range(3):
+            M[b * n:(b + 1) * n, (b + 1) * n:(b + 2) * n] = np.eye(n)
+        E = expm(M * H)
+        Phi, G0, I1, I2 = (E[:n, b * n:(b + 1) * n] for b in range(4))
+        g_v = dv * G0 @ K - I1 @ K
+        g_a = da * G0 @ K - I2 @ K
+    else:
+        Phi = np.eye(n) + H * F
+        g_v = H * K * dv
+        g_a = H * K * da - np.array([H * H / 2, 0.0])
+    A = np.eye(n) - Phi
+    beta_v = np.linalg.solve(A, g_v)
+    beta_a = np.linalg.solve(A, g_a - H * beta_v)
+    return float(beta_v[1]), float(beta_a[1])
+
+
+def predicted_floor(kind: str, pole: float, H: float, ordering: str, integrator: str,
+                    vv: float, va: float, aa: float) -> float:
+    """RMS of beta_v q' + beta_a q'' over a window, from the window's mean products
+    vv = <q'.q'>, va = <q'.q''>, aa = <q''.q''> (summed over the joints)."""
+    bv, ba = bias_coefficients(kind, pole, H, ordering, integrator)
+    return math.sqrt(max(bv * bv * vv + 2 * bv * ba * va + ba * ba * aa, 0.0))
+
+
 # ----------------------------------------------------------- 2. Euler step limit, rates
 def observer_error_matrix(kind: str, pole: float) -> np.ndarray:
     """A_obs of the per-joint linear observer error dynamics e' = A_obs e."""

@@ -1,0 +1,375 @@
+"""``robofmu report DIR``: figures and a Markdown report of a sweep's ``metrics.csv``.
+
+Writes ``DIR/report.md`` and ``DIR/figures/*.png``:
+
+* ``error_vs_time.png``: ||q_hat' - q'|| over time for several H per observer and
+  integrator (needs the run CSVs in ``DIR/runs``; skipped with a note otherwise);
+* ``rate_vs_H.png``: fitted convergence rate (joint 1) against H, with the
+  continuous-time rate and the rate the same fit gives on the sampled linear observer
+  error dynamics (:mod:`robofmu.theory`);
+* ``floor_vs_H.png``: error floor against H on log-log axes, measured and predicted
+  (quasi-steady hold bias), with the fitted order per observer, integrator and ordering;
+* ``stability.png``: spectral radius of the sampled linearized closed loop against H,
+  with the measured runs marked stable / diverged.
+
+Every number in the report comes from metrics.csv; the comparisons with theory
+("agrees" / "disagrees") use the thresholds stated in the report.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import RobofmuError
+
+FLOOR_FIT_MAX_STEP = 1e-2      # the asymptotic range for the fitted orders
+FLOOR_RATIO_TOL = 0.3          # |measured/predicted - 1| within which the floor "agrees"
+ORDER_TOL = 0.25
+STYLE = {("rk4", "jacobi"): ("C0", "-", "o"), ("rk4", "gauss-seidel"): ("C1", "-", "s"),
+         ("euler", "jacobi"): ("C2", "--", "^"), ("euler", "gauss-seidel"): ("C3", "--", "v")}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _groups(m: pd.DataFrame):
+    for observer in sorted(m["observer"].dropna().unique(), key=_observer_order):
+        yield observer, m[m["observer"] == observer]
+
+
+def _observer_order(label: str):
+    kind, _, rest = str(label).partition(" ")
+    try:
+        value = abs(float(rest.split("=")[1]))
+    except (IndexError, ValueError):
+        value = 0.0
+    return (kind != "roo", value)
+
+
+def _lines(frame: pd.DataFrame):
+    for (integrator, ordering), part in frame.groupby(["integrator", "ordering"], sort=False):
+        yield integrator, ordering, part.sort_values("step")
+
+
+def summary(m: pd.DataFrame) -> pd.DataFrame:
+    """One row per observer, integrator and ordering: stability, floor order and agreement."""
+    from .metrics import fitted_order, largest_stable_step
+
+    rows = []
+    for observer, frame in _groups(m):
+        for integrator, ordering, part in _lines(frame):
+            steps = part["step"].to_numpy(float)
+            diverged = part["diverged"].astype(bool).to_numpy()
+            stable = largest_stable_step(steps, diverged)
+            above = steps[diverged & (steps > (stable if math.isfinite(stable) else 0))]
+            first_diverged = float(above.min()) if len(above) else math.nan
+            fit = part[(part["step"] <= FLOOR_FIT_MAX_STEP) & ~part["diverged"].astype(bool)
+                       & (part["status"] == "ok")]
+            ratio = (fit["floor"] / fit["theory_floor"]).replace([np.inf, -np.inf], np.nan)
+            small = part[part["status"] == "ok"].head(1)
+            rows.append({
+                "observer": observer, "integrator": integrator, "ordering": ordering,
+                "largest_stable_step": stable, "first_diverged_step": first_diverged,
+                "predicted_boundary": _first(part["theory_boundary"]),
+                "euler_limit": _first(part["theory_euler_limit"]),
+                "floor_order": fitted_order(fit["step"], fit["floor"]),
+                "predicted_floor_order": fitted_order(fit["step"], fit["theory_floor"]),
+                "floor_ratio_median": float(ratio.median()) if ratio.notna().any() else math.nan,
+                "floor_ratio_min": float(ratio.min()) if ratio.notna().any() else math.nan,
+                "floor_ratio_max": float(ratio.max()) if ratio.notna().any() else math.nan,
+                "smallest_step": float(small["step"].iloc[0]) if len(small) else math.nan,
+                "rate_1_smallest_step": float(small["rate_1"].iloc[0]) if len(small) else math.nan,
+                "predicted_fitted_rate": float(small["theory_fitted_rate"].iloc[0]) if len(small) else math.nan,
+                "continuous_rate": abs(float(part["pole"].iloc[0])) if "pole" in part else math.nan,
+            })
+    return pd.DataFrame(rows)
+
+
+def _first(series: pd.Series) -> float:
+    values = series.dropna()
+    return float(values.iloc[0]) if len(values) else math.nan
+
+
+# --------------------------------------------------------------------- figures
+def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int = 4) -> Path | None:
+    from .results import read_result
+
+    plt = _plt()
+    observers = list(_groups(m))
+    integrators = sorted(m["integrator"].dropna().unique(), key=lambda s: s != "rk4")
+    if not observers or not integrators:
+        return None
+    fig, axes = plt.subplots(len(observers), len(integrators), figsize=(5.2 * len(integrators), 3.0 * len(observers)),
+                             squeeze=False, sharex=True)
+    drew = False
+    for r, (observer, frame) in enumerate(observers):
+        for c, integrator in enumerate(integrators):
+            ax = axes[r, c]
+            part = frame[(frame["integrator"] == integrator) & (frame["ordering"] == "gauss-seidel")
+                         & (frame["status"] == "ok")].sort_values("step")
+            if not len(part):
+                part = frame[(frame["integrator"] == integrator) & (frame["status"] == "ok")].sort_values("step")
+            picks = part.iloc[np.unique(np.linspace(0, len(part) - 1, min(per_axis, len(part))).round().astype(int))] \
+                if len(part) else part
+            for k, (_, row) in enumerate(picks.iterrows()):
+                path = root / str(row["run_csv"])
+                if not path.is_file():
+                    continue
+                f = read_result(path)
+                cols = [c_ for c_ in f.columns if ".dq_hat[" in c_]
+                true = [c_.replace(c_.split(".")[0] + ".dq_hat", "plant.dq") for c_ in cols]
+                if not all(t in f.columns for t in true):
+                    continue
+                e = np.linalg.norm(f[cols].to_numpy() - f[true].to_numpy(), axis=1)
+                ax.semilogy(f["time"], np.maximum(e, 1e-12), lw=1.0, label=f"H = {row['step']:.2g} s ({row['ordering']})")
+                drew = True
+            ax.set_title(f"{observer}, {integrator}", fontsize=9)
+            ax.set_ylim(1e-7, 10)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7)
+            if c == 0:
+                ax.set_ylabel("||dq_hat - dq|| (rad/s)")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    if not drew:
+        plt.close(fig)
+        return None
+    path = out / "error_vs_time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure_rate(m: pd.DataFrame, out: Path) -> Path:
+    plt = _plt()
+    observers = list(_groups(m))
+    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), 3.8), squeeze=False)
+    for ax, (observer, frame) in zip(axes[0], observers):
+        for integrator, ordering, part in _lines(frame):
+            color, _, marker = STYLE.get((integrator, ordering), ("k", "-", "o"))
+            ok = part[part["status"] == "ok"]
+            ax.plot(ok["step"], ok["rate_1"], marker, color=color, ms=4, ls="none",
+                    label=f"measured {integrator} {ordering}")
+        for integrator, part in frame.groupby("integrator"):
+            part = part.drop_duplicates("step").sort_values("step")
+            ls = "-" if integrator == "rk4" else "--"
+            ax.plot(part["step"], part["theory_fitted_rate"], ls, color="k", lw=1,
+                    label=f"theory: fit of the sampled linear error ({integrator})")
+        pole = abs(float(frame["pole"].iloc[0]))
+        ax.axhline(pole, color="gray", lw=1, ls=":", label=f"continuous-time rate {pole:g}/s")
+        limit = frame["theory_euler_limit"].dropna()
+        if len(limit):
+            ax.axvline(float(limit.iloc[0]), color="C3", lw=0.8, ls=":", label="Euler limit 2/|pole|")
+        ax.set_xscale("log")
+        ax.set_ylim(0, 3 * pole)
+        ax.set_title(observer, fontsize=9)
+        ax.set_xlabel("communication step H (s)")
+        ax.set_ylabel("fitted rate, joint 1 (1/s)")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    path = out / "rate_vs_H.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure_floor(m: pd.DataFrame, table: pd.DataFrame, out: Path) -> Path:
+    plt = _plt()
+    observers = list(_groups(m))
+    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), 4.0), squeeze=False)
+    for ax, (observer, frame) in zip(axes[0], observers):
+        for integrator, ordering, part in _lines(frame):
+            color, ls, marker = STYLE.get((integrator, ordering), ("k", "-", "o"))
+            ok = part[(part["status"] == "ok") & ~part["diverged"].astype(bool)]
+            row = table[(table["observer"] == observer) & (table["integrator"] == integrator)
+                        & (table["ordering"] == ordering)]
+            order = float(row["floor_order"].iloc[0]) if len(row) else math.nan
+            ax.loglog(ok["step"], ok["floor"], marker, color=color, ms=4, ls="none",
+                      label=f"{integrator} {ordering}: order {order:.2f}")
+            ax.loglog(ok["step"], ok["theory_floor"], ls, color=color, lw=1)
+        ax.set_title(f"{observer} (markers: measured, lines: theory)", fontsize=9)
+        ax.set_xlabel("communication step H (s)")
+        ax.set_ylabel("error floor, RMS of ||e|| over the last 20 % (rad/s)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "floor_vs_H.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure_stability(m: pd.DataFrame, out: Path) -> Path:
+    plt = _plt()
+    observers = list(_groups(m))
+    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), 3.8), squeeze=False)
+    for ax, (observer, frame) in zip(axes[0], observers):
+        for integrator, ordering, part in _lines(frame):
+            color, ls, _ = STYLE.get((integrator, ordering), ("k", "-", "o"))
+            ax.semilogx(part["step"], part["theory_rho"], ls, color=color, lw=1, label=f"{integrator} {ordering}")
+            d = part["diverged"].astype(bool)
+            ax.plot(part["step"][~d], part["theory_rho"][~d], "o", color=color, ms=3, mfc="none")
+            ax.plot(part["step"][d], part["theory_rho"][d], "x", color=color, ms=6)
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_ylim(0.8, 1.6)
+        ax.set_title(f"{observer}: o measured stable, x diverged", fontsize=9)
+        ax.set_xlabel("communication step H (s)")
+        ax.set_ylabel("spectral radius of the sampled loop")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "stability.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------- report
+def _g(x, fmt=".3g") -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def _verdicts(table: pd.DataFrame) -> list[str]:
+    lines = []
+    for _, r in table.iterrows():
+        name = f"{r['observer']}, {r['integrator']}, {r['ordering']}"
+        lo, hi, pred = r["largest_stable_step"], r["first_diverged_step"], r["predicted_boundary"]
+        if math.isfinite(pred):
+            inside = (not math.isfinite(lo) or pred >= lo * 0.999) and (not math.isfinite(hi) or pred <= hi * 1.001)
+            lines.append(f"- stability, {name}: predicted boundary {_g(pred)} s, measured stable up to "
+                         f"{_g(lo)} s, first diverged {_g(hi)} s: "
+                         + ("**agrees** (the prediction lies between them)" if inside else
+                            "**disagrees** (" + ("diverged below the predicted boundary" if math.isfinite(hi)
+                                                 and pred > hi else "stable above the predicted boundary") + ")"))
+        ratio = r["floor_ratio_median"]
+        if math.isfinite(ratio):
+            ok = abs(ratio - 1) <= FLOOR_RATIO_TOL and abs(r["floor_order"] - r["predicted_floor_order"]) <= ORDER_TOL
+            lines.append(f"- floor, {name}: measured order {_g(r['floor_order'], '.2f')}, predicted "
+                         f"{_g(r['predicted_floor_order'], '.2f')}; measured/predicted floor median {_g(ratio, '.2f')} "
+                         f"(range {_g(r['floor_ratio_min'], '.2f')} to {_g(r['floor_ratio_max'], '.2f')}) for "
+                         f"H <= {FLOOR_FIT_MAX_STEP:g} s: " + ("**agrees**" if ok else "**disagrees**"))
+    return lines
+
+
+def write_report(directory, out: Path | None = None) -> list[Path]:
+    """Figures and report.md for the sweep in ``directory``; returns the written paths."""
+    from .sweep import read_metrics
+
+    directory = Path(directory)
+    m = read_metrics(directory)
+    if "observer" not in m.columns or m["observer"].isna().all():
+        raise RobofmuError(f"{directory}: metrics.csv has no observer runs to report on")
+    m["diverged"] = m["diverged"].astype(str).str.lower().isin(("true", "1"))
+    out = Path(out) if out else directory
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    table = summary(m)
+    paths = []
+    error_fig = figure_error_vs_time(m, directory, figures)
+    paths += [p for p in (error_fig,) if p]
+    paths += [figure_rate(m, figures), figure_floor(m, table, figures), figure_stability(m, figures)]
+
+    n = len(m)
+    counts = m["status"].value_counts().to_dict()
+    lines = [
+        f"# Discretization study: {', '.join(sorted(m['scenario'].unique()))}",
+        "",
+        f"{n} runs ({', '.join(f'{v} {k}' for k, v in counts.items())}); steps {_g(m['step'].min())} to "
+        f"{_g(m['step'].max())} s; orderings {', '.join(sorted(m['ordering'].unique()))}; "
+        f"integrators {', '.join(sorted(m['integrator'].dropna().unique()))}; stop {_g(m['stop'].max())} s.",
+        "Generated by `robofmu report` from metrics.csv (definitions: `robofmu/metrics.py`, "
+        "theory: `robofmu/theory.py`).",
+        "",
+        "## Largest stable step",
+        "",
+        "Measured: the largest swept H such that it and every smaller H did not diverge (failed, non-finite, "
+        "or error at the end larger than in the first 20 %). Predicted: the largest H with spectral radius < 1 "
+        "of the sampled closed loop linearized at the set-point; Euler limit: 2/|pole| (observer alone).",
+        "",
+        "| observer | integrator | ordering | measured stable up to (s) | first diverged (s) | predicted boundary (s) | Euler limit (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, r in table.iterrows():
+        lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {_g(r['largest_stable_step'])} | "
+                     f"{_g(r['first_diverged_step'])} | {_g(r['predicted_boundary'])} | {_g(r['euler_limit'])} |")
+    lines += [
+        "",
+        "![stability](figures/stability.png)",
+        "",
+        "## Error floor against H",
+        "",
+        f"Floor: RMS of ||e|| over the last 20 % of the run. Prediction: the quasi-steady hold bias "
+        f"b = beta_v q' + beta_a q'' (theory.bias_coefficients) with the run's own q', q'' over the same window. "
+        f"Orders fitted for H <= {FLOOR_FIT_MAX_STEP:g} s on the runs that did not diverge.",
+        "",
+        "| observer | integrator | ordering | measured order | predicted order | measured / predicted (median, min, max) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for _, r in table.iterrows():
+        lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {_g(r['floor_order'], '.2f')} | "
+                     f"{_g(r['predicted_floor_order'], '.2f')} | {_g(r['floor_ratio_median'], '.2f')}, "
+                     f"{_g(r['floor_ratio_min'], '.2f')}, {_g(r['floor_ratio_max'], '.2f')} |")
+    lines += [
+        "",
+        "![floor](figures/floor_vs_H.png)",
+        "",
+        "## Convergence rate against H",
+        "",
+        "Measured: the decay rate fitted on the transient of joint 1's velocity error. Theory: the continuous-time "
+        "rate (|N|, theta) and the same fit applied to the sampled linear observer error dynamics "
+        "(exp(H A_obs) for rk4, I + H A_obs for Euler); for the double pole of the high-gain observer the fit of "
+        "(1 + theta t) exp(-theta t) is slower than theta.",
+        "",
+        "| observer | integrator | ordering | smallest H (s) | measured rate (1/s) | predicted fitted rate (1/s) | continuous rate (1/s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, r in table.iterrows():
+        lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {_g(r['smallest_step'])} | "
+                     f"{_g(r['rate_1_smallest_step'])} | {_g(r['predicted_fitted_rate'])} | {_g(r['continuous_rate'])} |")
+    lines += ["", "![rate](figures/rate_vs_H.png)", ""]
+    if error_fig:
+        lines += ["## Error against time", "", "![error](figures/error_vs_time.png)", ""]
+    else:
+        lines += ["## Error against time", "", "(run CSVs not present: re-run the sweep to draw this figure)", ""]
+    lines += ["## Where measurement and theory agree", "",
+              f"Thresholds: floors agree when the median measured/predicted ratio is within "
+              f"{FLOOR_RATIO_TOL:.0%} of 1 and the orders within {ORDER_TOL}; a stability boundary agrees when "
+              "the predicted boundary lies between the largest stable and the first diverged swept step.", ""]
+    lines += _verdicts(table)
+    failed = m[m["status"] != "ok"]
+    if len(failed):
+        lines += ["", "## Runs that did not finish", "", "| observer | integrator | ordering | H (s) | reason |",
+                  "|---|---|---|---|---|"]
+        for _, r in failed.sort_values(["observer", "integrator", "ordering", "step"]).iterrows():
+            lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {_g(r['step'])} | "
+                         f"{str(r['reason'])[:160]} |")
+    report = out / "report.md"
+    from .sweep import _write_atomic_text
+
+    _write_atomic_text(report, "\n".join(lines) + "\n")
+    _write_atomic_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"))
+    return [report, out / "summary.csv"] + paths
+
+
+def add_parser(commands) -> None:
+    p = commands.add_parser("report", help="figures and a Markdown report of a sweep's metrics.csv")
+    p.add_argument("directory", help="the sweep's --out folder")
+    p.add_argument("--out", help="where to write report.md and figures/ (default: the sweep's folder)")
+    p.set_defaults(handler=main)
+
+
+def main(args) -> int:
+    for path in write_report(Path(args.directory), Path(args.out) if args.out else None):
+        print(path)
+    return 0

@@ -1,0 +1,142 @@
+"""robofmu sweep: failures are rows, resume reuses finished runs, interrupts leave nothing
+half-written, and the Dask path gives the same metrics as the local pool."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from robofmu.errors import RobofmuError
+from robofmu.results import read_result
+from robofmu.sweep import parse_steps, parse_vary, read_metrics, rounded_step, sweep
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+ROO = SCENARIOS / "khelfi_p2p_roo.toml"
+# 6 runs of 1 s: euler at H = 0.05 diverges (the sampled loop's boundary is 0.036 s) at t = 0.45 s
+ARGS = dict(steps=[2e-3, 1e-2, 5e-2], orderings=["jacobi"], vary={"observer.integrator": ["rk4", "euler"]},
+            stop=1.0)
+METRICS = ["rate", "rate_1", "floor", "settling_time", "iae", "tracking_rms", "divergence_time", "theory_rho"]
+
+
+def test_parse_steps_and_vary():
+    assert parse_steps("1e-4:1e-2:3") == pytest.approx([1e-4, 1e-3, 1e-2])
+    assert parse_steps("1e-3,2e-3") == [1e-3, 2e-3]
+    assert parse_steps("5e-3") == [5e-3]
+    for bad in ("1e-3:", "a,b", "-1e-3", "1e-3:1e-2:0"):
+        with pytest.raises(RobofmuError, match="--steps"):
+            parse_steps(bad)
+    assert parse_vary("observer.integrator=rk4,euler") == ("observer.integrator", ["rk4", "euler"])
+    assert parse_vary("observer.N=[-30,-30],[-60,-60]") == ("observer.N", [[-30, -30], [-60, -60]])
+    assert rounded_step(1.3e-4, 10.0) == pytest.approx(10.0 / 76923)
+    assert rounded_step(0.03, 1.0) == pytest.approx(1 / 33)
+
+
+@pytest.fixture(scope="module")
+def pooled(fmu_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep_pool")
+    lines = []
+    result = sweep([ROO], out=out, workers=2, fmu_dir=fmu_dir, log=lines.append, **ARGS)
+    return out, result, lines
+
+
+def test_a_diverging_run_is_a_row_with_its_reason(pooled):
+    out, result, lines = pooled
+    assert (result.executed, result.reused, result.failed) == (6, 0, 1)
+    m = read_metrics(out)
+    assert len(m) == 6
+    failed = m[m["status"] != "ok"]
+    assert len(failed) == 1
+    row = failed.iloc[0]
+    assert (row["integrator"], row["step"], row["status"], bool(row["diverged"])) == ("euler", 0.05, "failed", True)
+    assert "diverged" in row["reason"] and 0.3 < row["divergence_time"] < 1.0
+    assert row["theory_rho"] > 1                       # the sampled loop predicts it
+    assert len(lines) == 1 and "FAILED" in lines[0] and "H=0.05" in lines[0]
+    partial = read_result(out / row["run_csv"])
+    assert row["run_csv"].endswith(".FAILED.csv") and partial["time"].iloc[-1] <= row["divergence_time"] + 1e-9
+    ok = m[m["status"] == "ok"]
+    assert not ok["diverged"].any()
+    for _, r in ok.iterrows():                         # real, finished runs with their metrics
+        frame = read_result(out / r["run_csv"])
+        assert frame["time"].iloc[-1] == pytest.approx(1.0) and len(frame) == round(1.0 / r["step"]) + 1
+        assert r["floor"] > 0 and r["iae"] > 0 and r["theory_floor"] > 0
+    # the reduced-order observer's hold bias: gauss-seidel was not swept, jacobi over-estimates
+    assert (ok["theory_bias"][ok["integrator"] == "rk4"] > 0).all()
+
+
+def test_rerun_reuses_finished_runs_and_resumes(pooled, fmu_dir, tmp_path):
+    out, first, _ = pooled
+    again = sweep([ROO], out=out, workers=2, fmu_dir=fmu_dir, log=lambda line: None, **ARGS)
+    assert (again.executed, again.reused) == (0, 6)
+    # an interrupted sweep: copy the folder and drop one finished run's row
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    m = read_metrics(copy)
+    dropped = m[m["status"] == "ok"].iloc[0]
+    (copy / "runs" / f"{dropped['key']}.json").unlink()
+    resumed = sweep([ROO], out=copy, workers=1, fmu_dir=fmu_dir, log=lambda line: None, **ARGS)
+    assert (resumed.executed, resumed.reused) == (1, 5)
+    assert read_metrics(copy)[METRICS].equals(read_metrics(out)[METRICS])
+    # a changed override is a different run
+    other = sweep([ROO], out=copy, workers=1, fmu_dir=fmu_dir, log=lambda line: None,
+                  **{**ARGS, "steps": [1e-2], "vary": {"observer.integrator": ["rk4"]},
+                     "orderings": ["gauss-seidel"]})
+    assert other.executed == 1 and len(read_metrics(copy)) == 1
+
+
+def test_interrupt_leaves_nothing_half_written(fmu_dir, tmp_path):
+    def interrupt(line):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep([ROO], out=tmp_path, workers=1, fmu_dir=fmu_dir, log=interrupt,
+              **{**ARGS, "vary": {"observer.integrator": ["euler"]}, "steps": [5e-2, 2e-3, 1e-2]})
+    leftovers = [p.name for p in tmp_path.rglob("*") if p.name.endswith((".tmp", ".part"))]
+    assert leftovers == []
+    m = read_metrics(tmp_path)
+    assert len(m) == 1 and m["status"].iloc[0] == "failed"      # the run that finished, complete
+    for path in (tmp_path / "runs").glob("*.json"):
+        json.loads(path.read_text())
+    for path in (tmp_path / "runs").glob("*.csv"):
+        read_result(path)
+    resumed = sweep([ROO], out=tmp_path, workers=1, fmu_dir=fmu_dir, log=lambda line: None,
+                    **{**ARGS, "vary": {"observer.integrator": ["euler"]}, "steps": [5e-2, 2e-3, 1e-2]})
+    assert (resumed.executed, resumed.reused) == (2, 1)
+
+
+def test_dask_cluster_gives_the_same_metrics_as_the_pool(pooled, fmu_dir, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    out, _, _ = pooled
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        result = sweep([ROO], out=tmp_path, scheduler=cluster.scheduler_address, fmu_dir=fmu_dir,
+                       log=lambda line: None, **ARGS)
+    assert (result.executed, result.failed) == (6, 1)
+    pool, dask = read_metrics(out), read_metrics(tmp_path)
+    assert pool["key"].tolist() == dask["key"].tolist()
+    assert pool["status"].tolist() == dask["status"].tolist()
+    pd.testing.assert_frame_equal(pool[METRICS], dask[METRICS], rtol=1e-12)
+    hosts = {h.split(":")[-1] for h in dask["host"].dropna()}
+    assert len(hosts) >= 1 and not (hosts & {h.split(":")[-1] for h in pool["host"].dropna()})
+    for (_, a), (_, b) in zip(pool.iterrows(), dask.iterrows()):
+        if a["status"] == "ok":
+            fa, fb = read_result(out / a["run_csv"]), read_result(tmp_path / b["run_csv"])
+            assert np.array_equal(fa.to_numpy(), fb.to_numpy())
+
+
+def test_report_of_a_sweep(pooled, tmp_path):
+    from robofmu.report import write_report
+
+    out, _, _ = pooled
+    paths = write_report(out, tmp_path)
+    names = {p.name for p in paths}
+    assert {"report.md", "summary.csv", "rate_vs_H.png", "floor_vs_H.png", "stability.png",
+            "error_vs_time.png"} <= names
+    text = (tmp_path / "report.md").read_text()
+    assert "Largest stable step" in text and "agrees" in text
+    summary = pd.read_csv(tmp_path / "summary.csv")
+    euler = summary[summary["integrator"] == "euler"].iloc[0]
+    assert euler["largest_stable_step"] == pytest.approx(1e-2) and euler["first_diverged_step"] == pytest.approx(5e-2)
+    assert 1e-2 < euler["predicted_boundary"] < 5e-2

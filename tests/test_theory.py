@@ -1,0 +1,196 @@
+"""The discretization theory of robofmu.theory: closed forms against independent recursions,
+the sampled linearized loop against the nonlinear map and against real co-simulation steps,
+and the predictions against real runs."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robofmu import theory as th
+from robofmu.master import RunFailed, simulate
+from robofmu.metrics import error_floor, run_metrics
+from robofmu.scenario import load_scenario, with_overrides
+from robofmu.sweep import _string_parameters_for_fmpy
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def _run(scenario):
+    _string_parameters_for_fmpy(scenario)   # see the sweep's note on fmpy's setString
+    return simulate(scenario)
+
+
+# ------------------------------------------------------------ bias: closed forms
+def _simulate_roo_bias(N, H, ordering, integrator, v=0.7, steps=None):
+    """Independent check: the per-joint ROO recursion (z' = N z + L y_bar, output z - N q_{k+1},
+    R2 = 1) on a ramp, integrated with many small RK4 substeps or one Euler step."""
+    L = -N * N
+    z, q = 0.0, 0.0
+    for _ in range(steps or int(1.0 / H)):          # 30 time constants: the transient is gone
+        q_next = q + v * H
+        y = q if ordering == "jacobi" else q_next
+        if integrator == "euler":
+            z = z + H * (N * z + L * y)
+        else:
+            n = 50
+            h = H / n
+            for _ in range(n):
+                f = lambda zz: N * zz + L * y  # noqa: E731
+                k1 = f(z); k2 = f(z + h / 2 * k1); k3 = f(z + h / 2 * k2); k4 = f(z + h * k3)  # noqa: E702
+                z += h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        q = q_next
+    return (z - N * q - v) / v
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+@pytest.mark.parametrize("ordering", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("H", [1e-3, 1e-2])
+def test_roo_bias_matches_an_independent_recursion(H, ordering, integrator):
+    expected = _simulate_roo_bias(-30.0, H, ordering, integrator)
+    assert th.roo_bias(-30.0, H, ordering, integrator) == pytest.approx(expected, rel=1e-6, abs=1e-12)
+
+
+def test_roo_bias_is_first_order_with_opposite_signs():
+    for H in (1e-4, 1e-3):
+        x = 30 * H
+        bj, bg = th.roo_bias(-30, H, "jacobi"), th.roo_bias(-30, H, "gauss-seidel")
+        assert bj == pytest.approx(x / 2, rel=2 * x) and bg == pytest.approx(-x / 2, rel=2 * x)
+        assert bj - bg == pytest.approx(x, rel=1e-9)
+    assert th.roo_bias(-30, 1e-3, "jacobi", "euler") == 0.0
+    assert th.roo_bias(-30, 1e-3, "gauss-seidel", "euler") == pytest.approx(-0.03)
+
+
+def _simulate_hgo_bias(theta, H, ordering, a=0.0, v0=0.7, steps=600):
+    """Independent check of the HGO: fine RK4 of x_hat' = A x_hat + a e2 - K (q_hat - y_bar) against
+    the exact motion q = q_k + v s + a s^2 / 2; returns the velocity error at the last point."""
+    k1, k2 = 2 * theta, theta**2
+    qh, vh, q, v = 0.0, v0, 0.0, v0
+    for _ in range(steps):
+        q_next = q + v * H + a * H * H / 2
+        y = q if ordering == "jacobi" else q_next
+        n = 40
+        h = H / n
+        for _ in range(n):
+            f = lambda s: np.array([s[1] - k1 * (s[0] - y), a - k2 * (s[0] - y)])  # noqa: E731
+            s = np.array([qh, vh])
+            r1 = f(s); r2 = f(s + h / 2 * r1); r3 = f(s + h / 2 * r2); r4 = f(s + h * r3)  # noqa: E702
+            qh, vh = s + h / 6 * (r1 + 2 * r2 + 2 * r3 + r4)
+        q, v = q_next, v + a * H
+    return vh - v, v
+
+
+@pytest.mark.parametrize("ordering", ["jacobi", "gauss-seidel"])
+def test_hgo_bias_matches_an_independent_recursion_and_is_second_order(ordering):
+    for H in (2e-3, 1e-2):
+        error, v = _simulate_hgo_bias(30.0, H, ordering)
+        assert th.hgo_bias(30.0, H, ordering) == pytest.approx(error / v, rel=1e-4)
+    assert th.hgo_bias(30, 1e-4, ordering) == pytest.approx(-900 * 1e-8 / 12, rel=1e-3)
+    assert th.hgo_bias(30, 1e-3, "jacobi") == pytest.approx(th.hgo_bias(30, 1e-3, "gauss-seidel"), rel=1e-9)
+    assert th.hgo_bias(30, 1e-3, ordering, "euler") == 0.0
+
+
+@pytest.mark.parametrize("ordering, sign", [("jacobi", -1), ("gauss-seidel", 1)])
+def test_hgo_acceleration_bias_is_first_order_with_opposite_signs(ordering, sign):
+    H, a = 2e-3, 3.0
+    bv, ba = th.bias_coefficients("hgo", 30.0, H, ordering)
+    error, v = _simulate_hgo_bias(30.0, H, ordering, a=a)
+    assert bv * v + ba * a == pytest.approx(error, rel=1e-3)
+    assert ba == pytest.approx(sign * H / 2, rel=0.01)
+    bv, ba = th.bias_coefficients("roo", -30.0, H, ordering)
+    assert bv == pytest.approx(th.roo_bias(-30.0, H, ordering), rel=1e-9)
+    assert ba == pytest.approx(sign * H / 2, rel=0.05)
+
+
+def test_euler_step_limit():
+    for kind, pole in (("roo", -30.0), ("hgo", 30.0), ("hgo", 60.0)):
+        limit = th.euler_step_limit(kind, pole)
+        assert limit == pytest.approx(2 / abs(pole))
+        rho = lambda H: max(abs(np.linalg.eigvals(th.observer_step_matrix(kind, pole, H, "euler"))))  # noqa: E731
+        assert rho(0.99 * limit) < 1 < rho(1.01 * limit)
+        assert th.observer_rate(kind, pole, 1e-3, "rk4") == pytest.approx(abs(pole))
+        assert th.observer_rate(kind, pole, 0.5 / abs(pole), "euler") == pytest.approx(2 * abs(pole) * math.log(2))
+
+
+# ------------------------------------------------------------ sampled closed loop
+@pytest.fixture(scope="module")
+def loops(fmu_dir):
+    return {name: (load_scenario(SCENARIOS / f"khelfi_p2p_{name}.toml", fmu_dir),
+                   th.SampledLoop.from_scenario(load_scenario(SCENARIOS / f"khelfi_p2p_{name}.toml", fmu_dir)))
+            for name in ("roo", "hgo30")}
+
+
+@pytest.mark.parametrize("name", ["roo", "hgo30"])
+@pytest.mark.parametrize("ordering", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_linear_one_step_matrix_is_the_jacobian_of_the_nonlinear_step(loops, name, ordering, integrator):
+    _, loop = loops[name]
+    s0 = loop.equilibrium()
+    H = 0.0237
+    assert np.allclose(loop.step(s0, H, ordering, integrator), s0, atol=1e-12)
+    numeric = th._jacobian(lambda s: loop.step(s, H, ordering, integrator), s0, eps=1e-6)
+    assert np.allclose(loop.matrix(H, ordering, integrator), numeric, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["roo", "hgo30"])
+@pytest.mark.parametrize("ordering", ["jacobi", "gauss-seidel"])
+def test_nonlinear_step_is_the_masters_step(loops, fmu_dir, name, ordering):
+    """Five real co-simulation steps from a perturbed state equal five steps of the Python map."""
+    scenario, loop = loops[name]
+    H, steps = 0.02, 5
+    q0, dq0, dq_hat0 = np.array([0.3, -0.2]), np.array([0.5, 0.4]), np.array([0.1, -0.3])
+    settings = {"plant.q0": q0.tolist(), "plant.dq0": dq0.tolist(), "observer.dq_hat0": dq_hat0.tolist(),
+                "observer.integrator": "euler"}
+    if name != "roo":
+        settings["observer.q_hat0"] = q0.tolist()
+    frame = _run(with_overrides(scenario, step=H, stop=steps * H, ordering=ordering, settings=settings))
+    from robomodels import reduced_order
+
+    w0 = (reduced_order.initial_z(loop.design, q0, dq_hat0) if name == "roo" else np.concatenate([q0, dq_hat0]))
+    s = np.concatenate([q0, dq0, w0])
+    for _ in range(steps):
+        s = loop.step(s, H, ordering, "euler")
+    last = frame.iloc[-1]
+    q, dq = s[:2], s[2:4]
+    dq_hat = loop.estimate(s[4:], q)
+    assert np.allclose([last["plant.q[1]"], last["plant.q[2]"]], q, rtol=1e-9, atol=1e-12)
+    assert np.allclose([last["plant.dq[1]"], last["plant.dq[2]"]], dq, rtol=1e-9, atol=1e-12)
+    assert np.allclose([last["observer.dq_hat[1]"], last["observer.dq_hat[2]"]], dq_hat, rtol=1e-9, atol=1e-12)
+
+
+def test_predicted_stability_boundary_separates_real_runs(loops, fmu_dir):
+    """Near the set-point (the linearization's domain) the co-simulation decays for rho < 1
+    and grows for rho > 1, on both sides of the predicted boundary."""
+    scenario, loop = loops["hgo30"]
+    for ordering, integrator in (("jacobi", "rk4"), ("gauss-seidel", "euler")):
+        boundary = loop.stability_boundary(ordering, integrator)
+        for factor, grows in ((0.85, False), (1.15, True)):
+            H = boundary * factor
+            H = 1.2 / round(1.2 / H)              # a whole number of steps in the run
+            rho = loop.spectral_radius(H, ordering, integrator)
+            assert (rho > 1) == grows
+            settings = {"plant.q0": [0.02, -0.02], "plant.dq0": [0.0, 0.0], "observer.q_hat0": [0.02, -0.02],
+                        "observer.dq_hat0": [0.0, 0.0], "observer.integrator": integrator}
+            try:
+                f = _run(with_overrides(scenario, step=H, stop=1.2 * 5 if not grows else 1.2 * 3,
+                                        ordering=ordering, settings=settings))
+            except RunFailed:
+                assert grows, (ordering, integrator, H, rho)      # grew until the state left the reals
+                continue
+            size = np.abs(f[["plant.q[1]", "plant.q[2]"]].to_numpy()).max(axis=1)
+            early, late = size[: len(size) // 5].max(), size[-len(size) // 5:].max()
+            assert (late > early) == grows, (ordering, integrator, H, rho, early, late)
+
+
+@pytest.mark.parametrize("name, ordering, tol", [("roo", "jacobi", 0.05), ("roo", "gauss-seidel", 0.05),
+                                                 ("hgo30", "gauss-seidel", 0.35)])
+def test_predicted_floor_matches_real_runs(loops, name, ordering, tol):
+    """The quasi-steady hold bias predicts the error floor of the Khelfi p2p runs (2 s, H = 2 ms)."""
+    scenario, loop = loops[name]
+    H = 2e-3
+    f = _run(with_overrides(scenario, step=H, stop=2.0, ordering=ordering))
+    r = run_metrics(f)
+    kind, pole = loop.kind, loop.pole
+    predicted = th.predicted_floor(kind, pole, H, ordering, "rk4", r["vv_floor"], r["va_floor"], r["aa_floor"])
+    assert r["floor"] == pytest.approx(predicted, rel=tol)
+    assert error_floor(f["time"].to_numpy(), np.zeros(len(f))) == 0.0
