@@ -4,7 +4,6 @@ that Khelfi et al. (1996) compare against in section 5.
 State x_hat = (q_hat, dq_hat); both outputs are states, so neither depends
 directly on an input.
 """
-import numpy as np
 
 from robomodels import high_gain
 from robomodels.khelfi_fmu import N, ObserverFmu

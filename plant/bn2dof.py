@@ -8,11 +8,10 @@ plant and observer): against a run with h_int = 1e-5 the joint angles differ by
 9.4e-9 rad at h_int = 1e-3 and 9.2e-13 rad at 1e-4, so one RK4 step per
 millisecond is far inside the 1e-6 rad the study needs, at a tenth of the cost.
 """
-import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from robomodels import bn2dof
-from robomodels.fmi import RobotFmu, require, require_finite
+from robomodels.fmi import RobotFmu, require_finite
 from robomodels.integrate import check_step, rk4
 
 N = bn2dof.N_JOINTS

@@ -13,13 +13,11 @@ Typical use after ``FmuBuilder.build_FMU``::
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+
+from .atomic import replacing
 
 SHIM_SOURCE = Path(__file__).with_name("fmi_shim.c")
 
@@ -77,28 +75,19 @@ def install_error_shim(fmu_path: Path, shim_so: Path) -> None:
         if binary not in names:
             raise ValueError(f"{fmu_path}: no {binary} to shim")
 
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{fmu_path.name}.", suffix=".tmp", dir=fmu_path.parent
-        )
-        os.close(fd)
-        try:
-            with zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as target:
-                target.comment = source.comment
-                for info in source.infolist():
-                    data = source.read(info)
-                    if info.filename != binary:
-                        target.writestr(info, data)
-                        continue
-                    # Both libraries keep the original entry's timestamp and
-                    # permission bits; only names and contents move.
-                    target.writestr(_renamed(info, inner), data)
-                    target.writestr(_renamed(info, binary), shim_bytes)
-            # mkstemp creates the file 0600; the FMU keeps its own mode.
-            shutil.copymode(fmu_path, tmp_name)
-            os.replace(tmp_name, fmu_path)
-        except BaseException:
-            os.unlink(tmp_name)
-            raise
+        # the FMU keeps its own mode
+        with replacing(fmu_path, keep_mode_of=fmu_path) as tmp_name, \
+                zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as target:
+            target.comment = source.comment
+            for info in source.infolist():
+                data = source.read(info)
+                if info.filename != binary:
+                    target.writestr(info, data)
+                    continue
+                # Both libraries keep the original entry's timestamp and
+                # permission bits; only names and contents move.
+                target.writestr(_renamed(info, inner), data)
+                target.writestr(_renamed(info, binary), shim_bytes)
 
 
 def _renamed(info: zipfile.ZipInfo, name: str) -> zipfile.ZipInfo:

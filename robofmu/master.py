@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import ctypes
 import heapq
-import math
 import shutil
 import tempfile
 import time

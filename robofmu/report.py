@@ -355,10 +355,10 @@ def write_report(directory, out: Path | None = None) -> list[Path]:
             lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {_g(r['step'])} | "
                          f"{str(r['reason'])[:160]} |")
     report = out / "report.md"
-    from .sweep import _write_atomic_text
+    from .atomic import write_text
 
-    _write_atomic_text(report, "\n".join(lines) + "\n")
-    _write_atomic_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"))
+    write_text(report, "\n".join(lines) + "\n")
+    write_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"))
     return [report, out / "summary.csv"] + paths
 
 

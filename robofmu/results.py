@@ -6,14 +6,13 @@ result behind.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from fmpy.util import read_csv, write_csv
 
+from .atomic import replacing
 from .errors import RobofmuError
 
 
@@ -30,17 +29,8 @@ def write_result(frame: pd.DataFrame, path) -> Path:
     records = frame.to_records(index=False)
     structured = np.rec.fromarrays([records[n] for n in records.dtype.names],
                                    names=list(frame.columns))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make results unreadable to others
-    try:
+    with replacing(path) as tmp:
         write_csv(tmp, structured)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -27,14 +27,13 @@ prefixes are written.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import pandas as pd
 
+from .atomic import replacing
 from .errors import RobofmuError
 from .scenario import Instance, Scenario
 
@@ -194,26 +193,16 @@ def export_ssp(scenario: Scenario, out) -> Path:
     out = Path(out)
     if out.suffix != ".ssp":
         raise RobofmuError(f"--out {out}: an SSP archive must end in .ssp")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    os.close(fd)
-    try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr(SSD_NAME, _xml_bytes(system_structure(scenario)))
-            written = set()
-            for instance in scenario.instances.values():
-                if fmu_path(instance) not in written:
-                    archive.write(instance.fmu.path, fmu_path(instance))
-                    written.add(fmu_path(instance))
-                if instance.real_parameters or instance.string_parameters:
-                    archive.writestr(ssv_path(instance.name), _xml_bytes(parameter_set(instance)))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # the archive is closed before replacing() moves it into place
+    with replacing(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr(SSD_NAME, _xml_bytes(system_structure(scenario)))
+        written = set()
+        for instance in scenario.instances.values():
+            if fmu_path(instance) not in written:
+                archive.write(instance.fmu.path, fmu_path(instance))
+                written.add(fmu_path(instance))
+            if instance.real_parameters or instance.string_parameters:
+                archive.writestr(ssv_path(instance.name), _xml_bytes(parameter_set(instance)))
     return out
 
 

@@ -46,6 +46,7 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .atomic import write_text
 from .errors import RobofmuError
 
 KEY_VERSION = 1
@@ -347,18 +348,6 @@ def _dask_results(tasks, bundle, scheduler):
 
 
 # --------------------------------------------------------------------- parent
-def _write_atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_metrics(rows: list[dict], path: Path) -> None:
     """metrics.csv, atomically; identification and status columns first."""
     import pandas as pd
@@ -368,7 +357,7 @@ def write_metrics(rows: list[dict], path: Path) -> None:
                          "step_requested", "stop", "settings", "status", "reason", "diverged",
                          "divergence_time") if c in frame.columns]
     frame = frame[first + [c for c in frame.columns if c not in first]]
-    _write_atomic_text(path, frame.to_csv(index=False, float_format="%.10g"))
+    write_text(path, frame.to_csv(index=False, float_format="%.10g"))
 
 
 def read_metrics(out_dir) -> "pd.DataFrame":
@@ -637,7 +626,7 @@ def _finish(task: Task, result: dict, configs, theory_for, runs_dir: Path, write
                 "host": result.get("host", ""), "run_csv": run_csv, "key": task.key,
                 "scenario_path": task.scenario_path})
     row = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
-    _write_atomic_text(runs_dir / f"{task.key}.json", json.dumps(row, default=_json_default))
+    write_text(runs_dir / f"{task.key}.json", json.dumps(row, default=_json_default))
     return row
 
 

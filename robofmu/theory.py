@@ -515,7 +515,7 @@ class SampledLoop:
         _check(ordering, integrator)
         J = jacobians or self.continuous_jacobians()
         n = self.n
-        nx, nw = 2 * n, J["Aw"].shape[0]
+        nw = J["Aw"].shape[0]
         Cq = np.hstack([np.eye(n), np.zeros((n, n))])             # q = Cq x
         # tau_k = Kq q_k + Kdq dq_hat_k,  dq_hat_k = Cw w_k + Dwy q_k
         T_x = (J["Kq"] + J["Kdq"] @ J["Dwy"]) @ Cq                 # d tau / d x

@@ -7,7 +7,6 @@ so that a mismatch between plant and model can be studied.
 """
 from __future__ import annotations
 
-import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from . import bn2dof, control_laws

@@ -21,7 +21,7 @@ def two_runs(fmu_dir, tmp_path_factory):
     a, b = out / "a.csv", out / "b.csv"
     code, stdout, stderr = robofmu("run", SCENARIO, "--stop", "0.2", "--out", a, "--fmus", fmu_dir)
     assert code == 0, stderr
-    assert f"200 steps of 0.001 s (gauss-seidel) to t = 0.2 s" in stdout and str(a) in stdout
+    assert "200 steps of 0.001 s (gauss-seidel) to t = 0.2 s" in stdout and str(a) in stdout
     code, _, stderr = robofmu("run", SCENARIO, "--stop", "0.2", "--step", "2e-3", "--ordering", "jacobi",
                               "--set", "observer.N=[-60,-60]", "--out", b, "--fmus", fmu_dir)
     assert code == 0, stderr
