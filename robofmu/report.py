@@ -166,12 +166,13 @@ def figure_rate(m: pd.DataFrame, out: Path) -> Path:
             ax.plot(part["step"], part["theory_fitted_rate"], ls, color="k", lw=1,
                     label=f"theory: fit of the sampled linear error ({integrator})")
         pole = abs(float(frame["pole"].iloc[0]))
-        ax.axhline(pole, color="gray", lw=1, ls=":", label=f"continuous-time rate {pole:g}/s")
+        if math.isfinite(pole):  # observers without one design pole (VDC) have no reference rate
+            ax.axhline(pole, color="gray", lw=1, ls=":", label=f"continuous-time rate {pole:g}/s")
+            ax.set_ylim(0, 3 * pole)
         limit = frame["theory_euler_limit"].dropna()
         if len(limit):
             ax.axvline(float(limit.iloc[0]), color="C3", lw=0.8, ls=":", label="Euler limit 2/|pole|")
         ax.set_xscale("log")
-        ax.set_ylim(0, 3 * pole)
         ax.set_title(observer, fontsize=9)
         ax.set_xlabel("communication step H (s)")
         ax.set_ylabel("fitted rate, joint 1 (1/s)")

@@ -140,3 +140,19 @@ def test_report_of_a_sweep(pooled, tmp_path):
     euler = summary[summary["integrator"] == "euler"].iloc[0]
     assert euler["largest_stable_step"] == pytest.approx(1e-2) and euler["first_diverged_step"] == pytest.approx(5e-2)
     assert 1e-2 < euler["predicted_boundary"] < 5e-2
+
+
+def test_report_of_a_vdc_sweep_without_a_theory_overlay(fmu_dir, tmp_path):
+    """The VDC observer has no single design pole and no derived bias theory: the report
+    still draws and tabulates the measurements (no overlay), and says what diverged."""
+    from robofmu.report import write_report
+
+    lines = []
+    result = sweep([SCENARIOS / "humaloja_vdc2.toml"], steps=[2e-3, 5e-2], orderings=["gauss-seidel"],
+                   vary={"observer.integrator": ["rk4", "euler"]}, stop=0.5, out=tmp_path / "vdc",
+                   workers=2, fmu_dir=fmu_dir, log=lines.append)
+    assert (result.executed, result.failed) == (4, 1)  # euler at 50 ms diverges
+    assert "euler" in lines[0] and "diverged" in lines[0]
+    write_report(tmp_path / "vdc", tmp_path / "report")
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "| VDCObserver2 | euler | gauss-seidel | 0.002 | 0.05 |" in text
