@@ -143,25 +143,6 @@ _LOCK = threading.Lock()          # one run at a time per process (Dask workers 
 _MATERIALIZED: dict[str, Path] = {}
 
 
-class _FmpyBytes(bytes):
-    """Bytes that survive a second ``.encode()``: fmpy 0.3.32's setString encodes str values
-    itself, while robofmu's master encodes them too (see the report's proposed diff). Works
-    whether or not the master encodes."""
-
-    def encode(self, *args, **kwargs):
-        return bytes(self)
-
-
-class _FmpyString(str):
-    def encode(self, encoding="utf-8", errors="strict"):
-        return _FmpyBytes(str.encode(self, encoding, errors))
-
-
-def _string_parameters_for_fmpy(scenario) -> None:
-    for inst in scenario.instances.values():
-        inst.string_parameters = {k: _FmpyString(v) for k, v in inst.string_parameters.items()}
-
-
 def _materialize(bundle: dict[str, bytes]) -> Path:
     """Write the FMU files of a bundle into this process's own folder (once per content)."""
     root = _MATERIALIZED.get("root")
@@ -201,7 +182,6 @@ def execute(payload: dict, bundle: dict[str, bytes]) -> dict:
             scenario = parse_scenario(data, Path(payload["scenario_path"]), root)
             scenario = with_overrides(scenario, step=payload["step"], ordering=payload["ordering"],
                                       stop=payload["stop"], settings=payload["settings"])
-            _string_parameters_for_fmpy(scenario)
             n_steps = scenario.n_steps
             try:
                 frame = simulate(scenario)
