@@ -11,14 +11,8 @@ from robofmu import theory as th
 from robofmu.master import RunFailed, simulate
 from robofmu.metrics import error_floor, run_metrics
 from robofmu.scenario import load_scenario, with_overrides
-from robofmu.sweep import _string_parameters_for_fmpy
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
-
-
-def _run(scenario):
-    _string_parameters_for_fmpy(scenario)   # see the sweep's note on fmpy's setString
-    return simulate(scenario)
 
 
 # ------------------------------------------------------------ bias: closed forms
@@ -143,7 +137,7 @@ def test_nonlinear_step_is_the_masters_step(loops, fmu_dir, name, ordering):
                 "observer.integrator": "euler"}
     if name != "roo":
         settings["observer.q_hat0"] = q0.tolist()
-    frame = _run(with_overrides(scenario, step=H, stop=steps * H, ordering=ordering, settings=settings))
+    frame = simulate(with_overrides(scenario, step=H, stop=steps * H, ordering=ordering, settings=settings))
     from robomodels import reduced_order
 
     w0 = (reduced_order.initial_z(loop.design, q0, dq_hat0) if name == "roo" else np.concatenate([q0, dq_hat0]))
@@ -172,7 +166,7 @@ def test_predicted_stability_boundary_separates_real_runs(loops, fmu_dir):
             settings = {"plant.q0": [0.02, -0.02], "plant.dq0": [0.0, 0.0], "observer.q_hat0": [0.02, -0.02],
                         "observer.dq_hat0": [0.0, 0.0], "observer.integrator": integrator}
             try:
-                f = _run(with_overrides(scenario, step=H, stop=1.2 * 5 if not grows else 1.2 * 3,
+                f = simulate(with_overrides(scenario, step=H, stop=1.2 * 5 if not grows else 1.2 * 3,
                                         ordering=ordering, settings=settings))
             except RunFailed:
                 assert grows, (ordering, integrator, H, rho)      # grew until the state left the reals
@@ -188,7 +182,7 @@ def test_predicted_floor_matches_real_runs(loops, name, ordering, tol):
     """The quasi-steady hold bias predicts the error floor of the Khelfi p2p runs (2 s, H = 2 ms)."""
     scenario, loop = loops[name]
     H = 2e-3
-    f = _run(with_overrides(scenario, step=H, stop=2.0, ordering=ordering))
+    f = simulate(with_overrides(scenario, step=H, stop=2.0, ordering=ordering))
     r = run_metrics(f)
     kind, pole = loop.kind, loop.pole
     predicted = th.predicted_floor(kind, pole, H, ordering, "rk4", r["vv_floor"], r["va_floor"], r["aa_floor"])
