@@ -80,8 +80,14 @@
  * pythonfmu keeps the fmi2CallbackFunctions *pointer* it is given and
  * dereferences it on every log call, so the forwarded copy lives in the
  * wrapper, never on the stack.  The inner library is loaded once per shim
- * copy and never dlclose'd: it embeds Python state that cannot be unloaded
- * safely, and a closed handle would dangle for live instances.
+ * copy and closed when the host unloads the shim (the destructor below), as
+ * the host would have closed pythonfmu's library without a shim.  Keeping it
+ * loaded for the life of the process instead made every run of a long
+ * co-simulation session leave a copy of pythonfmu behind (a host extracts
+ * each FMU afresh: hundreds of copies in a test session), and glibc then
+ * reported heap corruption at process exit, when thread stacks were freed.
+ * A retired instance's leaked component stays allocated but is never called
+ * again, so nothing reaches the unloaded code.
  *
  * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl
  * No FMI headers are needed; the types below follow FMI 2.0 fmi2TypesPlatform.h
@@ -322,6 +328,15 @@ fail_symbol:
 }
 
 #undef RESOLVE
+
+/* Runs when the host dlcloses the shim (fmpy does after fmi2FreeInstance). */
+__attribute__((destructor)) static void unload_inner(void)
+{
+    if (g_inner_handle != NULL) {
+        dlclose(g_inner_handle);
+        g_inner_handle = NULL;
+    }
+}
 
 /* ---- Instances ----------------------------------------------------------- */
 
