@@ -30,11 +30,18 @@ def cached_library(source: Path, what: str) -> Path:
     """The compiled ``source``, built once per source content into the user's cache folder
     (``$XDG_CACHE_HOME/robofmu``, default ``~/.cache/robofmu``) and reused."""
     digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "robofmu"
-    library = cache / f"{source.stem}-{digest}.so"
-    if not library.is_file():
-        cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            built = compile_c(source, Path(tmp) / library.name, what)
-            os.replace(built, library)  # atomic: concurrent runs never load a half-written file
-    return library
+    home_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "robofmu"
+    # a read-only home (some CI runners, containers) falls back to the temporary folder
+    for cache in (home_cache, Path(tempfile.gettempdir()) / f"robofmu-{os.getuid()}"):
+        library = cache / f"{source.stem}-{digest}.so"
+        if library.is_file():
+            return library
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                built = compile_c(source, Path(tmp) / library.name, what)
+                os.replace(built, library)  # atomic: concurrent runs never load a half-written file
+            return library
+        except PermissionError:
+            continue
+    raise RuntimeError(f"robofmu cannot write {what} to {home_cache} or the temporary folder")
