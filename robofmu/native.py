@@ -8,21 +8,28 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from .errors import RobofmuError
+
+
+class NativeBuildError(RobofmuError, RuntimeError):
+    """No C compiler, a failed compilation, or nowhere to put the library (one line for the CLI)."""
+
 
 def compile_c(source: Path, output: Path, what: str) -> Path:
     """``cc -shared -fPIC -O2 -std=c99 -Wall -Wextra source -o output -ldl``.
 
-    Raises RuntimeError if there is no C compiler or the compilation fails.
+    Raises NativeBuildError (a RobofmuError) if there is no C compiler or the compilation fails.
     """
     compiler = shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
-        raise RuntimeError(f"robofmu needs a C compiler (cc) to build {what}")
+        raise NativeBuildError(f"robofmu needs a C compiler (cc) to build {what}")
     output.parent.mkdir(parents=True, exist_ok=True)
     command = [compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
                "-o", str(output), str(source), "-ldl", "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
-        raise RuntimeError(f"compiling {what} failed ({' '.join(command)}):\n{result.stderr}")
+        first = (result.stderr.strip().splitlines() or ["no message"])[0]
+        raise NativeBuildError(f"compiling {what} failed ({' '.join(command)}): {first}")
     return output
 
 
@@ -42,6 +49,6 @@ def cached_library(source: Path, what: str) -> Path:
                 built = compile_c(source, Path(tmp) / library.name, what)
                 os.replace(built, library)  # atomic: concurrent runs never load a half-written file
             return library
-        except PermissionError:
+        except OSError:
             continue
-    raise RuntimeError(f"robofmu cannot write {what} to {home_cache} or the temporary folder")
+    raise NativeBuildError(f"robofmu cannot write {what} to {home_cache} or the temporary folder")
