@@ -207,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     except RobofmuError as error:
         print(f"robofmu: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # an unwritable --out, a full disk: the system's own one-line reason
+        print(f"robofmu: error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("robofmu: interrupted; no result written", file=sys.stderr)
         return 130
