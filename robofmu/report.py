@@ -100,6 +100,20 @@ def _first(series: pd.Series) -> float:
 
 
 # --------------------------------------------------------------------- figures
+def _panels(m: pd.DataFrame, height: float = 3.8):
+    """One axis per observer, side by side: (figure, axes, [(observer, its rows)])."""
+    plt = _plt()
+    observers = list(_groups(m))
+    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), height), squeeze=False)
+    return fig, axes, observers
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
 def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int = 4) -> Path | None:
     from .results import read_result
 
@@ -144,16 +158,11 @@ def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int =
     if not drew:
         plt.close(fig)
         return None
-    path = out / "error_vs_time.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "error_vs_time.png")
 
 
 def figure_rate(m: pd.DataFrame, out: Path) -> Path:
-    plt = _plt()
-    observers = list(_groups(m))
-    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), 3.8), squeeze=False)
+    fig, axes, observers = _panels(m)
     for ax, (observer, frame) in zip(axes[0], observers):
         for integrator, ordering, part in _lines(frame):
             color, _, marker = STYLE.get((integrator, ordering), ("k", "-", "o"))
@@ -179,16 +188,11 @@ def figure_rate(m: pd.DataFrame, out: Path) -> Path:
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=6)
     fig.tight_layout()
-    path = out / "rate_vs_H.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "rate_vs_H.png")
 
 
 def figure_floor(m: pd.DataFrame, table: pd.DataFrame, out: Path) -> Path:
-    plt = _plt()
-    observers = list(_groups(m))
-    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), 4.0), squeeze=False)
+    fig, axes, observers = _panels(m, height=4.0)
     for ax, (observer, frame) in zip(axes[0], observers):
         for integrator, ordering, part in _lines(frame):
             color, ls, marker = STYLE.get((integrator, ordering), ("k", "-", "o"))
@@ -205,16 +209,11 @@ def figure_floor(m: pd.DataFrame, table: pd.DataFrame, out: Path) -> Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = out / "floor_vs_H.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "floor_vs_H.png")
 
 
 def figure_stability(m: pd.DataFrame, out: Path) -> Path:
-    plt = _plt()
-    observers = list(_groups(m))
-    fig, axes = plt.subplots(1, len(observers), figsize=(5.0 * len(observers), 3.8), squeeze=False)
+    fig, axes, observers = _panels(m)
     for ax, (observer, frame) in zip(axes[0], observers):
         for integrator, ordering, part in _lines(frame):
             color, ls, _ = STYLE.get((integrator, ordering), ("k", "-", "o"))
@@ -230,10 +229,7 @@ def figure_stability(m: pd.DataFrame, out: Path) -> Path:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = out / "stability.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "stability.png")
 
 
 # ---------------------------------------------------------------------- report
