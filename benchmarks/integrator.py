@@ -1,7 +1,7 @@
 """Trivial FMU for benchmarks: y = x, x' = u (exact over a step). Three in a ring are the cost floor
 of a co-simulation step: one get, one set and one doStep per FMU and step, no model arithmetic.
 Built with the same authoring layer as the models (so its output declares no feedthrough)."""
-from robomodels.fmi import RobotFmu
+from robofmu.authoring.robot_fmu import RobotFmu
 
 
 class Integrator(RobotFmu):

@@ -1,7 +1,7 @@
 """Controller FMU ``PDGravity``: point-to-point control with gravity compensation,
 Khelfi et al. (1996) eq. (68), Gamma = G(q) - Kp (q - q_d) - Kv q_hat'."""
+from robofmu.authoring.khelfi_fmu import ControllerFmu
 from robomodels import control_laws
-from robomodels.khelfi_fmu import ControllerFmu
 
 
 class PDGravity(ControllerFmu):

@@ -3,8 +3,9 @@ analytic derivatives (a constant set-point when b = 0). Outputs depend on time o
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
+from robofmu.authoring.robot_fmu import RobotFmu
 from robomodels import control_laws
-from robomodels.fmi import RobotFmu, require
+from robomodels.errors import require
 
 # The 2-joint reference of both papers, and one for the 4-link VDC chain.
 FMU_VARIANTS = {"Reference": {}, "Reference4": {"n_joints": 4}}

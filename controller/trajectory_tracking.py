@@ -1,7 +1,7 @@
 """Controller FMU ``TrajectoryTracking``: Khelfi et al. (1996) eq. (79), with the
 observer's velocity estimate in place of q' wherever it appears."""
+from robofmu.authoring.khelfi_fmu import ControllerFmu
 from robomodels import control_laws
-from robomodels.khelfi_fmu import ControllerFmu
 
 
 class TrajectoryTracking(ControllerFmu):

@@ -17,8 +17,9 @@ import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+from robofmu.authoring.robot_fmu import RobotFmu
+from robofmu.authoring.vdc_fmu import chain_of, check_gains, declare_robot_model
 from robomodels import vdc
-from robomodels.fmi import RobotFmu
 
 FMU_VARIANTS = {"VDCController2": {"n_joints": 2}, "VDCController4": {"n_joints": 4}}
 
@@ -37,7 +38,7 @@ class VDCController(RobotFmu):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         n = self.n_joints
-        vdc.declare_model_parameters(self, n)
+        declare_robot_model(self, n)
         self.parameter("lam", 10.0, "1/s", "lambda_i of the required velocity (29): "
                        "qdot_r = qdot_d + lambda (q_d - q_hat)", size=n)
         self.parameter("K_B", 100.0, "N.m.s/rad", "Link velocity gain K_B,i of (32): K_B,i times the 3x3 "
@@ -74,8 +75,8 @@ class VDCController(RobotFmu):
 
     def setup(self):
         self._outputs_of = None
-        self.chain = chain = vdc.chain_of(self)
-        vdc.check_gains(lam=self.lam, K_B=self.K_B, k=self.k, L_B=self.L_B, ell=self.ell,
+        self.chain = chain = chain_of(self)
+        check_gains(lam=self.lam, K_B=self.K_B, k=self.k, L_B=self.L_B, ell=self.ell,
                         V_bound=self.V_bound)
         warnings = vdc.gain_condition_violations(chain, self.L_B, self.K_B, self.ell, self.k,
                                                  self.lam, self.V_bound)

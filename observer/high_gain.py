@@ -5,8 +5,8 @@ State x_hat = (q_hat, dq_hat); both outputs are states, so neither depends
 directly on an input.
 """
 
+from robofmu.authoring.khelfi_fmu import N, ObserverFmu
 from robomodels import high_gain
-from robomodels.khelfi_fmu import N, ObserverFmu
 
 
 class HighGainObserver(ObserverFmu):

@@ -4,8 +4,8 @@ State z (one per joint). q_hat = q and dq_hat = z/R2 - N q (15) feed the
 measurement q through directly, so both outputs depend on the input q.
 """
 
+from robofmu.authoring.khelfi_fmu import N, ObserverFmu
 from robomodels import reduced_order
-from robomodels.khelfi_fmu import N, ObserverFmu
 
 
 class ReducedOrderObserver(ObserverFmu):

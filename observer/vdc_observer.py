@@ -32,10 +32,11 @@ import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+from robofmu.authoring.robot_fmu import RobotFmu
+from robofmu.authoring.vdc_fmu import chain_of, check_gains, declare_robot_model
 from robomodels import vdc
-from robomodels.fmi import RobotFmu, require, require_finite
+from robomodels.errors import require, require_finite
 from robomodels.integrate import check_method, check_step, integrate
-from robomodels.integrate import declare_parameters as integrate_parameters
 
 FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4}}
 
@@ -52,7 +53,7 @@ class VDCObserver(RobotFmu):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         n = self.n_joints
-        vdc.declare_model_parameters(self, n)
+        declare_robot_model(self, n)
         self.parameter("ell", 200.0, "N.m/rad", "Joint observer gain ell_i of (25b); L_i = ell_i + "
                        "1/I_m,i in (25a) (SI numbers, as in the paper)", size=n)
         self.parameter("L_B", 200.0, "N.m.s/rad", "Link observer gain L_B,i of (17a): L_B,i times the "
@@ -63,7 +64,7 @@ class VDCObserver(RobotFmu):
                        "velocity estimates start at the link velocities it implies", size=n)
         self.parameter("V_bound", 5.0, "m/s", "Velocity bound M_v,i >= ||B_iV|| assumed in the check of "
                        "(24) at initialisation (omega counted in rad/s)", size=n)
-        integrate_parameters(self)
+        self.integrator_parameters()
         self.string_parameter("measurement_hold", "interpolate",
                               "How q and P are taken over a communication step: 'zero-order' (held), "
                               "'interpolate' (linear between the previous and the current fmi2DoStep's "
@@ -98,10 +99,10 @@ class VDCObserver(RobotFmu):
 
     def setup(self):
         self._outputs_of = None
-        self.chain = chain = vdc.chain_of(self)
+        self.chain = chain = chain_of(self)
         check_step(self.h_int)
         check_method(self.integrator)
-        vdc.check_gains(ell=self.ell, L_B=self.L_B, V_bound=self.V_bound)
+        check_gains(ell=self.ell, L_B=self.L_B, V_bound=self.V_bound)
         self.L = chain.joint_observer_gain(self.ell)
         self._gains = (self.L.tolist(), self.ell.tolist(), self.L_B.tolist())
         self.warnings = vdc.observer_condition_violations(chain, self.L_B, self.ell, self.V_bound)

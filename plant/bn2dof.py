@@ -10,8 +10,10 @@ millisecond is far inside the 1e-6 rad the study needs, at a tenth of the cost.
 """
 from pythonfmu.default_experiment import DefaultExperiment
 
+from robofmu.authoring.khelfi_fmu import declare_robot_model, robot_model_of
+from robofmu.authoring.robot_fmu import RobotFmu
 from robomodels import bn2dof
-from robomodels.fmi import RobotFmu, require_finite
+from robomodels.errors import require_finite
 from robomodels.integrate import check_step, rk4
 
 N = bn2dof.N_JOINTS
@@ -26,7 +28,7 @@ class BN2DoF(RobotFmu):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        bn2dof.declare_model_parameters(self)
+        declare_robot_model(self)
         self.parameter("q0", 0.5, "rad", "Initial joint angle", size=N)
         self.parameter("dq0", 0.0, "rad/s", "Initial joint velocity", size=N)
         self.parameter("h_int", 1e-3, "s", "Largest internal RK4 step (each communication step is split "
@@ -37,7 +39,7 @@ class BN2DoF(RobotFmu):
         self.state = [0.0] * (2 * N)
 
     def setup(self):
-        self.model = bn2dof.coefficients_of(self)
+        self.model = robot_model_of(self)
         check_step(self.h_int)
         self.state = [*self.q0.tolist(), *self.dq0.tolist()]
         require_finite("x", self.state, self.time, STATE_NAMES)

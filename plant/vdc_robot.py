@@ -28,8 +28,9 @@ evaluation; no observer or controller may use them.
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
-from robomodels import vdc
-from robomodels.fmi import RobotFmu, require_finite
+from robofmu.authoring.robot_fmu import RobotFmu
+from robofmu.authoring.vdc_fmu import chain_of, declare_robot_model
+from robomodels.errors import require_finite
 from robomodels.integrate import check_step, rk4
 
 FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4}}
@@ -46,7 +47,7 @@ class VDCRobot(RobotFmu):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         n = self.n_joints
-        vdc.declare_model_parameters(self, n)
+        declare_robot_model(self, n)
         self.parameter("q0", 0.0, "rad", "Initial joint angle (q_1 from the horizontal, q_i relative "
                        "to link i-1)", size=n)
         self.parameter("dq0", 0.0, "rad/s", "Initial joint velocity", size=n)
@@ -80,7 +81,7 @@ class VDCRobot(RobotFmu):
 
     def setup(self):
         self._outputs_of = None
-        self.chain = vdc.chain_of(self)
+        self.chain = chain_of(self)
         check_step(self.h_int)
         n = self.n_joints
         P0 = np.zeros((n, 3))

@@ -11,13 +11,15 @@ from .scenario import Scenario, load_scenario, with_overrides
 
 
 def ensure_fmus(fmu_dir: Path | None = None, quiet: bool = False) -> Path:
-    """Build the FMUs into ``fmu_dir`` (default ``fmus/``) if any is missing or older than its sources."""
-    from .build import DEFAULT_OUT, ensure_built, stale_fmus
+    """Build the FMUs into ``fmu_dir`` (default: :func:`robofmu.locations.default_fmu_dir`) if
+    any is missing or was built from other sources than today's."""
+    from .build import ensure_built, stale_fmus
+    from .locations import fmu_dir as resolve_fmu_dir
 
-    fmu_dir = Path(fmu_dir) if fmu_dir else DEFAULT_OUT
+    fmu_dir = resolve_fmu_dir(fmu_dir)
     if stale_fmus(fmu_dir):
         if not quiet:
-            print(f"robofmu: building the FMUs into {fmu_dir} (missing or older than their sources)",
+            print(f"robofmu: building the FMUs into {fmu_dir} (missing or built from other sources)",
                   file=sys.stderr)
         ensure_built(fmu_dir)
     return fmu_dir

@@ -15,15 +15,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from .build import REPO
+from .locations import shipped
 
-TRIVIAL_SOURCE = REPO / "benchmarks" / "integrator.py"
 
 
 def build_trivial(out_dir: Path) -> Path:
     from .build import ModelSource, build_fmu
 
-    return build_fmu(ModelSource("benchmarks", TRIVIAL_SOURCE), out_dir, shim_so=None)
+    return build_fmu(ModelSource("benchmarks", shipped("benchmarks") / "integrator.py"), out_dir, shim_so=None)
 
 
 def build_container(fmu: Path, out_dir: Path, step: float) -> Path:
@@ -147,7 +146,7 @@ def main(args) -> int:
     from .results import read_result
 
     fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
-    scenario = with_overrides(load_scenario(REPO / "scenarios" / "khelfi_p2p_roo.toml", fmu_dir),
+    scenario = with_overrides(load_scenario(shipped("scenarios") / "khelfi_p2p_roo.toml", fmu_dir),
                               stop=args.stop)
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
@@ -169,7 +168,7 @@ def main(args) -> int:
     finer = simulate(with_overrides(scenario, settings={"plant.h_int": 1e-4, "observer.h_int": 1e-4}))
     angles = [c for c in result.columns if c.startswith("plant.q[")]
     finer_deviation = float((result[angles] - finer[angles]).abs().to_numpy().max())
-    reference = read_result(REPO / "scenarios" / "reference" / "khelfi_p2p_roo.csv")
+    reference = read_result(shipped("scenarios") / "reference" / "khelfi_p2p_roo.csv")
     reference_check = compare(result, reference[reference["time"] <= scenario.stop + 1e-12],
                               rtol=1e-7, atol=1e-9)
     us = 1e6 / n

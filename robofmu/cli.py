@@ -10,11 +10,15 @@ from pathlib import Path
 
 from .errors import RobofmuError
 
+FMUS_HELP = ("folder of the FMUs (default: ./fmus if that folder exists, else the user cache "
+             "$XDG_CACHE_HOME/robofmu/fmus; built or rebuilt when missing or out of date)")
+
 
 def _build(args) -> int:
     from .build import build_all
+    from .locations import fmu_dir
 
-    for fmu in build_all(Path(args.out), shim=not args.no_shim):
+    for fmu in build_all(fmu_dir(args.fmus), shim=not args.no_shim):
         print(fmu)
     return 0
 
@@ -138,7 +142,7 @@ def make_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     build = commands.add_parser("build", help="build the FMUs from plant/, observer/, controller/")
-    build.add_argument("--out", default="fmus", help="output folder (default: fmus)")
+    build.add_argument("--fmus", "--out", dest="fmus", help=FMUS_HELP)
     build.add_argument("--no-shim", action="store_true",
                        help="keep pythonfmu's binary as is (Python exceptions then give fmi2Fatal)")
     build.set_defaults(handler=_build)
@@ -152,7 +156,7 @@ def make_parser() -> argparse.ArgumentParser:
                      help="set a parameter, e.g. --set observer.N=[-60,-60] (repeatable)")
     run.add_argument("--every", type=int, help="record every m-th communication point (default: the scenario's)")
     run.add_argument("--out", help="result CSV (default: results/<scenario>.csv)")
-    run.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    run.add_argument("--fmus", help=FMUS_HELP)
     run.add_argument("--profile", action="store_true",
                      help="report the share of a step spent in each FMU and in the master")
     run.add_argument("--engine", choices=["robofmu", "libcosim"], default="robofmu",
@@ -166,7 +170,7 @@ def make_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--stop", type=float, help="stop time in s")
     ssp.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
                      help="set a parameter (repeatable)")
-    ssp.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    ssp.add_argument("--fmus", help=FMUS_HELP)
     ssp.set_defaults(handler=_export_ssp)
 
     cmp_ = commands.add_parser("compare", help="per-signal maximum deviation between two result CSVs")
@@ -185,11 +189,11 @@ def make_parser() -> argparse.ArgumentParser:
 
     figures = commands.add_parser("figures", help="the papers' figures from the shipped scenarios")
     figures.add_argument("--out", default="figures", help="output folder (default: figures)")
-    figures.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    figures.add_argument("--fmus", help=FMUS_HELP)
     figures.set_defaults(handler=_figures)
 
     bench = commands.add_parser("bench", help="wall-time benchmark of the master against its cost floor")
-    bench.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
+    bench.add_argument("--fmus", help=FMUS_HELP)
     bench.add_argument("--stop", type=float, default=10.0, help="simulated time of the scenario run (s)")
     bench.set_defaults(handler=_bench)
 

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from .build import REPO
+from .locations import shipped
 from .plotting import overlay
 
-SCENARIOS = REPO / "scenarios"
 OBSERVERS = {"roo": "reduced-order, N = -30", "hgo30": "high-gain, theta = 30",
              "hgo60": "high-gain, theta = 60"}
 
@@ -52,7 +51,7 @@ def khelfi_runs(fmu_dir: Path | None = None, workers: int | None = None) -> dict
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = [f"{family}_{obs}" for family in ("p2p", "traj") for obs in OBSERVERS]
     with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
-        frames = pool.map(_run, [str(SCENARIOS / f"khelfi_{n}.toml") for n in names],
+        frames = pool.map(_run, [str(shipped("scenarios") / f"khelfi_{n}.toml") for n in names],
                           [str(fmu_dir)] * len(names))
         return dict(zip(names, frames))
 

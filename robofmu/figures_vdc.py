@@ -21,10 +21,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .build import REPO
+from .locations import shipped
 
-SCENARIOS = {"humaloja": REPO / "scenarios" / "humaloja_vdc2.toml",
-             "humaloja4": REPO / "scenarios" / "humaloja_vdc4.toml"}
+SCENARIOS = {"humaloja": "humaloja_vdc2.toml", "humaloja4": "humaloja_vdc4.toml"}
 DETAIL_FROM = 1.0   # s, the red detail axes of Figs 3 and 4
 
 
@@ -44,7 +43,7 @@ def vdc_runs(fmu_dir: Path | None = None) -> dict[str, pd.DataFrame]:
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = list(SCENARIOS)
     with ProcessPoolExecutor(max_workers=min(len(names), os.cpu_count() or 1)) as pool:
-        frames = pool.map(_run, [str(SCENARIOS[n]) for n in names], [str(fmu_dir)] * len(names))
+        frames = pool.map(_run, [str(shipped("scenarios") / SCENARIOS[n]) for n in names], [str(fmu_dir)] * len(names))
         return dict(zip(names, frames))
 
 

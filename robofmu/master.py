@@ -87,7 +87,7 @@ def _native():
     """
     global _library
     if _library is None:
-        from .native import cached_library
+        from .build.native import cached_library
 
         library = ctypes.PyDLL(str(cached_library(Path(__file__).with_name("loop.c"), "the master's loop")))
         library.run_steps.argtypes = [ctypes.POINTER(LoopStruct), ctypes.c_long, ctypes.c_long,

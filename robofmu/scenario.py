@@ -38,6 +38,7 @@ from pathlib import Path
 from fmpy import read_model_description
 
 from .errors import RobofmuError
+from .locations import default_fmu_dir
 
 ORDERINGS = ("jacobi", "gauss-seidel")
 _CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
@@ -158,12 +159,6 @@ def steps_between(start: float, stop: float, step: float, where: str) -> int:
     return n
 
 
-def default_fmu_dir() -> Path:
-    from .build import DEFAULT_OUT
-
-    return DEFAULT_OUT
-
-
 def _fmu_path(value, where: str, scenario_dir: Path, fmu_dir: Path) -> Path:
     if not isinstance(value, str) or not value:
         raise RobofmuError(f"{where}: expected the name of an FMU (e.g. \"BN2DoF\") or a path to a .fmu")
@@ -172,11 +167,9 @@ def _fmu_path(value, where: str, scenario_dir: Path, fmu_dir: Path) -> Path:
     else:
         path = fmu_dir / f"{value}.fmu"
     if not path.is_file():
-        from .build import model_names
-
-        known = model_names()
-        hint = (" (run `robofmu build`)" if value in known
-                else f" (known models: {', '.join(known)})")
+        present = sorted(p.stem for p in Path(fmu_dir).glob("*.fmu"))
+        hint = (f" (FMUs in {fmu_dir}: {', '.join(present)})" if present
+                else f" (no FMUs in {fmu_dir}: run `robofmu build`)")
         raise RobofmuError(f"{where}: unknown FMU {value!r}: {path} does not exist{hint}")
     return path
 

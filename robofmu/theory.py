@@ -113,9 +113,8 @@ import numpy as np
 from scipy.linalg import expm
 
 from robomodels import bn2dof, control_laws, high_gain, reduced_order
-from robomodels.fmi import substeps
 from robomodels.integrate import euler as euler_step
-from robomodels.integrate import rk4
+from robomodels.integrate import rk4, substeps
 
 ORDERINGS = ("jacobi", "gauss-seidel")
 INTEGRATORS = ("rk4", "euler")

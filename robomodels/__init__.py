@@ -1,6 +1,9 @@
-"""Numpy-only model code shared by every robofmu FMU and by the master's monolithic reference.
+"""The model math of robofmu: the robots, the observers, the control laws, the integrators.
 
-Everything in this package runs inside the FMUs (it is copied into each FMU's
-``resources/`` by ``robofmu build``), so it imports only the standard library,
-numpy and -- in :mod:`robomodels.fmi` only -- pythonfmu.
+Plain functions over numpy arrays and floats, tested against the papers. Nothing here knows
+FMI: the FMU sources (plant/, observer/, controller/) wrap these functions through the
+authoring layer :mod:`robofmu.authoring`, and ``robofmu build`` packs into each FMU the modules
+of this package that its source imports. So everything here imports only the standard
+library and numpy (scipy only inside functions that never run in an FMU). Errors are
+:class:`robomodels.errors.ModelError`.
 """

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import require
+
 N_JOINTS = 2
 
 
@@ -50,35 +52,19 @@ class Coefficients:
     Fv: tuple[float, ...] = (1.0, 1.0)  # N.m.s/rad, diag(Fv)
 
 
-# Model parameters an FMU declares to carry its own robot model:
-# (name, default, unit, description, size)
-MODEL_PARAMETERS = (
-    ("phi11", 8.77, "kg.m2", "Robot model: constant part of Phi11 (Khelfi appendix)", None),
-    ("phi12", 0.76, "kg.m2", "Robot model: constant part of Phi12 (Khelfi appendix)", None),
-    ("phi22", 0.62, "kg.m2", "Robot model: Phi22 (Khelfi appendix)", None),
-    ("phi_c", 0.51, "kg.m2", "Robot model: cos(q2) coefficient of Phi12 (twice it in Phi11)", None),
-    ("grav1", 7.6, "kg.m", "Robot model: sin(q1) gravity coefficient of G1/g", None),
-    ("grav12", 0.63, "kg.m", "Robot model: sin(q1+q2) gravity coefficient of G/g", None),
-    ("g", 10.0, "m/s2", "Robot model: gravity constant (the appendix's factor 10)", None),
-    ("Fv", 1.0, "N.m.s/rad", "Robot model: viscous friction coefficient", N_JOINTS),
-)
+# The names of the coefficients, as the parameters of every FMU that carries this robot model
+# (the FMU authoring layer declares them, robofmu.authoring.khelfi_fmu).
+COEFFICIENT_NAMES = ("phi11", "phi12", "phi22", "phi_c", "grav1", "grav12", "g", "Fv")
 
 
-def declare_model_parameters(fmu) -> None:
-    """Declare the robot-model parameters on an FMU (see :mod:`robomodels.fmi`)."""
-    for name, default, unit, description, size in MODEL_PARAMETERS:
-        fmu.parameter(name, default, unit, description, size=size)
-
-
-def coefficients_of(fmu) -> Coefficients:
-    """The robot model an FMU carries, after checking it (raises ModelError)."""
-    from .fmi import require
-
-    for name in ("phi11", "phi12", "phi22", "phi_c", "grav1", "grav12", "g"):
-        require(np.isfinite(getattr(fmu, name)), f"{name} = {getattr(fmu, name)}: must be finite")
-    require(np.all(np.asarray(fmu.Fv) >= 0), f"Fv = {list(fmu.Fv)}: friction must be >= 0")
-    model = Coefficients(float(fmu.phi11), float(fmu.phi12), float(fmu.phi22), float(fmu.phi_c),
-                         float(fmu.grav1), float(fmu.grav12), float(fmu.g), tuple(map(float, fmu.Fv)))
+def checked_coefficients(values) -> Coefficients:
+    """The robot model from a mapping of :data:`COEFFICIENT_NAMES` to values (``Fv`` a
+    vector), after checking it (raises ModelError naming the parameter)."""
+    for name in COEFFICIENT_NAMES[:-1]:
+        require(np.isfinite(values[name]), f"{name} = {values[name]}: must be finite")
+    require(np.all(np.asarray(values["Fv"]) >= 0), f"Fv = {list(values['Fv'])}: friction must be >= 0")
+    model = Coefficients(*(float(values[name]) for name in COEFFICIENT_NAMES[:-1]),
+                         tuple(map(float, values["Fv"])))
     require(inertia_positive_definite(model),
             "phi11, phi12, phi22, phi_c: the inertia matrix Phi(q) is not positive definite for every q")
     return model

@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from . import bn2dof
-from .fmi import require
+from .errors import require
 
 
 def check_gains(Kp: np.ndarray, Kv: np.ndarray) -> None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import bn2dof
-from .fmi import require
+from .errors import require
 
 A_JOINT = np.array([[0.0, 1.0], [0.0, 0.0]])
 H_JOINT = np.array([[1.0, 0.0]])

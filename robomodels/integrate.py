@@ -11,15 +11,26 @@ boundary; ``rhs`` then receives and returns arrays).
 """
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
 
-from .fmi import require, substeps
+from .errors import require
 
 Rhs = Callable[[float, np.ndarray], np.ndarray]
 
 METHODS = ("rk4", "euler")
+
+
+def substeps(step: float, h_max: float) -> int:
+    """Number of equal substeps of at most ``h_max`` that cover ``step`` (ceil(H/h_int)).
+
+    The relative slack keeps 1e-3/1e-4 at 10 substeps instead of 11, also when a
+    host passes H give or take an ulp of t (libcosim computes the step size as a
+    difference of two times: 1.8e-12 H off at t = 8 s for H = 1 ms).
+    """
+    return max(1, math.ceil(step / h_max * (1.0 - 1e-9)))
 
 
 def _on_lists(rhs: Rhs) -> Rhs:
@@ -57,15 +68,6 @@ def integrate(method: str, rhs: Rhs, t: float, x: np.ndarray, step: float, h_max
     if method == "rk4":
         return rk4(rhs, t, x, step, h_max)
     return euler(rhs, t, x, step)
-
-
-def declare_parameters(fmu, h_int: float = 1e-3) -> None:
-    """The ``h_int`` and ``integrator`` parameters of an observer FMU."""
-    fmu.parameter("h_int", h_int, "s", "Largest internal step of the rk4 integrator")
-    fmu.string_parameter("integrator", "rk4",
-                         "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
-                         "or 'euler' (one forward-Euler step per communication step, as a "
-                         "discrete-time observer on a controller would run)")
 
 
 def check_method(method: str) -> None:

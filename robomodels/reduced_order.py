@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import bn2dof
-from .fmi import require
+from .errors import require
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,6 @@ Log messages go through fmpy's default logger, which prints
 import gc
 import math
 import shutil
-import sys
 import zipfile
 from ctypes import byref
 from pathlib import Path
@@ -25,13 +24,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions,  # noqa: E402
 from fmpy.logging import addLoggerProxy  # noqa: E402
 from pythonfmu.builder import FmuBuilder  # noqa: E402
 
-# The repository is not an installed package; make `robofmu` importable
-# however pytest is started.
-_REPO = str(Path(__file__).resolve().parents[1])
-if _REPO not in sys.path:
-    sys.path.insert(0, _REPO)
-
-from robofmu.fmi_shim import compile_shim, install_error_shim  # noqa: E402
+from robofmu.build.shim import compile_shim, install_error_shim  # noqa: E402
 
 FMI_ERROR = 3
 FMI_FATAL = 4

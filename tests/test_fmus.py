@@ -40,7 +40,7 @@ EXPECTED_DEPENDENCIES = {
     "Reference": {"q_ref": [], "dq_ref": [], "ddq_ref": []},
 }
 
-# SI base-unit exponents, written down independently of robomodels.fmi.UNITS.
+# SI base-unit exponents, written down independently of robofmu.authoring.robot_fmu.UNITS.
 BASE_UNITS = {
     "1": {}, "s": {"s": 1}, "1/s": {"s": -1}, "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1},
     "rad/s2": {"rad": 1, "s": -2}, "m/s2": {"m": 1, "s": -2}, "kg.m": {"kg": 1, "m": 1},

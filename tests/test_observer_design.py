@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from robomodels import bn2dof, high_gain, reduced_order
-from robomodels.fmi import ModelError
+from robomodels.errors import ModelError
 
 A_I = np.array([[0.0, 1.0], [0.0, 0.0]])  # (9)
 H_I = np.array([[1.0, 0.0]])              # (10)

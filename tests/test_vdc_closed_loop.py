@@ -5,6 +5,7 @@ the 2-link case at a fine communication step (1 ms, half the scenario's), the 4-
 its own step; every communication point recorded.
 """
 from ctypes import byref
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,11 +16,12 @@ from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
 
 import robofmu
-from robofmu.build import REPO
 from robofmu.figures_vdc import lyapunov_of
 from robofmu.results import read_result
 from robofmu.scenario import load_scenario
 from robomodels import vdc
+
+REPO = Path(__file__).resolve().parent.parent
 
 VDC2 = REPO / "scenarios" / "humaloja_vdc2.toml"
 VDC4 = REPO / "scenarios" / "humaloja_vdc4.toml"

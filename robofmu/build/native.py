@@ -8,7 +8,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from .errors import RobofmuError
+from ..errors import RobofmuError
+from ..locations import user_cache
 
 
 class NativeBuildError(RobofmuError, RuntimeError):
@@ -35,9 +36,9 @@ def compile_c(source: Path, output: Path, what: str) -> Path:
 
 def cached_library(source: Path, what: str) -> Path:
     """The compiled ``source``, built once per source content into the user's cache folder
-    (``$XDG_CACHE_HOME/robofmu``, default ``~/.cache/robofmu``) and reused."""
+    (:func:`robofmu.locations.user_cache`) and reused."""
     digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
-    home_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "robofmu"
+    home_cache = user_cache()
     # a read-only home (some CI runners, containers) falls back to the temporary folder
     for cache in (home_cache, Path(tempfile.gettempdir()) / f"robofmu-{os.getuid()}"):
         library = cache / f"{source.stem}-{digest}.so"

@@ -1,4 +1,4 @@
-"""FMU authoring layer over pythonfmu 0.7.
+"""FMU authoring layer over pythonfmu 0.7: :class:`RobotFmu`.
 
 Every robofmu FMU is a thin subclass of :class:`RobotFmu`. The layer adds what
 pythonfmu leaves out and what users importing the FMUs into other tools need:
@@ -13,7 +13,13 @@ pythonfmu leaves out and what users importing the FMUs into other tools need:
 * fail-loud initialisation and stepping: a bad parameter or a non-finite state
   gives ``fmi2Error`` with a log message that names the variable. (pythonfmu
   0.7's binary reports any Python exception as fmi2Fatal; ``robofmu build``
-  installs a small shim, ``robofmu/fmi_shim.c``, that reports it as fmi2Error.)
+  installs a small shim, ``robofmu/build/fmi_shim.c``, that reports it as fmi2Error.)
+* what the study may ask the model (:mod:`robofmu.study.models`): a class names its
+  ``role`` ("plant", "observer", "controller", "reference") and its ``study`` interface
+  (``"module:Class"``, a class of the model math that is built from the FMU's parameter
+  values), written into the model description as a vendor annotation
+  ``<Tool name="robofmu"><Study role=... interface=.../></Tool>``, which the
+  co-simulation core carries as opaque data.
 
 A model declares its variables in ``__init__`` and implements
 
@@ -24,7 +30,6 @@ A model declares its variables in ``__init__`` and implements
 """
 from __future__ import annotations
 
-import math
 from functools import partial
 from operator import getitem
 from typing import Iterable, Sequence
@@ -32,8 +37,9 @@ from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
-from pythonfmu.enums import Fmi2Status
-from pythonfmu.enums import Fmi2Initial
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+from robomodels.errors import ModelError
 
 # Unit name -> exponents of the SI base units (FMI 2.0 section 2.2.2).
 UNITS: dict[str, dict[str, int]] = {
@@ -58,46 +64,12 @@ UNITS: dict[str, dict[str, int]] = {
 }
 
 
-class ModelError(ValueError):
-    """A parameter, input or state that the model cannot work with.
-
-    The message starts with the variable's name, e.g. ``"R2[1] = 0: must be nonzero"``.
-    """
-
-
-def require(condition: bool, message: str) -> None:
-    """Raise :class:`ModelError` with ``message`` unless ``condition`` holds."""
-    if not condition:
-        raise ModelError(message)
-
-
-def require_finite(name: str, values: np.ndarray, time: float, element_names=None) -> None:
-    """Raise :class:`ModelError` naming the first non-finite element of a state vector.
-
-    ``element_names`` (e.g. ``["q[1]", "q[2]", "dq[1]", "dq[2]"]``) names the elements
-    as the FMU's variables; otherwise they are ``name[i]``.
-    """
-    if all(map(math.isfinite, values)):
-        return
-    index = next(i for i, v in enumerate(values) if not math.isfinite(v))
-    element = element_names[index] if element_names else f"{name}[{index + 1}]"
-    raise ModelError(f"state {element} = {values[index]} at t = {time:.6g} s: the integration diverged")
-
-
-def substeps(step: float, h_max: float) -> int:
-    """Number of equal substeps of at most ``h_max`` that cover ``step`` (ceil(H/h_int)).
-
-    The relative slack keeps 1e-3/1e-4 at 10 substeps instead of 11, also when a
-    host passes H give or take an ulp of t (libcosim computes the step size as a
-    difference of two times: 1.8e-12 H off at t = 8 s for H = 1 ms).
-    """
-    return max(1, math.ceil(step / h_max * (1.0 - 1e-9)))
-
-
 class RobotFmu(Fmi2Slave):
     """Base class of all robofmu FMUs (see module docstring)."""
 
     n_joints = 2
+    role: str | None = None      # what the model is to the study: plant, observer, controller, reference
+    study: str | None = None     # "module:Class" of its study interface (robofmu.study.models)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -115,7 +87,7 @@ class RobotFmu(Fmi2Slave):
     def _declare(self, name: str, causality: Fmi2Causality, variability: Fmi2Variability,
                  initial, unit: str, description: str, size: int | None, start) -> None:
         if unit not in UNITS:
-            raise KeyError(f"unit {unit!r} of {name} is not in robomodels.fmi.UNITS")
+            raise KeyError(f"unit {unit!r} of {name} is not in robofmu.authoring.robot_fmu.UNITS")
         if size is None:
             setattr(self, name, float(start))
             names = [name]
@@ -152,6 +124,14 @@ class RobotFmu(Fmi2Slave):
                                       variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact,
                                       description=description), nested=False)
 
+    def integrator_parameters(self, h_int: float = 1e-3) -> None:
+        """The ``h_int`` and ``integrator`` parameters of an observer FMU (robomodels.integrate)."""
+        self.parameter("h_int", h_int, "s", "Largest internal step of the rk4 integrator")
+        self.string_parameter("integrator", "rk4",
+                              "Observer integration over a communication step: 'rk4' (substeps <= h_int) "
+                              "or 'euler' (one forward-Euler step per communication step, as a "
+                              "discrete-time observer on a controller would run)")
+
     def input(self, name: str, unit: str, description: str, size: int | None = None, start=0.0) -> None:
         self._declare(name, Fmi2Causality.input, Fmi2Variability.continuous, None,
                       unit, description, size, start)
@@ -178,6 +158,13 @@ class RobotFmu(Fmi2Slave):
             SubElement(unit, "BaseUnit", {k: str(v) for k, v in UNITS[unit_name].items()})
         position = list(root).index(root.find("CoSimulation")) + 1
         root.insert(position, units)
+
+        if self.study:
+            # FMI 2.0 orders VendorAnnotations after DefaultExperiment, before ModelVariables
+            annotations = Element("VendorAnnotations")
+            tool = SubElement(annotations, "Tool", name="robofmu")
+            SubElement(tool, "Study", role=self.role or "", interface=self.study)
+            root.insert(list(root).index(root.find("ModelVariables")), annotations)
 
         root.remove(root.find("ModelStructure"))
         structure = SubElement(root, "ModelStructure")

@@ -11,7 +11,7 @@
  * below), so the honest status is fmi2Error.  pythonfmu's C++ cannot be
  * rebuilt here, so this library is installed as binaries/linux64/<id>.so and
  * loads pythonfmu's original, renamed to <id>_pythonfmu.so, from the same
- * directory (see robofmu/fmi_shim.py).  Every FMI call is forwarded; only the
+ * directory (see robofmu/build/shim.py).  Every FMI call is forwarded; only the
  * "Python exception" flavour of fmi2Fatal is rewritten to fmi2Error.
  *
  * How a Python exception is recognised
