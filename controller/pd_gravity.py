@@ -5,6 +5,7 @@ from robomodels import control_laws
 
 
 class PDGravity(ControllerFmu):
+    study = "robomodels.control_laws:PDGravityStudy"
     description = ("Observer-based PD control with gravity compensation, Khelfi et al. (1996) eq. (68); "
                    "q_ref is the set-point q_d (dq_ref and ddq_ref are accepted and unused)")
 

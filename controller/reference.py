@@ -12,6 +12,8 @@ FMU_VARIANTS = {"Reference": {}, "Reference4": {"n_joints": 4}}
 
 
 class Reference(RobotFmu):
+    role = "reference"
+    study = "robomodels.control_laws:ReferenceStudy"
     description = ("Desired joint trajectory q_d(t) = a - b cos(omega t) with analytic first and "
                    "second derivatives; defaults are the trajectory of Khelfi (1996) section 5 and "
                    "Humaloja section 7 (a = 0.8, b = 1, omega = pi/4, pi/5; omega_i = pi/(3+i) "

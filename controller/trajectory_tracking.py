@@ -5,6 +5,7 @@ from robomodels import control_laws
 
 
 class TrajectoryTracking(ControllerFmu):
+    study = "robomodels.control_laws:TrajectoryTrackingStudy"
     description = ("Observer-based trajectory control, Khelfi et al. (1996) eq. (79) with the "
                    "estimated velocity in place of the measured one")
 

@@ -10,6 +10,7 @@ from robomodels import high_gain
 
 
 class HighGainObserver(ObserverFmu):
+    study = "robomodels.high_gain:HighGainStudy"
     description = ("Full-order high-gain observer of Deza & Gauthier (1991), per-joint gain "
                    "[2 theta, theta^2] (double pole -theta), as compared in Khelfi et al. (1996) "
                    "section 5; carries its own model of the 2-DoF appendix robot")

@@ -9,6 +9,7 @@ from robomodels import reduced_order
 
 
 class ReducedOrderObserver(ObserverFmu):
+    study = "robomodels.reduced_order:ReducedOrderStudy"
     description = ("Reduced-order velocity observer of Khelfi et al. (1996), eqs (14)-(16), designed "
                    "at initialisation by section 3.3 from R1, R2 and the pole N; carries its own "
                    "model of the 2-DoF appendix robot")

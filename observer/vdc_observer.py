@@ -44,6 +44,8 @@ HOLDS = ("zero-order", "interpolate", "extrapolate")
 
 
 class VDCObserver(RobotFmu):
+    role = "observer"
+    study = "robomodels.vdc_study:VDCObserverStudy"
     description = ("Decentralized link (17) and joint (25) velocity observers of Humaloja et al. "
                    "for virtual decomposition control of a planar n-link chain; uses the joint "
                    "angles, the applied torques and the plant's virtual sensors tau_a, F*, P; "

@@ -21,6 +21,8 @@ STATE_NAMES = [f"q[{i + 1}]" for i in range(N)] + [f"dq[{i + 1}]" for i in range
 
 
 class BN2DoF(RobotFmu):
+    role = "plant"
+    study = "robomodels.bn2dof:BN2DoFStudy"
     description = ("2-DoF robot manipulator in the vertical plane (Berghuis & Nijmeijer 1993, "
                    "as in Khelfi et al. 1996, Appendix) with viscous friction; "
                    "q is the measurement, dq the true velocity for evaluation only")

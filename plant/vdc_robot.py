@@ -37,6 +37,8 @@ FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4}}
 
 
 class VDCRobot(RobotFmu):
+    role = "plant"
+    study = "robomodels.vdc_study:VDCRobotStudy"
     description = ("Planar n-link open-chain robot in the vertical plane modelled by virtual "
                    "decomposition (Humaloja et al., sections 3 and 7: link dynamics (11) with (47), "
                    "joint dynamics (15) with tanh friction); outputs the virtual sensors of "

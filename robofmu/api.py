@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from .master import simulate
-from .scenario import Scenario, load_scenario, with_overrides
+from .cosim.master import simulate
+from .cosim.scenario import Scenario, load_scenario, with_overrides
 
 
 def ensure_fmus(fmu_dir: Path | None = None, quiet: bool = False) -> Path:
@@ -33,7 +33,7 @@ def run(scenario, step: float | None = None, ordering: str | None = None, stop: 
     ``step``, ``ordering``, ``stop`` override the scenario's experiment;
     ``settings`` maps ``"instance.parameter"`` to a value. Raises
     :class:`robofmu.errors.RobofmuError` on bad input and
-    :class:`robofmu.master.RunFailed` (with ``.partial``) when a run fails.
+    :class:`robofmu.cosim.master.RunFailed` (with ``.partial``) when a run fails.
     """
     if not isinstance(scenario, Scenario):
         if build:

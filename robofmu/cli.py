@@ -1,6 +1,6 @@
 """robofmu: co-simulate robot plant, observer and controller FMUs.
 
-A thin layer over the Python API (robofmu.run, robofmu.compare, ...).
+A thin layer over the Python API (robofmu.run, robofmu.cosim.compare, ...).
 """
 from __future__ import annotations
 
@@ -27,9 +27,9 @@ def _run(args) -> int:
     import time
 
     from .api import ensure_fmus
-    from .master import CoSimulation, RunFailed
-    from .results import failed_path, write_result
-    from .scenario import load_scenario, parse_setting, with_overrides
+    from .cosim.master import CoSimulation, RunFailed
+    from .cosim.results import failed_path, write_result
+    from .cosim.scenario import load_scenario, parse_setting, with_overrides
 
     fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
     scenario = load_scenario(args.scenario, fmu_dir)
@@ -42,12 +42,11 @@ def _run(args) -> int:
     started = time.perf_counter()
     try:
         if args.engine == "libcosim":
-            from .libcosim import simulate_libcosim
+            from .engines.libcosim import simulate_libcosim
 
             frame = simulate_libcosim(scenario)
         else:
-            cosimulation = CoSimulation(scenario, progress=sys.stderr.isatty(), profile=args.profile)
-            frame = cosimulation.run()
+            frame = CoSimulation(scenario, loop=args.loop, progress=sys.stderr.isatty(), profile=args.profile).run()
     except RunFailed as failure:
         if failure.partial is not None and len(failure.partial):
             partial = write_result(failure.partial, failed_path(out))
@@ -56,24 +55,23 @@ def _run(args) -> int:
                                f"in {partial})") from None
         raise RobofmuError(f"{scenario.label}: run failed: {failure}") from None
     elapsed = time.perf_counter() - started
-    if args.engine == "robofmu":
-        for warning in cosimulation.log.warnings():
-            print(f"robofmu: warning: {warning}", file=sys.stderr)
+    for warning in frame.attrs.get("warnings", []):
+        print(f"robofmu: warning: {warning}", file=sys.stderr)
     write_result(frame, out)
     ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
     print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({ordering}) "
           f"to t = {scenario.stop:g} s in {elapsed:.2f} s -> {out} ({len(frame)} rows, "
           f"{len(frame.columns) - 1} signals)")
     if args.profile:
-        table = cosimulation.profile_table()
-        print("where a step's time goes (FMI calls with the model inside them, and the master):")
-        for part, row in table.iterrows():
-            print(f"  {part:16s} {row['us_per_step']:9.1f} us/step  {100 * row['share']:5.1f} %")
+        print(f"where a step's time goes ({frame.attrs['loop']} loop; FMI calls with the model inside them, "
+              "the master's own time between them, and the whole loop timed from outside):")
+        for row in frame.attrs["profile"]:
+            print(f"  {row['part']:16s} {row['us_per_step']:9.1f} us/step  {100 * row['share']:5.1f} %")
     return 0
 
 
 def _compare(args) -> int:
-    from .compare import compare, load_result
+    from .cosim.compare import compare, load_result
 
     result, reference = load_result(args.result), load_result(args.reference)
     signals = [s for group in args.signals for s in group.split(",")] if args.signals else None
@@ -91,8 +89,8 @@ def _compare(args) -> int:
 
 def _export_ssp(args) -> int:
     from .api import ensure_fmus
-    from .scenario import load_scenario, parse_setting, with_overrides
-    from .ssp import export_ssp
+    from .cosim.scenario import load_scenario, parse_setting, with_overrides
+    from .engines.ssp import export_ssp
 
     fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
     scenario = load_scenario(args.scenario, fmu_dir)
@@ -105,8 +103,8 @@ def _export_ssp(args) -> int:
 
 
 def _plot(args) -> int:
-    from .plotting import overlay
-    from .results import read_result
+    from .cosim.plotting import overlay
+    from .cosim.results import read_result
 
     runs = {path: read_result(path) for path in args.results}
     signals = [s for group in args.signals for s in group.split(",")]
@@ -115,12 +113,12 @@ def _plot(args) -> int:
 
 
 def _figures(args) -> int:
-    from .figures import khelfi_figures
+    from .study.figures import khelfi_figures
 
     fmu_dir = Path(args.fmus) if args.fmus else None
     paths = khelfi_figures(Path(args.out), fmu_dir)
     try:
-        from .figures_vdc import vdc_figures
+        from .study.figures_vdc import vdc_figures
     except ImportError:
         vdc_figures = None
     if vdc_figures is not None:
@@ -131,7 +129,7 @@ def _figures(args) -> int:
 
 
 def _bench(args) -> int:
-    from .bench import main as bench_main
+    from .study.bench import main as bench_main
 
     return bench_main(args)
 
@@ -159,6 +157,9 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--fmus", help=FMUS_HELP)
     run.add_argument("--profile", action="store_true",
                      help="report the share of a step spent in each FMU and in the master")
+    run.add_argument("--loop", choices=["c", "python"],
+                     help="executor of the call plan: c (default; python with a note when there is no C "
+                          "compiler) or python (the reference; slower, bit-identical results)")
     run.add_argument("--engine", choices=["robofmu", "libcosim"], default="robofmu",
                      help="co-simulate with robofmu's master (default) or with libcosim via an SSP export")
     run.set_defaults(handler=_run)
@@ -197,7 +198,7 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--stop", type=float, default=10.0, help="simulated time of the scenario run (s)")
     bench.set_defaults(handler=_bench)
 
-    from . import report, sweep  # the discretization study (issue 5)
+    from .study import report, sweep  # the discretization study
 
     sweep.add_parser(commands)
     report.add_parser(commands)

@@ -159,3 +159,35 @@ def bounds_of_inertia(model: Coefficients, samples: int = 721) -> tuple[float, f
     eig = [np.linalg.eigvalsh(inertia(model, np.array([0.0, q2])))
            for q2 in np.linspace(-np.pi, np.pi, samples)]
     return float(min(e[0] for e in eig)), float(max(e[1] for e in eig))
+
+
+# ------------------------------------------------------- what the study may ask
+class BN2DoFStudy:
+    """The BN2DoF plant FMU as the study sees it (robofmu.study.models): its dynamics as a block
+    (state x = (q, q'), input tau, outputs q and dq), integrated with RK4 in steps <= h_int."""
+
+    integrator = "rk4"
+
+    def __init__(self, model: Coefficients, q0, dq0, h_int: float):
+        self.model = model
+        self.q0, self.dq0 = (np.asarray(v, dtype=float) for v in (q0, dq0))
+        self.h_int = float(h_int)
+
+    @classmethod
+    def from_parameters(cls, p) -> "BN2DoFStudy":
+        return cls(checked_coefficients(p), p["q0"], p["dq0"], p["h_int"])
+
+    def initial_state(self, inputs) -> np.ndarray:
+        return np.concatenate([self.q0, self.dq0])
+
+    def equilibrium_state(self, q) -> np.ndarray:
+        """At rest at q."""
+        q = np.asarray(q, dtype=float)
+        return np.concatenate([q, np.zeros(len(q))])
+
+    def rate(self, t, x, inputs) -> np.ndarray:
+        q, dq = x[:N_JOINTS], x[N_JOINTS:]
+        return np.concatenate([dq, acceleration(self.model, q, dq, inputs["tau"])])
+
+    def outputs(self, t, x, inputs) -> dict:
+        return {"q": np.asarray(x[:N_JOINTS], dtype=float), "dq": np.asarray(x[N_JOINTS:], dtype=float)}

@@ -64,3 +64,64 @@ def reference_of(a, b, omega, t: float) -> tuple[list[float], list[float], list[
 def reference(a, b, omega, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """q_d(t), q_d'(t), q_d''(t) (arrays)."""
     return tuple(np.array(v) for v in reference_of(a, b, omega, t))
+
+
+# ------------------------------------------------------- what the study may ask
+class _StaticBlock:
+    """A block without state (its outputs are functions of time and inputs)."""
+
+    integrator = "rk4"
+    h_int = float("inf")
+
+    def initial_state(self, inputs) -> np.ndarray:
+        return np.zeros(0)
+
+    def equilibrium_state(self, q) -> np.ndarray:
+        return np.zeros(0)
+
+    def rate(self, t, x, inputs) -> np.ndarray:
+        return np.zeros(0)
+
+
+class _ControlLaw(_StaticBlock):
+    """A controller FMU as the study sees it: tau is its control law of the inputs q, dq_hat,
+    q_ref (and dq_ref, ddq_ref), with its own robot model and gains."""
+
+    def __init__(self, model: bn2dof.Coefficients, Kp, Kv):
+        check_gains(Kp, Kv)
+        self.model = model
+        self.Kp, self.Kv = (np.asarray(v, dtype=float) for v in (Kp, Kv))
+
+    @classmethod
+    def from_parameters(cls, p):
+        return cls(bn2dof.checked_coefficients(p), p["Kp"], p["Kv"])
+
+
+class PDGravityStudy(_ControlLaw):
+    def outputs(self, t, x, u) -> dict:
+        return {"tau": pd_gravity(self.model, self.Kp, self.Kv, u["q"], u["dq_hat"], u["q_ref"])}
+
+
+class TrajectoryTrackingStudy(_ControlLaw):
+    def outputs(self, t, x, u) -> dict:
+        return {"tau": trajectory_tracking(self.model, self.Kp, self.Kv, u["q"], u["dq_hat"], u["q_ref"],
+                                           u["dq_ref"], u["ddq_ref"])}
+
+
+class ReferenceStudy(_StaticBlock):
+    """The Reference FMU as the study sees it: q_d(t) and its derivatives; a set-point when b = 0."""
+
+    def __init__(self, a, b, omega):
+        self.a, self.b, self.omega = (np.asarray(v, dtype=float) for v in (a, b, omega))
+
+    @classmethod
+    def from_parameters(cls, p) -> "ReferenceStudy":
+        return cls(p["a"], p["b"], p["omega"])
+
+    def set_point(self) -> np.ndarray | None:
+        """The constant q_d, or None if the reference moves."""
+        return self.a.copy() if np.all(self.b == 0) else None
+
+    def outputs(self, t, x, u) -> dict:
+        q_d, dq_d, ddq_d = reference(self.a, self.b, self.omega, t)
+        return {"q_ref": q_d, "dq_ref": dq_d, "ddq_ref": ddq_d}

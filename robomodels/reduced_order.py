@@ -27,6 +27,7 @@ decays at the rate N_i.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,3 +103,123 @@ def z_rate(d: Design, model: bn2dof.Coefficients, z: np.ndarray, q: np.ndarray,
            tau: np.ndarray) -> np.ndarray:
     """z' of (14) (arrays)."""
     return np.array(z_rate_of(d, model, list(z), list(q), list(tau)))
+
+
+# ---------------------------------------------------------------- the hold bias
+HOLDS = ("start", "end")
+INTEGRATORS = ("rk4", "euler")
+
+
+def _check_hold(hold: str, integrator: str) -> None:
+    if hold not in HOLDS:
+        raise ValueError(f"hold {hold!r}: expected one of {', '.join(HOLDS)}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator {integrator!r}: expected one of {', '.join(INTEGRATORS)}")
+
+
+def hold_bias(N: float, H: float, hold: str, integrator: str = "rk4") -> float:
+    """b/v: the velocity-estimate bias at steady motion when the measurement is held over H.
+
+    ``hold`` says which measurement the observer holds over [t_k, t_k + H]: "start" y = q_k
+    (a co-simulation in Jacobi order), "end" y = q_{k+1} (Gauss-Seidel with the plant stepped
+    first). Assumptions: steady motion q(t) = q_k + v (t - t_k), the model term of (14)
+    neglected (it is the true acceleration, here 0), the held-input ODE integrated exactly
+    (``rk4``) or by one forward-Euler step (``euler``).
+
+    With k = R1 - N R2, L = -N^2 R2 and dq_hat = z/R2 - N y (15), z' = N z + L y, so for y held
+    at y_bar the step's fixed point is z* = -L y_bar / N = N R2 y_bar and
+
+        z_{k+1} = z* + c (z_k - z*),     c = exp(N H)  (exact)   or   c = 1 + N H  (Euler).
+
+    The output at t_{k+1} feeds the new measurement through: dq_hat_{k+1} = z_{k+1}/R2 - N q_{k+1}.
+    Writing dq_hat_k = v + b and z_k = R2 (v + b + N q_k), periodicity gives
+    (v + b)(1 - c) = N (y_bar - q_{k+1}) + N c (q_k - y_bar). With x = |N| H:
+
+    * start (y_bar = q_k):   b / v = x / (1 - c) - 1
+    * end (y_bar = q_{k+1}): b / v = x c / (1 - c) - 1
+
+    Exact integration (c = e^{-x}): start x/(1 - e^{-x}) - 1 = +x/2 + x^2/12 + ..., end
+    x/(e^x - 1) - 1 = -x/2 + x^2/12 + ...: first order in H, opposite signs, and their
+    difference is x exactly. Forward Euler (c = 1 - x): start 0 exactly, end -x.
+    """
+    _check_hold(hold, integrator)
+    x = -N * H
+    c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H
+    if integrator == "euler" and hold == "start":
+        return 0.0
+    if hold == "start":
+        return x / (-math.expm1(-x)) - 1.0          # x / (1 - c) - 1 with c = e^{-x}
+    if integrator == "rk4":
+        return x / math.expm1(x) - 1.0              # x c / (1 - c) - 1 = x / (e^x - 1) - 1
+    return x * c / (1.0 - c) - 1.0                  # = -x for c = 1 - x
+
+
+def hold_bias_coefficients(N: float, H: float, hold: str, integrator: str = "rk4") -> tuple[float, float]:
+    """(beta_v, beta_a): the quasi-steady bias b = beta_v q' + beta_a q'' at the communication
+    points for motion with a slowly varying velocity and constant acceleration (beta_v equals
+    :func:`hold_bias`).
+
+    The error eps = w - N q - v (w = z/R2) obeys, per step, eps_{k+1} = c eps_k + g_v v_k + g_a a
+    with G0 = (c - 1)/N, g_v = c - 1 - N H - G0 N^2 dv, g_a = G0 - N H^2/2 - H - G0 N^2 da, where
+    the held measurement is y_bar - q_k = dv v_k + da a (start: dv = da = 0; end: dv = H,
+    da = H^2/2); with v_{k+1} = v_k + a H the quasi-steady solution eps_k = beta_v v_k + beta_a a is
+    beta_v = g_v / (1 - c), beta_a = (g_a - H beta_v) / (1 - c). The hold acts like a delay
+    (start) or an advance (end) of H/2 of the measurement: beta_a = -+ H/2 + O(H^2).
+    """
+    _check_hold(hold, integrator)
+    dv, da = (0.0, 0.0) if hold == "start" else (H, H * H / 2)
+    N = float(N)
+    c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H
+    G0 = (c - 1.0) / N
+    g_v = c - 1.0 - N * H - G0 * N * N * dv
+    g_a = G0 - N * H * H / 2 - H - G0 * N * N * da
+    beta_v = g_v / (1.0 - c)
+    beta_a = (g_a - H * beta_v) / (1.0 - c)
+    return float(beta_v), float(beta_a)
+
+
+# ------------------------------------------------------- what the study may ask
+class ReducedOrderStudy:
+    """The reduced-order observer FMU as the study sees it (robofmu.study.models): its design,
+    its hold bias, its linear error dynamics and its dynamics as a block (state z, inputs q and
+    tau, outputs q_hat and dq_hat)."""
+
+    kind = "roo"
+
+    def __init__(self, design_: Design, model: bn2dof.Coefficients, dq_hat0, integrator: str, h_int: float):
+        self.design, self.model = design_, model
+        self.dq_hat0 = np.asarray(dq_hat0, dtype=float)
+        self.integrator, self.h_int = integrator, float(h_int)
+        self.pole = float(design_.N[0])                 # of joint 1, the one the study reports
+        self.label = f"roo N={self.pole:g}"
+
+    @classmethod
+    def from_parameters(cls, p) -> "ReducedOrderStudy":
+        return cls(design(p["R1"], p["R2"], p["N"]), bn2dof.checked_coefficients(p), p["dq_hat0"],
+                   str(p["integrator"]), p["h_int"])
+
+    # design and theory
+    def design_poles(self) -> np.ndarray:
+        return np.asarray(self.design.N, dtype=float)
+
+    def error_matrix(self) -> np.ndarray:
+        """A_obs of joint 1's linear velocity-error dynamics e' = A_obs e (e' = N e, (43))."""
+        return np.array([[self.pole]])
+
+    def bias_coefficients(self, H: float, hold: str, integrator: str | None = None) -> tuple[float, float]:
+        return hold_bias_coefficients(self.pole, H, hold, integrator or self.integrator)
+
+    # the block
+    def initial_state(self, inputs) -> np.ndarray:
+        return initial_z(self.design, np.asarray(inputs["q"], dtype=float), self.dq_hat0)
+
+    def equilibrium_state(self, q) -> np.ndarray:
+        """z that estimates q' = 0 at the measurement q."""
+        return initial_z(self.design, np.asarray(q, dtype=float), np.zeros(len(self.dq_hat0)))
+
+    def rate(self, t, z, inputs) -> np.ndarray:
+        return z_rate(self.design, self.model, z, inputs["q"], inputs["tau"])
+
+    def outputs(self, t, z, inputs) -> dict:
+        q_hat, dq_hat = estimate(self.design, z, np.asarray(inputs["q"], dtype=float))
+        return {"q_hat": q_hat, "dq_hat": dq_hat}

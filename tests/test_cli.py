@@ -79,12 +79,35 @@ def test_plot_writes_png(two_runs, tmp_path):
     assert code == 2 and "no signal plant.nope" in stderr
 
 
-def test_profile_reports_every_fmu_and_the_master(fmu_dir, tmp_path):
-    code, stdout, stderr = robofmu("run", SCENARIO, "--stop", "0.2", "--profile", "--out", tmp_path / "p.csv",
+def _profile(fmu_dir, out, loop):
+    code, stdout, stderr = robofmu("run", SCENARIO, "--stop", "1.0", "--profile", "--loop", loop, "--out", out,
                                    "--fmus", fmu_dir)
     assert code == 0, stderr
+    assert f"({loop} loop;" in stdout
     lines = stdout.splitlines()[2:]
-    parts = {line.split()[0]: float(line.split()[-2]) for line in lines}
-    assert set(parts) == {"reference", "plant", "observer", "controller", "master"}
-    assert 99.0 < sum(parts.values()) < 101.0  # shares in percent add up
-    assert parts["observer"] > parts["reference"]  # the observer integrates, the reference only evaluates
+    return {line.split()[0]: float(line.split()[1]) for line in lines}     # us/step
+
+
+def test_profile_measures_every_fmu_and_the_master_separately(fmu_dir, tmp_path):
+    """Each FMU's FMI calls and the master's own time between them are measured inside the loop;
+    the whole loop is timed from outside. The parts must account for the whole (they are not
+    defined as its remainder), and the Python loop's own share must show as larger."""
+    profiles = {loop: _profile(fmu_dir, tmp_path / f"{loop}.csv", loop) for loop in ("c", "python")}
+    for loop, parts in profiles.items():
+        assert set(parts) == {"reference", "plant", "observer", "controller", "master", "loop"}, loop
+        measured = sum(v for k, v in parts.items() if k != "loop")
+        assert 0.9 * parts["loop"] <= measured <= 1.001 * parts["loop"], (loop, parts)
+        assert parts["master"] > 0
+        assert parts["observer"] > parts["reference"]  # the observer integrates, the reference only evaluates
+    assert profiles["python"]["master"] > 3 * profiles["c"]["master"], profiles
+
+
+def test_loop_python_and_c_write_the_same_bytes(fmu_dir, tmp_path):
+    outs = {}
+    for loop in ("c", "python"):
+        outs[loop] = tmp_path / f"{loop}.csv"
+        code, stdout, stderr = robofmu("run", SCENARIO, "--stop", "1", "--loop", loop, "--out", outs[loop],
+                                       "--fmus", fmu_dir)
+        assert code == 0, stderr
+    assert outs["c"].read_bytes() == outs["python"].read_bytes()
+    assert len(outs["c"].read_bytes().splitlines()) == 1002

@@ -9,10 +9,10 @@ import pytest
 from fmpy import read_model_description
 
 from robofmu.cli import main
-from robofmu.compare import compare, load_result
-from robofmu.master import simulate
-from robofmu.results import write_result
-from robofmu.scenario import load_scenario
+from robofmu.cosim.compare import compare, load_result
+from robofmu.cosim.master import simulate
+from robofmu.cosim.results import write_result
+from robofmu.cosim.scenario import load_scenario
 
 
 def fmpy(*args, cwd=None) -> subprocess.CompletedProcess:

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robofmu.compare import compare
-from robofmu.figures import khelfi_figures, khelfi_runs
-from robofmu.master import simulate
-from robofmu.monolithic import solve
-from robofmu.results import read_result
-from robofmu.scenario import load_scenario, with_overrides
+from robofmu.cosim.compare import compare
+from robofmu.study.figures import khelfi_figures, khelfi_runs
+from robofmu.cosim.master import simulate
+from robofmu.study.monolithic import solve
+from robofmu.cosim.results import read_result
+from robofmu.cosim.scenario import load_scenario, with_overrides
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 

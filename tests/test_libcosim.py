@@ -16,11 +16,11 @@ pytest.importorskip("libcosimpy")
 
 from robofmu.cli import main  # noqa: E402
 from robofmu.errors import RobofmuError  # noqa: E402
-from robofmu.libcosim import run_ssp, simulate_libcosim, simulate_once_per_step  # noqa: E402
-from robofmu.master import RunFailed, simulate  # noqa: E402
-from robofmu.results import read_result  # noqa: E402
-from robofmu.scenario import load_scenario, with_overrides  # noqa: E402
-from robofmu.ssp import export_ssp  # noqa: E402
+from robofmu.engines.libcosim import run_ssp, simulate_libcosim, simulate_once_per_step  # noqa: E402
+from robofmu.cosim.master import RunFailed, simulate  # noqa: E402
+from robofmu.cosim.results import read_result  # noqa: E402
+from robofmu.cosim.scenario import load_scenario, with_overrides  # noqa: E402
+from robofmu.engines.ssp import export_ssp  # noqa: E402
 
 ROOT = Path(__file__).parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("khelfi_*.toml"))

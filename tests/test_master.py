@@ -7,11 +7,12 @@ import pytest
 from fmpy.util import read_csv
 
 import robofmu
-from robofmu.bench import build_trivial
+from robofmu.study.bench import build_trivial
 from robofmu.errors import RobofmuError
-from robofmu.master import AlgebraicLoop, CoSimulation, RunFailed, simulate, stepping_order
-from robofmu.results import failed_path, read_result, write_result
-from robofmu.scenario import load_scenario, parse_scenario, with_overrides
+from robofmu.cosim.master import CoSimulation, RunFailed, simulate
+from robofmu.cosim.schedule import AlgebraicLoop, stepping_order
+from robofmu.cosim.results import failed_path, read_result, write_result
+from robofmu.cosim.scenario import load_scenario, parse_scenario, with_overrides
 from robomodels import bn2dof, control_laws
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -139,7 +140,7 @@ def test_result_csv_is_fmpy_format_and_atomic(fmu_dir, tmp_path):
 def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
     import pandas as pd
 
-    import robofmu.results as results
+    import robofmu.cosim.results as results
 
     def interrupted(filename, result, columns=None):
         Path(filename).write_text('"time"\n0.0\n')

@@ -1,11 +1,11 @@
-"""Metrics of robofmu.metrics on synthetic signals with known answers."""
+"""Metrics of robofmu.study.metrics on synthetic signals with known answers."""
 import math
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from robofmu import metrics as m
+from robofmu.study import metrics as m
 
 T = np.arange(0.0, 2.0 + 1e-12, 1e-3)
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit
 
-from robofmu.master import simulate
-from robofmu.scenario import parse_scenario
+from robofmu.cosim.master import simulate
+from robofmu.cosim.scenario import parse_scenario
 
 
 def run(fmu_dir, observer: str, parameters: dict, stop=0.5):
@@ -33,7 +33,7 @@ def run(fmu_dir, observer: str, parameters: dict, stop=0.5):
 
 
 def hold_bias_bound(t, dq, beta_v):
-    """1.5 x the quasi-steady hold bias |beta_v| |dq| + H/2 |ddq| (robofmu.theory), H = 0.1 ms."""
+    """1.5 x the quasi-steady hold bias |beta_v| |dq| + H/2 |ddq| (robofmu.study.theory), H = 0.1 ms."""
     ddq = np.gradient(dq, t)
     return 1.5 * (abs(beta_v) * np.max(np.abs(dq)) + 0.5e-4 * np.max(np.abs(ddq)))
 

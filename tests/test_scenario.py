@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from robofmu.errors import RobofmuError
-from robofmu.scenario import load_scenario, parse_setting, with_overrides
+from robofmu.cosim.scenario import load_scenario, parse_setting, with_overrides
 
 GOOD = """
 connections = ["plant.q -> observer.q", "controller.tau -> plant.tau", "controller.tau -> observer.tau",

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from robofmu.cli import main
-from robofmu.libcosim import simulate_once_per_step
-from robofmu.master import simulate
-from robofmu.scenario import load_scenario, with_overrides
-from robofmu.ssp import NS, SSD_NAME, export_ssp, fmpy_parameter_set, simulate_with_fmpy, validate_ssp
+from robofmu.engines.libcosim import simulate_once_per_step
+from robofmu.cosim.master import simulate
+from robofmu.cosim.scenario import load_scenario, with_overrides
+from robofmu.engines.ssp import NS, SSD_NAME, export_ssp, fmpy_parameter_set, simulate_with_fmpy, validate_ssp
 
 SCENARIOS = sorted((Path(__file__).parent.parent / "scenarios").glob("khelfi_*.toml"))
 

@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 
 from robofmu.errors import RobofmuError
-from robofmu.results import read_result
-from robofmu.sweep import parse_steps, parse_vary, read_metrics, rounded_step, sweep
+from robofmu.cosim.results import read_result
+from robofmu.study.sweep import parse_steps, parse_vary, read_metrics, rounded_step, sweep
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 ROO = SCENARIOS / "khelfi_p2p_roo.toml"
@@ -127,7 +127,7 @@ def test_dask_cluster_gives_the_same_metrics_as_the_pool(pooled, fmu_dir, tmp_pa
 
 
 def test_report_of_a_sweep(pooled, tmp_path):
-    from robofmu.report import write_report
+    from robofmu.study.report import write_report
 
     out, _, _ = pooled
     paths = write_report(out, tmp_path)
@@ -145,7 +145,7 @@ def test_report_of_a_sweep(pooled, tmp_path):
 def test_report_of_a_vdc_sweep_without_a_theory_overlay(fmu_dir, tmp_path):
     """The VDC observer has no single design pole and no derived bias theory: the report
     still draws and tabulates the measurements (no overlay), and says what diverged."""
-    from robofmu.report import write_report
+    from robofmu.study.report import write_report
 
     lines = []
     result = sweep([SCENARIOS / "humaloja_vdc2.toml"], steps=[2e-3, 5e-2], orderings=["gauss-seidel"],

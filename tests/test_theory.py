@@ -1,4 +1,4 @@
-"""The discretization theory of robofmu.theory: closed forms against independent recursions,
+"""The discretization theory of robofmu.study.theory: closed forms against independent recursions,
 the sampled linearized loop against the nonlinear map and against real co-simulation steps,
 and the predictions against real runs."""
 import math
@@ -7,10 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robofmu import theory as th
-from robofmu.master import RunFailed, simulate
-from robofmu.metrics import error_floor, run_metrics
-from robofmu.scenario import load_scenario, with_overrides
+from robofmu.cosim.master import RunFailed, simulate
+from robofmu.cosim.scenario import load_scenario, with_overrides
+from robofmu.study import theory as th
+from robofmu.study.metrics import error_floor, run_metrics
+from robofmu.study.model_loop import jacobian
+from robomodels import high_gain, reduced_order
+
+HOLD = {"jacobi": "start", "gauss-seidel": "end"}   # the observer steps after the plant in every Khelfi scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -42,17 +46,17 @@ def _simulate_roo_bias(N, H, ordering, integrator, v=0.7, steps=None):
 @pytest.mark.parametrize("H", [1e-3, 1e-2])
 def test_roo_bias_matches_an_independent_recursion(H, ordering, integrator):
     expected = _simulate_roo_bias(-30.0, H, ordering, integrator)
-    assert th.roo_bias(-30.0, H, ordering, integrator) == pytest.approx(expected, rel=1e-6, abs=1e-12)
+    assert reduced_order.hold_bias(-30.0, H, HOLD[ordering], integrator) == pytest.approx(expected, rel=1e-6, abs=1e-12)
 
 
 def test_roo_bias_is_first_order_with_opposite_signs():
     for H in (1e-4, 1e-3):
         x = 30 * H
-        bj, bg = th.roo_bias(-30, H, "jacobi"), th.roo_bias(-30, H, "gauss-seidel")
+        bj, bg = reduced_order.hold_bias(-30, H, "start"), reduced_order.hold_bias(-30, H, "end")
         assert bj == pytest.approx(x / 2, rel=2 * x) and bg == pytest.approx(-x / 2, rel=2 * x)
         assert bj - bg == pytest.approx(x, rel=1e-9)
-    assert th.roo_bias(-30, 1e-3, "jacobi", "euler") == 0.0
-    assert th.roo_bias(-30, 1e-3, "gauss-seidel", "euler") == pytest.approx(-0.03)
+    assert reduced_order.hold_bias(-30, 1e-3, "start", "euler") == 0.0
+    assert reduced_order.hold_bias(-30, 1e-3, "end", "euler") == pytest.approx(-0.03)
 
 
 def _simulate_hgo_bias(theta, H, ordering, a=0.0, v0=0.7, steps=600):
@@ -78,32 +82,35 @@ def _simulate_hgo_bias(theta, H, ordering, a=0.0, v0=0.7, steps=600):
 def test_hgo_bias_matches_an_independent_recursion_and_is_second_order(ordering):
     for H in (2e-3, 1e-2):
         error, v = _simulate_hgo_bias(30.0, H, ordering)
-        assert th.hgo_bias(30.0, H, ordering) == pytest.approx(error / v, rel=1e-4)
-    assert th.hgo_bias(30, 1e-4, ordering) == pytest.approx(-900 * 1e-8 / 12, rel=1e-3)
-    assert th.hgo_bias(30, 1e-3, "jacobi") == pytest.approx(th.hgo_bias(30, 1e-3, "gauss-seidel"), rel=1e-9)
-    assert th.hgo_bias(30, 1e-3, ordering, "euler") == 0.0
+        assert high_gain.hold_bias(30.0, H, HOLD[ordering]) == pytest.approx(error / v, rel=1e-4)
+    assert high_gain.hold_bias(30, 1e-4, HOLD[ordering]) == pytest.approx(-900 * 1e-8 / 12, rel=1e-3)
+    assert high_gain.hold_bias(30, 1e-3, "start") == pytest.approx(high_gain.hold_bias(30, 1e-3, "end"), rel=1e-9)
+    assert high_gain.hold_bias(30, 1e-3, HOLD[ordering], "euler") == 0.0
 
 
 @pytest.mark.parametrize("ordering, sign", [("jacobi", -1), ("gauss-seidel", 1)])
 def test_hgo_acceleration_bias_is_first_order_with_opposite_signs(ordering, sign):
     H, a = 2e-3, 3.0
-    bv, ba = th.bias_coefficients("hgo", 30.0, H, ordering)
+    bv, ba = high_gain.hold_bias_coefficients(30.0, H, HOLD[ordering])
     error, v = _simulate_hgo_bias(30.0, H, ordering, a=a)
     assert bv * v + ba * a == pytest.approx(error, rel=1e-3)
     assert ba == pytest.approx(sign * H / 2, rel=0.01)
-    bv, ba = th.bias_coefficients("roo", -30.0, H, ordering)
-    assert bv == pytest.approx(th.roo_bias(-30.0, H, ordering), rel=1e-9)
+    bv, ba = reduced_order.hold_bias_coefficients(-30.0, H, HOLD[ordering])
+    assert bv == pytest.approx(reduced_order.hold_bias(-30.0, H, HOLD[ordering]), rel=1e-9)
     assert ba == pytest.approx(sign * H / 2, rel=0.05)
 
 
 def test_euler_step_limit():
-    for kind, pole in (("roo", -30.0), ("hgo", 30.0), ("hgo", 60.0)):
-        limit = th.euler_step_limit(kind, pole)
-        assert limit == pytest.approx(2 / abs(pole))
-        rho = lambda H: max(abs(np.linalg.eigvals(th.observer_step_matrix(kind, pole, H, "euler"))))  # noqa: E731
+    for poles, A_obs in (([-30.0], [[-30.0]]), ([-30.0, -30.0], high_gain.error_matrix(30.0)),
+                         ([-60.0, -60.0], high_gain.error_matrix(60.0))):
+        pole = poles[0]
+        limit = th.euler_step_limit(poles)
+        assert limit == 2 / abs(pole)
+        rho = lambda H: max(abs(np.linalg.eigvals(th.observer_step_matrix(A_obs, H, "euler"))))  # noqa: E731
         assert rho(0.99 * limit) < 1 < rho(1.01 * limit)
-        assert th.observer_rate(kind, pole, 1e-3, "rk4") == pytest.approx(abs(pole))
-        assert th.observer_rate(kind, pole, 0.5 / abs(pole), "euler") == pytest.approx(2 * abs(pole) * math.log(2))
+        assert th.observer_rate(A_obs, 1e-3, "rk4") == pytest.approx(abs(pole))
+        assert th.observer_rate(A_obs, 0.5 / abs(pole), "euler") == pytest.approx(2 * abs(pole) * math.log(2))
+    assert th.euler_step_limit([complex(-3, 4)]) == pytest.approx(6 / 25)   # |1 + H p| < 1 <=> H < -2 Re p / |p|^2
 
 
 # ------------------------------------------------------------ sampled closed loop
@@ -122,7 +129,7 @@ def test_linear_one_step_matrix_is_the_jacobian_of_the_nonlinear_step(loops, nam
     s0 = loop.equilibrium()
     H = 0.0237
     assert np.allclose(loop.step(s0, H, ordering, integrator), s0, atol=1e-12)
-    numeric = th._jacobian(lambda s: loop.step(s, H, ordering, integrator), s0, eps=1e-6)
+    numeric = jacobian(lambda s: loop.step(s, H, ordering, integrator), s0, eps=1e-6)
     assert np.allclose(loop.matrix(H, ordering, integrator), numeric, rtol=1e-6, atol=1e-7)
 
 
@@ -138,15 +145,14 @@ def test_nonlinear_step_is_the_masters_step(loops, fmu_dir, name, ordering):
     if name != "roo":
         settings["observer.q_hat0"] = q0.tolist()
     frame = simulate(with_overrides(scenario, step=H, stop=steps * H, ordering=ordering, settings=settings))
-    from robomodels import reduced_order
-
-    w0 = (reduced_order.initial_z(loop.design, q0, dq_hat0) if name == "roo" else np.concatenate([q0, dq_hat0]))
+    w0 = (reduced_order.initial_z(loop.observer.design, q0, dq_hat0) if name == "roo"
+          else np.concatenate([q0, dq_hat0]))
     s = np.concatenate([q0, dq0, w0])
     for _ in range(steps):
         s = loop.step(s, H, ordering, "euler")
     last = frame.iloc[-1]
     q, dq = s[:2], s[2:4]
-    dq_hat = loop.estimate(s[4:], q)
+    dq_hat = loop.observer.outputs(0.0, s[4:], {"q": q})["dq_hat"]
     assert np.allclose([last["plant.q[1]"], last["plant.q[2]"]], q, rtol=1e-9, atol=1e-12)
     assert np.allclose([last["plant.dq[1]"], last["plant.dq[2]"]], dq, rtol=1e-9, atol=1e-12)
     assert np.allclose([last["observer.dq_hat[1]"], last["observer.dq_hat[2]"]], dq_hat, rtol=1e-9, atol=1e-12)
@@ -184,7 +190,7 @@ def test_predicted_floor_matches_real_runs(loops, name, ordering, tol):
     H = 2e-3
     f = simulate(with_overrides(scenario, step=H, stop=2.0, ordering=ordering))
     r = run_metrics(f)
-    kind, pole = loop.kind, loop.pole
-    predicted = th.predicted_floor(kind, pole, H, ordering, "rk4", r["vv_floor"], r["va_floor"], r["aa_floor"])
+    assert th.measurement_hold(scenario, ordering) == HOLD[ordering]
+    predicted = th.predicted_floor(loop.observer, H, HOLD[ordering], "rk4", r["vv_floor"], r["va_floor"], r["aa_floor"])
     assert r["floor"] == pytest.approx(predicted, rel=tol)
     assert error_floor(f["time"].to_numpy(), np.zeros(len(f))) == 0.0

@@ -16,9 +16,10 @@ from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
 
 import robofmu
-from robofmu.figures_vdc import lyapunov_of
-from robofmu.results import read_result
-from robofmu.scenario import load_scenario
+from robofmu.study.figures_vdc import lyapunov_of
+from robofmu.cosim.compare import compare
+from robofmu.cosim.results import read_result
+from robofmu.cosim.scenario import load_scenario, with_overrides
 from robomodels import vdc
 
 REPO = Path(__file__).resolve().parent.parent
@@ -167,15 +168,25 @@ def test_velocity_observer_errors_converge(vdc2_fine):
     assert all(b < a for a, b in zip(windows, windows[1:])), windows
 
 
-def test_lyapunov_function_decreases(vdc2_fine):
+def test_lyapunov_function_decreases(vdc2_fine, fmu_dir):
     """v of (42) decreases along the run (Theorem 6.3): from 168 to < 1e-5 in 1 s, and never
     increases by more than a 1e-9 fraction of v(0) (the integration floor, ~1e-8)."""
     t = vdc2_fine["time"].to_numpy()
-    v = lyapunov_of(vdc2_fine)
+    v = lyapunov_of(vdc2_fine, load_scenario(VDC2, fmu_dir))
     assert v[0] == pytest.approx(2 * (200 / 2 * 0.2 ** 2 + 0.1 / 2 * (200 * 0.2) ** 2), rel=1e-9)
     assert np.all(np.diff(v) <= 1e-9 * v[0])
     assert np.all(np.diff(v[t <= 0.5]) < 0)                     # strictly while the errors are large
     assert v[t <= 1.0][-1] < 1e-8 * v[0]
+
+
+def test_the_lyapunov_function_reads_the_scenarios_parameters(vdc2_fine, fmu_dir):
+    """v(0) = sum over the joints of ell e_q^2 / 2 + I_m (ell e_q)^2 / 2 (e_q = -0.2, no velocity
+    error yet): with the observer's ell = 100 and the plant's I_m = 0.2 it is 84, not 168."""
+    scenario = with_overrides(load_scenario(VDC2, fmu_dir), settings={"observer.ell": [100.0, 100.0],
+                                                                      "plant.I_m": [0.2, 0.2]})
+    v = lyapunov_of(vdc2_fine, scenario)
+    assert v[0] == pytest.approx(2 * (100 / 2 * 0.2 ** 2 + 0.2 / 2 * (100 * 0.2) ** 2), rel=1e-9)
+    assert v[0] == pytest.approx(84.0, rel=1e-9)
 
 
 def test_velocity_bound_and_gain_conditions_hold_along_the_run(vdc2_fine, vdc4):
@@ -195,7 +206,7 @@ def test_velocity_bound_and_gain_conditions_hold_along_the_run(vdc2_fine, vdc4):
     assert np.all(np.diff(maxima[4]) > 0)                             # ... and outward it grows
 
 
-def test_four_links_with_the_same_per_joint_gains(vdc4):
+def test_four_links_with_the_same_per_joint_gains(vdc4, fmu_dir):
     """The 4-link chain with the section 7 gains tracks as well as the 2-link one."""
     t = vdc4["time"].to_numpy()
     e = signal(vdc4, "plant.q") - signal(vdc4, "reference.q_ref")
@@ -203,7 +214,7 @@ def test_four_links_with_the_same_per_joint_gains(vdc4):
     np.testing.assert_allclose(e[0], 0.2, atol=1e-12)
     assert np.abs(e[t >= 1.0]).max() < 1e-3          # measured: 1.3e-4
     assert np.abs(e_obs[t >= 5.0]).max() < 1e-3      # measured: 4.5e-5
-    v = lyapunov_of(vdc4)
+    v = lyapunov_of(vdc4, load_scenario(VDC4, fmu_dir))
     assert v[t <= 1.0][-1] < 1e-7 * v[0]
     assert np.all(np.diff(v) <= 1e-9 * v[0])
 
@@ -213,5 +224,16 @@ def test_reference_results_reproduce(vdc4):
     reference = read_result(REPO / "scenarios" / "reference" / "humaloja_vdc4.csv")
     frame = vdc4.iloc[::10].reset_index(drop=True)
     np.testing.assert_allclose(frame["time"], reference["time"], atol=1e-9)
-    for column in reference.columns:
-        np.testing.assert_allclose(frame[column], reference[column], rtol=1e-6, atol=1e-9, err_msg=column)
+    comparison = compare(frame, reference, rtol=1e-7, atol=1e-9)
+    assert comparison.within, comparison.table[~comparison.table["within"]]
+    assert len(comparison.table) == len(reference.columns) - 1 == 68
+
+
+def test_the_2_link_reference_csv_reproduces(fmu_dir):
+    """The shipped scenario as it is (20 s, H = 2 ms, every 5th point) against its reference CSV."""
+    frame = robofmu.run(VDC2, fmu_dir=fmu_dir, build=False)
+    reference = read_result(REPO / "scenarios" / "reference" / "humaloja_vdc2.csv")
+    assert len(frame) == len(reference) == 2001
+    comparison = compare(frame, reference, rtol=1e-7, atol=1e-9)
+    assert comparison.within, comparison.table[~comparison.table["within"]]
+    assert len(comparison.table) == 34

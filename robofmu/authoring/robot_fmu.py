@@ -159,11 +159,14 @@ class RobotFmu(Fmi2Slave):
         position = list(root).index(root.find("CoSimulation")) + 1
         root.insert(position, units)
 
-        if self.study:
+        if self.role or self.study:
             # FMI 2.0 orders VendorAnnotations after DefaultExperiment, before ModelVariables
             annotations = Element("VendorAnnotations")
             tool = SubElement(annotations, "Tool", name="robofmu")
-            SubElement(tool, "Study", role=self.role or "", interface=self.study)
+            attributes = {"role": self.role} if self.role else {}
+            if self.study:
+                attributes["interface"] = self.study
+            SubElement(tool, "Study", attributes)
             root.insert(list(root).index(root.find("ModelVariables")), annotations)
 
         root.remove(root.find("ModelStructure"))

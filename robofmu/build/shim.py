@@ -17,7 +17,7 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from ..atomic import replacing
+from ..cosim.atomic import replacing
 
 SHIM_SOURCE = Path(__file__).with_name("fmi_shim.c")
 

@@ -1,9 +1,9 @@
 """The libcosim engine (``robofmu run --engine libcosim``), and robofmu's master in libcosim's semantics.
 
-:func:`simulate_libcosim` exports the scenario as an SSP (:mod:`robofmu.ssp`),
+:func:`simulate_libcosim` exports the scenario as an SSP (:mod:`robofmu.engines.ssp`),
 loads it with ``libcosimpy.CosimExecution.from_ssp_file`` as a libcosim user
 would, records the scenario's variables with a time-series observer and
-returns the same frame as :func:`robofmu.master.simulate` (column ``time``
+returns the same frame as :func:`robofmu.cosim.master.simulate` (column ``time``
 first, then ``instance.variable``), so the CSVs are interchangeable.
 
 What libcosim 0.11 does (``fixed_step_algorithm`` and ``slave_simulator``):
@@ -32,11 +32,11 @@ robofmu's own master resolves the chain at every communication point and has
 no such delay, so the two differ by exactly this delay (order H).
 
 :func:`simulate_once_per_step` is robofmu's master with libcosim's exchange
-(Jacobi, each output read once right after the step, the inputs of the next
-step set from those values, libcosim's time arithmetic); it is what the test
-compares libcosim with at 1e-9 (measured: identical to the last bit over the
-full 10 s of the Khelfi scenarios). ``initial_exchange=False`` gives fmpy.ssp's variant (no exchange during
-initialisation: the first step runs on the inputs' start values).
+(:class:`robofmu.cosim.coupling.OncePerStep`: Jacobi, each output read once right after
+the step, the inputs of the next step set from those values, libcosim's time arithmetic);
+it is what the test compares libcosim with at 1e-9 (measured: identical to the last bit over
+the full 10 s of the Khelfi scenarios). ``initial_exchange=False`` gives fmpy.ssp's variant
+(no exchange during initialisation: the first step runs on inputs of 0.0).
 """
 from __future__ import annotations
 
@@ -48,9 +48,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import RobofmuError
-from .master import CoSimulation, RunFailed
-from .scenario import Scenario
+from ..errors import RobofmuError
+from ..cosim.coupling import OncePerStep
+from ..cosim.master import RunFailed, simulate
+from ..cosim.scenario import Scenario
 
 NANOSECONDS = 1_000_000_000
 
@@ -67,18 +68,6 @@ def _libcosimpy():
                            f"or pip install libcosimpy): {error}") from None
     return (CosimExecution, CosimObserver, CosimVariableType, CosimLogLevel, log_output_level,
             get_last_error_message, libcosimc, wrap_function)
-
-
-def libcosim_version() -> str:
-    *_, libcosimc, _ = _libcosimpy()
-
-    class Version(ctypes.Structure):
-        _fields_ = [("major", ctypes.c_int), ("minor", ctypes.c_int), ("patch", ctypes.c_int)]
-
-    function = libcosimc().cosim_libcosim_version
-    function.restype = Version
-    v = function()
-    return f"{v.major}.{v.minor}.{v.patch}"
 
 
 def _nanoseconds(seconds: float, what: str) -> int:
@@ -154,7 +143,7 @@ def _run_here(ssp_path: str, step_ns: int, stop_ns: int, n_steps: int,
 
 
 def _worker(argv: list[str]) -> int:
-    """``python -m robofmu.libcosim SSP SPEC.json OUT.npz``: one libcosim run in a child process."""
+    """``python -m robofmu.engines.libcosim SSP SPEC.json OUT.npz``: one libcosim run in a child process."""
     import json
 
     ssp, spec_path, out = argv
@@ -198,7 +187,7 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
         spec, out = Path(tmp) / "spec.json", Path(tmp) / "result.npz"
         spec.write_text(json.dumps({"step_ns": step_ns, "stop_ns": stop_ns, "n_steps": n_steps,
                                     "record": scenario.record}))
-        child = subprocess.run([sys.executable, "-m", "robofmu.libcosim", str(Path(ssp_path).resolve()),
+        child = subprocess.run([sys.executable, "-m", "robofmu.engines.libcosim", str(Path(ssp_path).resolve()),
                                 str(spec), str(out)], capture_output=True, text=True)
         if not out.is_file():
             log = child.stdout + child.stderr  # libcosim logs to stdout, std::terminate to stderr
@@ -245,149 +234,17 @@ def simulate_libcosim(scenario: Scenario, keep_ssp=None) -> pd.DataFrame:
 
 
 # ------------------------------------------------ robofmu's master, libcosim's exchange
-class OncePerStepExchange(CoSimulation):
-    """robofmu's master with libcosim's (and fmpy.ssp's) exchange instead of feedthrough resolution.
-
-    Instantiation, initialisation, the run loop, recording and clean-up are
-    :class:`robofmu.master.CoSimulation`'s; only the exchange differs from its
-    jacobi: at every step, set every connected input from the outputs read at the
-    previous point, step every FMU, then read every connected output once, right
-    after the steps and before any input changes. The recorded values are read
-    at that same moment, as libcosim's observers read them.
-
-    With ``nanosecond_time`` the FMUs get libcosim's time arithmetic: t_k as
-    ``ns / 1e9`` and the step size as the difference of two such doubles, which
-    is H give or take an ulp of t. (This matters: our FMUs split a step into
-    ceil(H / h_int) substeps with a relative slack of 1e-12, and near t = 8 s an
-    ulp of t is 1.8e-12 of H = 1 ms, so a step "of 1.0000000000018 ms" gets two
-    RK4 substeps instead of one; in khelfi_traj_hgo60 that moves tau by 2e-6.)
-
-    With ``initial_exchange=False`` nothing is exchanged in initialisation mode
-    and the first step runs on inputs set to 0.0, as fmpy.ssp's ``simulate_ssp``
-    does (the outputs at t0 are still read and recorded).
-
-    Deliberately built on fmpy's ``FMU2Slave`` calls and the scenario alone (not
-    on the master's internal call plans), so that it follows the master's
-    algorithm without depending on how the master optimises its own exchange.
-    """
-
-    def __init__(self, scenario: Scenario, initial_exchange: bool = True, nanosecond_time: bool = False,
-                 progress: bool = False):
-        super().__init__(scenario, progress=progress)
-        self.initial_exchange = initial_exchange
-        self.nanosecond_time = nanosecond_time
-        index = {n: i for i, n in enumerate(self.names)}
-        variables = {n: scenario.instances[n].fmu.variables for n in self.names}
-        outputs: dict[tuple[str, str], int] = {}
-        for c in scenario.connections:
-            outputs.setdefault((c.source, c.output), len(outputs))
-        self._values = np.zeros(len(outputs))
-        self._gets: dict[int, tuple[list[int], list[int]]] = {}
-        for (inst, var), slot in outputs.items():
-            vrs, slots = self._gets.setdefault(index[inst], ([], []))
-            vrs.append(variables[inst][var].value_reference)
-            slots.append(slot)
-        self._sets: dict[int, tuple[list[int], list[int]]] = {}
-        for c in scenario.connections:
-            vrs, slots = self._sets.setdefault(index[c.target], ([], []))
-            vrs.append(variables[c.target][c.input].value_reference)
-            slots.append(outputs[(c.source, c.output)])
-        self._records: list[tuple[int, list[int], list[int]]] = []
-        for name in self.names:
-            columns = [k for k, (inst, _) in enumerate(scenario.record) if inst == name]
-            if columns:
-                self._records.append((index[name], [variables[name][scenario.record[k][1]].value_reference
-                                                    for k in columns], columns))
-
-    def _get_outputs(self, time: float) -> None:
-        for i, (vrs, slots) in self._gets.items():
-            self._values[slots] = self._call(i, "fmi2GetReal", time, self.slaves[i].getReal, vrs)
-        if not np.all(np.isfinite(self._values)):
-            raise RunFailed(f"a connected output is {self._values[~np.isfinite(self._values)][0]} at "
-                            f"t = {time:.6g} s: the run diverged", time)
-
-    def _set_inputs(self, time: float) -> None:
-        for i, (vrs, slots) in self._sets.items():
-            self._call(i, "fmi2SetReal", time, self.slaves[i].setReal, vrs, self._values[slots].tolist())
-
-    def _initialize(self) -> None:
-        s = self.scenario
-        if self.initial_exchange:
-            super()._initialize()  # robofmu's feedthrough resolution = libcosim's fixed point at t0
-        else:
-            self._apply_parameters()
-            for i, slave in enumerate(self.slaves):
-                self._call(i, "fmi2EnterInitializationMode", s.start, slave.enterInitializationMode)
-            for i, slave in enumerate(self.slaves):
-                self._call(i, "fmi2ExitInitializationMode", s.start, slave.exitInitializationMode)
-        self._get_outputs(s.start)
-        if not self.initial_exchange:
-            self._zero_inputs = True
-
-    def _step(self, t: float, h: float) -> None:
-        if self.nanosecond_time:
-            # libcosim's time: an integer count of ns, converted as ns / 1e9 for fmi2DoStep, and
-            # the step size passed is the difference of two such doubles (to_double_duration),
-            # which differs from H by up to an ulp of t
-            start, end = round(t * NANOSECONDS), round(t * NANOSECONDS) + round(h * NANOSECONDS)
-            t, h = start / NANOSECONDS, end / NANOSECONDS - start / NANOSECONDS
-        if getattr(self, "_zero_inputs", False):
-            read, self._values = self._values, np.zeros_like(self._values)
-            self._set_inputs(t)
-            self._values, self._zero_inputs = read, False
-        else:
-            self._set_inputs(t)
-        for i, slave in enumerate(self.slaves):
-            self._call(i, "fmi2DoStep", t, slave.doStep, t, h)
-        self._get_outputs(t + h)
-
-    def run(self) -> pd.DataFrame:
-        """A plain Python loop (speed is not the point here): instantiate, initialise,
-        then step and record at every point, terminating and freeing also on failure."""
-        s = self.scenario
-        every = s.record_every
-        n_rows = s.n_steps // every + 1
-        data = np.empty((n_rows, len(self.columns)))
-        times = s.start + s.step * np.arange(0, n_rows * every, every)
-        rows = 0
-        try:
-            self._instantiate()
-            self._initialize()
-            self._record(data[0], s.start)
-            rows = 1
-            for k in range(s.n_steps):
-                t = s.start + k * s.step
-                self._step(t, s.step)
-                if (k + 1) % every == 0:
-                    self._record(data[rows], t + s.step)
-                    rows += 1
-        except RunFailed as failure:
-            failure.partial = self._frame(times[:rows], data[:rows])
-            raise
-        finally:
-            self.close()
-        return self._frame(times, data)
-
-    def _record(self, row: np.ndarray, time: float) -> None:
-        for i, vrs, columns in self._records:
-            row[columns] = self._call(i, "fmi2GetReal", time, self.slaves[i].getReal, vrs)
-        if not np.all(np.isfinite(row)):
-            k = int(np.flatnonzero(~np.isfinite(row))[0])
-            raise RunFailed(f"{self.columns[k]} = {row[k]} at t = {time:.6g} s: the run diverged", time)
-
-
 def simulate_once_per_step(scenario: Scenario, initial_exchange: bool = True,
-                           nanosecond_time: bool | None = None) -> pd.DataFrame:
+                           nanosecond_time: bool | None = None, loop: str | None = None) -> pd.DataFrame:
     """robofmu's master in libcosim's semantics; ``initial_exchange=False``: fmpy.ssp's.
 
-    ``nanosecond_time`` (default: on for libcosim's semantics, off for fmpy's) passes
-    the FMUs libcosim's times and step sizes (see :class:`OncePerStepExchange`)
-    instead of t_k = start + k H and H.
+    The coupling algorithm :class:`robofmu.cosim.coupling.OncePerStep` on robofmu's loops;
+    ``nanosecond_time`` (default: on for libcosim's semantics, off for fmpy's) passes the FMUs
+    libcosim's times and step sizes instead of t_k = start + k H and H. (This matters: our
+    FMUs split a step into ceil(H / h_int) substeps with a relative slack, and near t = 8 s an
+    ulp of t is 1.8e-12 of H = 1 ms.)
     """
-    if nanosecond_time is None:
-        nanosecond_time = initial_exchange
-    return OncePerStepExchange(scenario, initial_exchange=initial_exchange,
-                               nanosecond_time=nanosecond_time).run()
+    return simulate(scenario, coupling=OncePerStep(initial_exchange, nanosecond_time), loop=loop)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from .locations import shipped
+from ..locations import shipped
 
 
 
 def build_trivial(out_dir: Path) -> Path:
-    from .build import ModelSource, build_fmu
+    from ..build import ModelSource, build_fmu
 
     return build_fmu(ModelSource("benchmarks", shipped("benchmarks") / "integrator.py"), out_dir, shim_so=None)
 
@@ -87,7 +87,7 @@ def container_run(container: Path, n_steps: int, step: float) -> float:
 
 
 def trivial_scenario(fmu: Path, n_steps: int, step: float):
-    from .scenario import parse_scenario
+    from ..cosim.scenario import parse_scenario
 
     data = {
         "connections": ["a.y -> b.u", "b.y -> c.u", "c.y -> a.u"],
@@ -137,13 +137,13 @@ def timed(function, *args):
 
 
 def main(args) -> int:
-    from .api import ensure_fmus
-    from .master import simulate
+    from ..api import ensure_fmus
+    from ..cosim.master import simulate
     from .monolithic import solve
-    from .scenario import load_scenario, with_overrides
+    from ..cosim.scenario import load_scenario, with_overrides
 
-    from .compare import compare
-    from .results import read_result
+    from ..cosim.compare import compare
+    from ..cosim.results import read_result
 
     fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
     scenario = with_overrides(load_scenario(shipped("scenarios") / "khelfi_p2p_roo.toml", fmu_dir),
@@ -151,7 +151,7 @@ def main(args) -> int:
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
     try:
-        from .libcosim import simulate_libcosim
+        from ..engines.libcosim import simulate_libcosim
 
         libcosim, _ = timed(simulate_libcosim, with_overrides(scenario, ordering="jacobi"))
         ours_jacobi, _ = timed(simulate, with_overrides(scenario, ordering="jacobi"))

@@ -6,7 +6,7 @@ Writes ``DIR/report.md`` and ``DIR/figures/*.png``:
   integrator (needs the run CSVs in ``DIR/runs``; skipped with a note otherwise);
 * ``rate_vs_H.png``: fitted convergence rate (joint 1) against H, with the
   continuous-time rate and the rate the same fit gives on the sampled linear observer
-  error dynamics (:mod:`robofmu.theory`);
+  error dynamics (:mod:`robofmu.study.theory`);
 * ``floor_vs_H.png``: error floor against H on log-log axes, measured and predicted
   (quasi-steady hold bias), with the fitted order per observer, integrator and ordering;
 * ``stability.png``: spectral radius of the sampled linearized closed loop against H,
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import RobofmuError
+from ..errors import RobofmuError
 
 FLOOR_FIT_MAX_STEP = 1e-2      # the asymptotic range for the fitted orders
 FLOOR_RATIO_TOL = 0.3          # |measured/predicted - 1| within which the floor "agrees"
@@ -42,17 +42,9 @@ def _plt():
 
 
 def _groups(m: pd.DataFrame):
-    for observer in sorted(m["observer"].dropna().unique(), key=_observer_order):
+    """Each observer's rows, observers in the order the sweep first ran them (its scenarios' order)."""
+    for observer in m["observer"].dropna().unique():
         yield observer, m[m["observer"] == observer]
-
-
-def _observer_order(label: str):
-    kind, _, rest = str(label).partition(" ")
-    try:
-        value = abs(float(rest.split("=")[1]))
-    except (IndexError, ValueError):
-        value = 0.0
-    return (kind != "roo", value)
 
 
 def _lines(frame: pd.DataFrame):
@@ -115,7 +107,8 @@ def _save(fig, path: Path) -> Path:
 
 
 def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int = 4) -> Path | None:
-    from .results import read_result
+    from ..cosim.results import read_result
+    from .metrics import signal_columns
 
     plt = _plt()
     observers = list(_groups(m))
@@ -139,11 +132,10 @@ def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int =
                 if not path.is_file():
                     continue
                 f = read_result(path)
-                cols = [c_ for c_ in f.columns if ".dq_hat[" in c_]
-                true = [c_.replace(c_.split(".")[0] + ".dq_hat", "plant.dq") for c_ in cols]
-                if not all(t in f.columns for t in true):
+                signals = signal_columns(f)   # the velocity estimate and the true velocity, by name
+                if not signals["dq_hat"] or len(signals["dq_hat"]) != len(signals["dq"]):
                     continue
-                e = np.linalg.norm(f[cols].to_numpy() - f[true].to_numpy(), axis=1)
+                e = np.linalg.norm(f[signals["dq_hat"]].to_numpy() - f[signals["dq"]].to_numpy(), axis=1)
                 ax.semilogy(f["time"], np.maximum(e, 1e-12), lw=1.0, label=f"H = {row['step']:.2g} s ({row['ordering']})")
                 drew = True
             ax.set_title(f"{observer}, {integrator}", fontsize=9)
@@ -175,7 +167,7 @@ def figure_rate(m: pd.DataFrame, out: Path) -> Path:
             ax.plot(part["step"], part["theory_fitted_rate"], ls, color="k", lw=1,
                     label=f"theory: fit of the sampled linear error ({integrator})")
         pole = abs(float(frame["pole"].iloc[0]))
-        if math.isfinite(pole):  # observers without one design pole (VDC) have no reference rate
+        if math.isfinite(pole):  # an observer without one design pole has no reference rate
             ax.axhline(pole, color="gray", lw=1, ls=":", label=f"continuous-time rate {pole:g}/s")
             ax.set_ylim(0, 3 * pole)
         limit = frame["theory_euler_limit"].dropna()
@@ -352,7 +344,7 @@ def write_report(directory, out: Path | None = None) -> list[Path]:
             lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {_g(r['step'])} | "
                          f"{str(r['reason'])[:160]} |")
     report = out / "report.md"
-    from .atomic import write_text
+    from ..cosim.atomic import write_text
 
     write_text(report, "\n".join(lines) + "\n")
     write_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"))

@@ -33,9 +33,9 @@ from xml.etree import ElementTree as ET
 
 import pandas as pd
 
-from .atomic import replacing
-from .errors import RobofmuError
-from .scenario import Instance, Scenario
+from ..cosim.atomic import replacing
+from ..errors import RobofmuError
+from ..cosim.scenario import Instance, Scenario
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -133,7 +133,7 @@ def _type_element(variable_type: str) -> str:
 
 def system_structure(scenario: Scenario) -> ET.Element:
     """The SSD of a scenario (see the module docstring)."""
-    from . import __version__
+    from .. import __version__
 
     name = system_name(scenario)
     root = ET.Element(_q("ssd", "SystemStructureDescription"),

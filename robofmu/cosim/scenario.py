@@ -37,8 +37,8 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from .errors import RobofmuError
-from .locations import default_fmu_dir
+from ..errors import RobofmuError
+from ..locations import default_fmu_dir
 
 ORDERINGS = ("jacobi", "gauss-seidel")
 _CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
@@ -62,6 +62,8 @@ class FmuInfo:
     variables: dict[str, Variable]
     # output name -> input names it depends on directly (None in the XML = all inputs)
     output_dependencies: dict[str, tuple[str, ...]]
+    # VendorAnnotations: tool name -> its child elements as (tag, attributes); opaque to the core
+    tool_annotations: dict[str, tuple[tuple[str, dict[str, str]], ...]] = field(default_factory=dict)
 
     @property
     def inputs(self) -> list[str]:
@@ -100,8 +102,19 @@ def read_fmu(path: Path) -> FmuInfo:
             deps = unknown.dependencies
             dependencies[unknown.variable.name] = (inputs if deps is None
                                                    else tuple(d.name for d in deps))
-        _fmu_cache[key] = FmuInfo(path, md, variables, dependencies)
+        _fmu_cache[key] = FmuInfo(path, md, variables, dependencies, _tool_annotations(path))
     return _fmu_cache[key]
+
+
+def _tool_annotations(path: Path) -> dict[str, tuple[tuple[str, dict[str, str]], ...]]:
+    """The ``VendorAnnotations/Tool`` elements of an FMU's model description (fmpy does not read them)."""
+    import zipfile
+    from xml.etree import ElementTree
+
+    with zipfile.ZipFile(path) as archive:
+        root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    return {tool.get("name", ""): tuple((child.tag, dict(child.attrib)) for child in tool)
+            for tool in root.findall("VendorAnnotations/Tool")}
 
 
 @dataclass

@@ -216,7 +216,7 @@ def run_metrics(frame: pd.DataFrame, failed_time: float | None = None, options: 
     ``diverged``, ``divergence_time`` for the norm, and ``<metric>_<i>`` per joint i for the
     observer metrics; ``vv_floor``, ``va_floor``, ``aa_floor``: the window means of q'.q',
     q'.q'' and q''.q'' (summed over the joints; q'' by finite differences) over the floor
-    window, with which :func:`robofmu.theory.predicted_floor` predicts the floor.
+    window, with which :func:`robofmu.study.theory.predicted_floor` predicts the floor.
     """
     o = {**DEFAULTS, **(options or {})}
     cols = signal_columns(frame)

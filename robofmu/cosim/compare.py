@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import RobofmuError
+from ..errors import RobofmuError
 
 _LIBCOSIM_FILE = re.compile(r"^(?P<instance>.+?)(_\d{8}_\d{6}_\d+)?$")
 _LIBCOSIM_SUFFIX = re.compile(r"\s+\[\d+\s+\w+\s+\w+\]$")

@@ -17,10 +17,10 @@ to the nearest (stop - start)/n; metrics.csv keeps both (``step`` and
 Output in ``--out DIR``:
 
 * ``runs/<scenario>-<ordering>-H<step>-<key>.csv``: each run's result (atomic, via
-  :func:`robofmu.results.write_result`); a failed run's partial result as
+  :func:`robofmu.cosim.results.write_result`); a failed run's partial result as
   ``...FAILED.csv``; ``runs/<key>.json`` its metrics row (atomic).
 * ``metrics.csv``: one row per run of this sweep (identification, status and reason,
-  the metrics of :mod:`robofmu.metrics`, the predictions of :mod:`robofmu.theory`),
+  the metrics of :mod:`robofmu.study.metrics`, the predictions of :mod:`robofmu.study.theory`),
   rewritten atomically after every finished run and at the end, so an interrupt
   keeps what finished and nothing is ever half-written.
 
@@ -46,8 +46,8 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .atomic import write_text
-from .errors import RobofmuError
+from ..cosim.atomic import write_text
+from ..errors import RobofmuError
 
 KEY_VERSION = 1
 METRICS_FILE = "metrics.csv"
@@ -97,7 +97,7 @@ def _split_top_level(text: str) -> list[str]:
 
 def parse_vary(text: str) -> tuple[str, list[object]]:
     """``observer.integrator=rk4,euler`` -> ("observer.integrator", ["rk4", "euler"])."""
-    from .scenario import parse_setting
+    from ..cosim.scenario import parse_setting
 
     key, sep, raw = text.partition("=")
     if not sep or "." not in key or not raw.strip():
@@ -167,9 +167,9 @@ def execute(payload: dict, bundle: dict[str, bytes]) -> dict:
     or ``error`` (anything else) with the reason."""
     import tomllib
 
-    from .master import RunFailed, simulate
+    from ..cosim.master import RunFailed, simulate
     from .metrics import run_metrics
-    from .scenario import parse_scenario, with_overrides
+    from ..cosim.scenario import parse_scenario, with_overrides
 
     with _LOCK:
         started = time.perf_counter()
@@ -197,7 +197,7 @@ def execute(payload: dict, bundle: dict[str, bytes]) -> dict:
         if frame is not None and len(frame):
             metrics = run_metrics(frame, failed_time, payload.get("options"))
             if payload.get("write_to"):     # local pool: the worker writes its own CSV, in parallel
-                from .results import failed_path, write_result
+                from ..cosim.results import failed_path, write_result
 
                 target = Path(payload["write_to"])
                 written = str(write_result(frame, target if status == "ok" else failed_path(target)))
@@ -231,7 +231,7 @@ class LocalPool:
     def __init__(self, workers: int, bundle: dict[str, bytes]):
         import multiprocessing
 
-        # fork (as robofmu.figures' pool): no re-import of the caller's __main__, instant start;
+        # fork (as robofmu.study.figures' pool): no re-import of the caller's __main__, instant start;
         # the parent never holds FMU instances while the pool runs.
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
         self.ctx = multiprocessing.get_context(method)
@@ -340,7 +340,7 @@ def write_metrics(rows: list[dict], path: Path) -> None:
     write_text(path, frame.to_csv(index=False, float_format="%.10g"))
 
 
-def read_metrics(out_dir) -> "pd.DataFrame":
+def read_metrics(out_dir):
     import pandas as pd
 
     path = Path(out_dir) / METRICS_FILE
@@ -365,42 +365,29 @@ class SweepResult:
         return pd.DataFrame(self.rows)
 
 
-def _describe_observer(scenario) -> dict:
-    """Observer kind, pole and integrator of a Khelfi scenario (kind = model identifier otherwise)."""
-    from .monolithic import parameter_values
-
-    for inst in scenario.instances.values():
-        model = inst.fmu.model_description.coSimulation.modelIdentifier
-        if model in ("ReducedOrderObserver", "HighGainObserver") or "Observer" in model:
-            p = parameter_values(inst)
-            integrator = str(p.get("integrator", ""))
-            if model == "ReducedOrderObserver":
-                pole = float(p["N"][0])
-                return {"kind": "roo", "pole": pole, "integrator": integrator, "observer": f"roo N={pole:g}"}
-            if model == "HighGainObserver":
-                pole = float(p["theta"])
-                return {"kind": "hgo", "pole": pole, "integrator": integrator,
-                        "observer": f"hgo theta={pole:g}"}
-            return {"kind": model, "pole": math.nan, "integrator": integrator, "observer": model}
-    return {"kind": "", "pole": math.nan, "integrator": "", "observer": ""}
-
-
 class _Theory:
-    """Per configuration: the sampled loop (if the scenario has a set-point) and its boundaries."""
+    """Per configuration: what the theory predicts for its observer, as far as the models offer
+    it (the hold bias, the linear error dynamics, the sampled loop if the scenario has a
+    set-point and every model its dynamics), and the loop's stability boundaries."""
 
-    def __init__(self, scenario, info: dict):
+    def __init__(self, scenario):
         from . import theory
+        from .models import study_models, with_role
 
-        self.info = info
+        self.scenario = scenario
+        self.observer = None
         self.loop = None
         self.jacobians = None
         self.boundaries: dict[str, float] = {}
-        if info["kind"] in ("roo", "hgo"):
-            try:
-                self.loop = theory.SampledLoop.from_scenario(scenario)
-                self.jacobians = self.loop.continuous_jacobians()
-            except (ValueError, KeyError):
-                self.loop = None
+        try:
+            self.observer = with_role(scenario, "observer", study_models(scenario)).study
+        except ValueError:
+            return
+        try:
+            self.loop = theory.SampledLoop.from_scenario(scenario)
+            self.jacobians = self.loop.continuous_jacobians()
+        except (ValueError, KeyError):
+            self.loop = None
 
     def columns(self, step: float, ordering: str, metrics: dict, n_steps: int | None) -> dict:
         import numpy as np
@@ -408,28 +395,31 @@ class _Theory:
         from . import metrics as m
         from . import theory
 
-        kind, pole, integrator = self.info["kind"], self.info["pole"], self.info["integrator"]
         nan = math.nan
         out = {"theory_bias": nan, "theory_floor": nan, "theory_rate": nan, "theory_fitted_rate": nan,
                "theory_rho": nan, "theory_boundary": nan, "theory_euler_limit": nan}
-        if kind not in ("roo", "hgo") or integrator not in theory.INTEGRATORS:
+        observer = self.observer
+        integrator = getattr(observer, "integrator", None)
+        if observer is None or integrator not in theory.INTEGRATORS:
             return out
-        beta_v, beta_a = theory.bias_coefficients(kind, pole, step, ordering, integrator)
-        out["theory_bias"] = beta_v
-        out["theory_bias_accel"] = beta_a
-        if all(isinstance(metrics.get(k), float) for k in ("vv_floor", "va_floor", "aa_floor")):
-            out["theory_floor"] = theory.predicted_floor(kind, pole, step, ordering, integrator,
-                                                         metrics["vv_floor"], metrics["va_floor"],
-                                                         metrics["aa_floor"])
-        out["theory_rate"] = theory.observer_rate(kind, pole, step, integrator)
-        if n_steps:
-            with np.errstate(all="ignore"):
-                e = theory.observer_error_signal(kind, pole, step, integrator, 1.0, int(n_steps))
-            if np.all(np.isfinite(e)):
-                t = step * np.arange(len(e))
-                out["theory_fitted_rate"] = m.decay_rate(t, e)
-        if integrator == "euler":
-            out["theory_euler_limit"] = theory.euler_step_limit(kind, pole)
+        if hasattr(observer, "bias_coefficients"):
+            hold = theory.measurement_hold(self.scenario, ordering)
+            beta_v, beta_a = observer.bias_coefficients(step, hold, integrator)
+            out["theory_bias"] = beta_v
+            out["theory_bias_accel"] = beta_a
+            if all(isinstance(metrics.get(k), float) for k in ("vv_floor", "va_floor", "aa_floor")):
+                out["theory_floor"] = theory.predicted_floor(observer, step, hold, integrator, metrics["vv_floor"],
+                                                             metrics["va_floor"], metrics["aa_floor"])
+        if hasattr(observer, "error_matrix"):
+            A_obs = observer.error_matrix()
+            out["theory_rate"] = theory.observer_rate(A_obs, step, integrator)
+            if n_steps:
+                with np.errstate(all="ignore"):
+                    e = theory.observer_error_signal(A_obs, step, integrator, 1.0, int(n_steps))
+                if np.all(np.isfinite(e)):
+                    out["theory_fitted_rate"] = m.decay_rate(step * np.arange(len(e)), e)
+        if integrator == "euler" and hasattr(observer, "design_poles"):
+            out["theory_euler_limit"] = theory.euler_step_limit(observer.design_poles())
         if self.loop is not None:
             out["theory_rho"] = self.loop.spectral_radius(step, ordering, integrator, self.jacobians)
             if ordering not in self.boundaries:
@@ -445,7 +435,8 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
     loaded scenario and observer description."""
     import itertools
 
-    from .scenario import load_scenario, with_overrides
+    from ..cosim.scenario import load_scenario, with_overrides
+    from .models import describe_observer
 
     settings = dict(settings or {})
     vary = dict(vary or {})
@@ -471,7 +462,7 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
             varied = dict(zip(vary, combo))
             overrides = {**settings, **varied}
             scenario = with_overrides(base, stop=run_stop, settings=overrides)
-            info = _describe_observer(scenario)
+            info = describe_observer(scenario).row()
             configs.append({"scenario": scenario, "info": info, "path": str(path)})
             config = len(configs) - 1
             for ordering in (orderings or [base.ordering]):
@@ -499,7 +490,7 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
           options: dict | None = None, log=None) -> SweepResult:
     """Run (or resume) a sweep; see the module docstring. ``scheduler`` is a Dask address or a
     ``distributed.Client``; ``log`` receives one line per failed run (default: stderr)."""
-    from .results import failed_path, write_result
+    from ..cosim.results import failed_path, write_result
 
     started = time.perf_counter()
     out = Path(out)
@@ -510,7 +501,7 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
 
     def theory_for(config: int) -> _Theory:
         if config not in theories:
-            theories[config] = _Theory(configs[config]["scenario"], configs[config]["info"])
+            theories[config] = _Theory(configs[config]["scenario"])
         return theories[config]
 
     rows: dict[str, dict] = {}
@@ -638,8 +629,8 @@ def add_parser(commands) -> None:
 
 
 def main(args) -> int:
-    from .api import ensure_fmus
-    from .scenario import ORDERINGS, parse_setting
+    from ..api import ensure_fmus
+    from ..cosim.scenario import ORDERINGS, parse_setting
 
     fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
     steps = parse_steps(args.steps)

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from .locations import shipped
-from .plotting import overlay
+from ..locations import shipped
+from ..cosim.plotting import overlay
 
 OBSERVERS = {"roo": "reduced-order, N = -30", "hgo30": "high-gain, theta = 30",
              "hgo60": "high-gain, theta = 60"}
@@ -39,14 +39,14 @@ KHELFI_FIGURES = [
 
 
 def _run(path: str, fmu_dir: str | None) -> pd.DataFrame:
-    from .api import run
+    from ..api import run
 
     return run(path, fmu_dir=fmu_dir, build=False)
 
 
 def khelfi_runs(fmu_dir: Path | None = None, workers: int | None = None) -> dict[str, pd.DataFrame]:
     """The six shipped Khelfi scenarios, run in parallel; keys like ``p2p_roo``."""
-    from .api import ensure_fmus
+    from ..api import ensure_fmus
 
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = [f"{family}_{obs}" for family in ("p2p", "traj") for obs in OBSERVERS]

@@ -13,7 +13,7 @@ import pandas as pd
 from fmpy.util import read_csv, write_csv
 
 from .atomic import replacing
-from .errors import RobofmuError
+from ..errors import RobofmuError
 
 
 def failed_path(path: Path) -> Path:

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from .errors import RobofmuError  # noqa: E402
+from ..errors import RobofmuError  # noqa: E402
 
 # Khelfi (1996) figures: solid = reduced-order observer, dashed = theta 30, dotted = theta 60.
 LINE_STYLES = ["-", "--", ":", "-.", (0, (5, 1)), (0, (1, 1))]

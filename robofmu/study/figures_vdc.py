@@ -21,15 +21,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .locations import shipped
+from ..locations import shipped
 
 SCENARIOS = {"humaloja": "humaloja_vdc2.toml", "humaloja4": "humaloja_vdc4.toml"}
 DETAIL_FROM = 1.0   # s, the red detail axes of Figs 3 and 4
 
 
 def _run(path: str, fmu_dir: str | None) -> pd.DataFrame:
-    from .api import run
-    from .scenario import load_scenario
+    from ..api import run
+    from ..cosim.scenario import load_scenario
 
     scenario = load_scenario(path, fmu_dir)
     scenario.record_every = 1
@@ -38,7 +38,7 @@ def _run(path: str, fmu_dir: str | None) -> pd.DataFrame:
 
 def vdc_runs(fmu_dir: Path | None = None) -> dict[str, pd.DataFrame]:
     """Both shipped VDC scenarios, run in parallel, every communication point recorded."""
-    from .api import ensure_fmus
+    from ..api import ensure_fmus
 
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = list(SCENARIOS)
@@ -55,17 +55,22 @@ def _signal(frame, base, n):
     return np.stack([frame[f"{base}[{i}]"].to_numpy() for i in range(1, n + 1)], axis=1)
 
 
-def lyapunov_of(frame: pd.DataFrame, ell: float = 200.0) -> np.ndarray:
-    """v of (42) from a recorded run of a shipped scenario (default model: l = m = I = 1, I_m = 0.1)."""
+def lyapunov_of(frame: pd.DataFrame, scenario) -> np.ndarray:
+    """v of (42) along a recorded run of ``scenario``: the link and joint inertias of the plant's
+    robot model (M_B of (47), I_m) and the observer's gains ell, asked of the models."""
     from robomodels import vdc
 
+    from .models import study_models, with_role
+
+    models = study_models(scenario)
+    chain = with_role(scenario, "plant", models).study.chain
+    ell = with_role(scenario, "observer", models).study.ell
     n = joints(frame)
-    chain = vdc.make_chain([1.0] * n, [1.0] * n, [1.0] * n, [0.1] * n)
 
     def link(prefix):
         return np.stack([_signal(frame, f"{prefix}_{c}", n) for c in ("x", "y", "omega")], axis=2)
 
-    return vdc.lyapunov(chain, np.full(n, ell), link("controller.V_r"), link("plant.V"),
+    return vdc.lyapunov(chain, ell, link("controller.V_r"), link("plant.V"),
                         link("observer.V_hat"), _signal(frame, "controller.dq_r", n),
                         _signal(frame, "plant.dq", n), _signal(frame, "observer.dq_hat", n),
                         _signal(frame, "observer.q_hat", n), _signal(frame, "plant.q", n))
@@ -97,6 +102,9 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ..api import ensure_fmus
+    from ..cosim.scenario import load_scenario
 
     runs = runs or vdc_runs(fmu_dir)
     out_dir = Path(out_dir)
@@ -156,7 +164,8 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for key, frame in runs.items():
-        ax.semilogy(frame["time"], lyapunov_of(frame), lw=1.2, label=f"{joints(frame)} links")
+        scenario = load_scenario(shipped("scenarios") / SCENARIOS[key], ensure_fmus(fmu_dir, quiet=True))
+        ax.semilogy(frame["time"], lyapunov_of(frame, scenario), lw=1.2, label=f"{joints(frame)} links")
     ax.set(xlabel="t [s]", ylabel="v", title="Lyapunov function v of (42) along the runs")
     ax.legend()
     ax.grid(alpha=0.3, which="both")

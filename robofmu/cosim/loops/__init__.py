@@ -1,0 +1,72 @@
+"""Executors of a :class:`~robofmu.cosim.plan.CallPlan` over instantiated FMUs.
+
+* :mod:`.python_loop`: the reference, plain Python over fmpy's ctypes function pointers;
+  always available.
+* :mod:`.c_loop` with ``loop.c``: the fast path, the same plan executed in C (compiled at
+  first use into the user cache).
+
+Both implement the same interface (:class:`Loop`) and give bit-identical results: the FMUs
+receive the same calls with the same values in the same order, and the times passed to
+fmi2DoStep are computed with the same floating-point operations.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Protocol
+
+import numpy as np
+
+from ..plan import CallPlan, Kind
+
+LOOPS = ("c", "python")
+
+
+class LoopFailure(Exception):
+    """An FMI call that failed (``kind``, ``instance``, ``status``) or a bus that diverged
+    (``kind`` None, ``slot``), at ``time``."""
+
+    def __init__(self, time: float, kind: Kind | None = None, instance: int = -1, status: int = 0,
+                 slot: int = -1, unsupported: bool = False):
+        super().__init__(f"loop failure at t = {time}")
+        self.time, self.kind, self.instance, self.status, self.slot = time, kind, instance, status, slot
+        self.unsupported = unsupported
+
+
+class Loop(Protocol):
+    """What both executors offer. ``bus`` is the value bus (float64, one slot per plan slot);
+    ``seconds_in_fmu`` (per instance) and ``seconds_in_master`` are filled when profiling."""
+
+    bus: np.ndarray
+    seconds_in_fmu: list[float]
+    seconds_in_master: float
+
+    def execute(self, phase: str, time: float) -> None: ...          # raises LoopFailure
+
+    def reset_profile(self) -> None: ...                              # the steps' profile only
+
+    def run_steps(self, k_begin: int, k_end: int, data: np.ndarray, rows: int) -> int: ...
+
+
+def make_loop(name: str | None, plan: CallPlan, slaves, start: float, step: float, record_every: int,
+              profile: bool = False, note=None) -> tuple[str, Loop]:
+    """The loop ``name`` ("c", "python"; None: C if it can be compiled, else Python with one
+    ``note``, default to stderr) over ``slaves`` (fmpy FMU2Slave, instantiated); returns
+    (the name of the loop used, the loop)."""
+    if name not in (None, *LOOPS):
+        raise ValueError(f"loop {name!r}: expected one of {', '.join(LOOPS)}")
+    if name in (None, "c"):
+        from ...build.native import NativeBuildError
+        from .c_loop import CLoop, library
+
+        try:
+            library()
+        except NativeBuildError as error:
+            if name == "c":
+                raise
+            (note or (lambda text: print(text, file=sys.stderr)))(
+                f"robofmu: note: {error}; running the plan with the Python loop instead (slower)")
+        else:
+            return "c", CLoop(plan, slaves, start, step, record_every, profile)
+    from .python_loop import PythonLoop
+
+    return "python", PythonLoop(plan, slaves, start, step, record_every, profile)

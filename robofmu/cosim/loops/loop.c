@@ -1,0 +1,285 @@
+/*
+ * The C executor of a call plan (robofmu/cosim/plan.py): the fast path.
+ *
+ * A coupling algorithm (robofmu/cosim/coupling.py) states a co-simulation as a
+ * CallPlan: lists of actions (get outputs into slots of one value bus, set
+ * inputs from bus slots, step an FMU, copy bus slots) for the initialisation,
+ * for one communication step and for a recorded point. robofmu/cosim/loops/
+ * python_loop.py executes a plan with plain Python (the reference); this file
+ * executes the same plan with direct calls of the FMUs' fmi2GetReal /
+ * fmi2SetReal / fmi2DoStep and no Python in between, which is what makes the
+ * master's own share of a step small. c_loop.py turns the plan into the
+ * structs below; both executors give bit-identical results.
+ *
+ * The rules, identical in python_loop.py:
+ *   - time: at step k, t = start + k H; with CLOCK_NANOSECONDS (libcosim's
+ *     arithmetic) t and t + H are rounded to whole nanoseconds and the step
+ *     size passed is their difference. Actions before the step's first
+ *     DO_STEP happen at t, the others at t + H (for failure messages).
+ *   - SKIP_UNCHANGED_INPUTS (a set): skipped when every value equals the value
+ *     last sent to that input (the plan's memory `sent`, written by every set).
+ *   - SKIP_FRESH_OUTPUTS (a get): skipped when every slot was got after the
+ *     instance's last executed set or step (`generation` per instance, `got`
+ *     per slot).
+ *   - after every step the whole bus must be finite; at every record_every-th
+ *     step the record actions run, the bus is checked again and the record
+ *     slots are copied into the next row of data.
+ * Action kinds this file does not know (later issues: input derivatives,
+ * Integer/Boolean/String values) fail with RUN_UNSUPPORTED, never silently.
+ *
+ * Build: cc -shared -fPIC -O2 -std=c99 (robofmu/build/native.py does it).
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <stddef.h>
+#include <time.h>
+
+typedef int (*GetReal)(void *, const unsigned int *, size_t, double *);
+typedef int (*SetReal)(void *, const unsigned int *, size_t, const double *);
+typedef int (*DoStep)(void *, double, double, int);
+
+enum { KIND_GET_REAL = 0, KIND_SET_REAL = 1, KIND_DO_STEP = 2, KIND_COPY = 3 };
+enum { SKIP_NEVER = 0, SKIP_UNCHANGED_INPUTS = 1, SKIP_FRESH_OUTPUTS = 2 };
+enum { CLOCK_NOMINAL = 0, CLOCK_NANOSECONDS = 1 };
+enum { RUN_OK = 0, RUN_FMI_FAILED = 1, RUN_DIVERGED = 2, RUN_UNSUPPORTED = 3 };
+
+/* Keep in sync with the ctypes Structures in c_loop.py (tests/test_loops.py checks the layout). */
+typedef struct {
+    int kind;
+    int instance;            /* -1 for COPY */
+    void *function;          /* fmi2GetReal, fmi2SetReal or fmi2DoStep */
+    void *component;
+    const unsigned int *vrs;
+    size_t n;                /* values (get, set) or slots (copy) */
+    double *values;          /* GET_REAL: the bus at the first slot; SET_REAL: the values sent */
+    const int *slots;        /* GET_REAL: written; SET_REAL, COPY: read */
+    const int *targets;      /* COPY: written */
+    int skip;
+    const int *inputs;       /* SET_REAL: index of each value in `sent` */
+} Action;
+
+typedef struct {
+    const Action *actions;
+    int n;
+} Actions;
+
+typedef struct {
+    Actions step;
+    Actions record;
+    double *bus;
+    int n_bus;
+    const int *record_slots;
+    int n_record;
+    double *data;            /* rows x n_record */
+    int record_every;
+    double start;
+    double step_size;
+    int clock;
+    int n_instances;
+    double *seconds;         /* per instance: time in its FMI calls, or NULL (not profiling) */
+    double *master_seconds;  /* the loop's own time between those calls, or NULL */
+    double mark;             /* profiling: when the last FMI call ended */
+    long *generation;        /* per instance */
+    long *got;               /* per slot */
+    double *sent;            /* per input */
+    /* filled on failure */
+    int failed_instance;
+    int failed_kind;         /* the action's kind, or -1: the bus diverged */
+    int failed_status;
+    int failed_slot;
+    double failed_time;
+} Loop;
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Profiling: the time of an FMI call goes to its instance, the time since the
+ * previous call to the master (the loop's own measurement, not a remainder). */
+static double call_started(Loop *loop)
+{
+    double started = now();
+    *loop->master_seconds += started - loop->mark;
+    return started;
+}
+
+static void call_ended(Loop *loop, int instance, double started)
+{
+    loop->mark = now();
+    loop->seconds[instance] += loop->mark - started;
+}
+
+static int fail(Loop *loop, const Action *a, int status, double time)
+{
+    loop->failed_instance = a->instance;
+    loop->failed_kind = a->kind;
+    loop->failed_status = status;
+    loop->failed_time = time;
+    return status < 0 ? RUN_UNSUPPORTED : RUN_FMI_FAILED;
+}
+
+static int skipped(const Loop *loop, const Action *a)
+{
+    size_t j;
+    if (a->skip == SKIP_UNCHANGED_INPUTS) {
+        for (j = 0; j < a->n; ++j)
+            if (loop->sent[a->inputs[j]] != loop->bus[a->slots[j]])
+                return 0;
+        return 1;
+    }
+    if (a->skip == SKIP_FRESH_OUTPUTS) {
+        for (j = 0; j < a->n; ++j)
+            if (loop->got[a->slots[j]] != loop->generation[a->instance])
+                return 0;
+        return 1;
+    }
+    return 0;
+}
+
+/* One action: a DO_STEP over [t, t + h]; for the others t is the time of a failure. */
+static int act(Loop *loop, const Action *a, double t, double h)
+{
+    double started = 0.0;
+    int status;
+    size_t j;
+    if (a->kind == KIND_COPY) {
+        for (j = 0; j < a->n; ++j)
+            loop->bus[a->targets[j]] = loop->bus[a->slots[j]];
+        return RUN_OK;
+    }
+    if (a->skip != SKIP_NEVER && skipped(loop, a))
+        return RUN_OK;
+    if (loop->seconds)
+        started = call_started(loop);
+    switch (a->kind) {
+    case KIND_GET_REAL:
+        status = ((GetReal)a->function)(a->component, a->vrs, a->n, a->values);
+        for (j = 0; j < a->n; ++j)
+            loop->got[a->slots[j]] = loop->generation[a->instance];
+        break;
+    case KIND_SET_REAL:
+        for (j = 0; j < a->n; ++j)
+            a->values[j] = loop->sent[a->inputs[j]] = loop->bus[a->slots[j]];
+        status = ((SetReal)a->function)(a->component, a->vrs, a->n, a->values);
+        ++loop->generation[a->instance];
+        break;
+    case KIND_DO_STEP:
+        status = ((DoStep)a->function)(a->component, t, h, 1);
+        ++loop->generation[a->instance];
+        break;
+    default:
+        return fail(loop, a, -1, t);
+    }
+    if (loop->seconds)
+        call_ended(loop, a->instance, started);
+    return status > 1 ? fail(loop, a, status, t) : RUN_OK; /* fmi2Discard, fmi2Error, fmi2Fatal */
+}
+
+/* Every DO_STEP steps from t; any other action reports failures at t until the
+ * first DO_STEP of the list, and at t + h after it. */
+static int run_actions(Loop *loop, const Actions *list, double t, double h)
+{
+    int k, result;
+    double time = t;
+    for (k = 0; k < list->n; ++k) {
+        const Action *a = &list->actions[k];
+        if (a->kind == KIND_DO_STEP) {
+            if ((result = act(loop, a, t, h)) != RUN_OK)
+                return result;
+            time = t + h;
+        } else if ((result = act(loop, a, time, h)) != RUN_OK) {
+            return result;
+        }
+    }
+    return RUN_OK;
+}
+
+static int diverged(Loop *loop, double time)
+{
+    int j;
+    for (j = 0; j < loop->n_bus; ++j) {
+        if (!isfinite(loop->bus[j])) {
+            loop->failed_kind = -1;
+            loop->failed_slot = j;
+            loop->failed_time = time;
+            return RUN_DIVERGED;
+        }
+    }
+    return RUN_OK;
+}
+
+/* The actions of one phase (initialisation, a recorded point) at time t, outside the steps. */
+int robofmu_execute(Loop *loop, const Actions *list, double t)
+{
+    int result;
+    if (loop->seconds)
+        loop->mark = now();
+    result = run_actions(loop, list, t, loop->step_size);
+    if (loop->seconds)
+        *loop->master_seconds += now() - loop->mark;
+    return result;
+}
+
+/* Steps k_begin .. k_end-1; *rows counts the recorded rows (row 0, the initial point, is
+ * recorded by the caller). Returns RUN_OK, or a failure with the failed_* fields set. */
+int robofmu_run_steps(Loop *loop, long k_begin, long k_end, long *rows)
+{
+    long k;
+    int j, result = RUN_OK;
+    if (loop->seconds)
+        loop->mark = now();
+    for (k = k_begin; k < k_end; ++k) {
+        double t = loop->start + (double)k * loop->step_size;
+        double h = loop->step_size;
+        if (loop->clock == CLOCK_NANOSECONDS) {
+            double t_ns = rint(t * 1e9), end_ns = t_ns + rint(h * 1e9);
+            t = t_ns / 1e9;
+            h = end_ns / 1e9 - t;
+        }
+        if ((result = run_actions(loop, &loop->step, t, h)) != RUN_OK
+                || (result = diverged(loop, t + h)) != RUN_OK)
+            break;
+        if ((k + 1) % loop->record_every == 0) {
+            double *row = loop->data + (*rows) * loop->n_record;
+            if ((result = run_actions(loop, &loop->record, t + h, h)) != RUN_OK
+                    || (result = diverged(loop, t + h)) != RUN_OK)
+                break;
+            for (j = 0; j < loop->n_record; ++j)
+                row[j] = loop->bus[loop->record_slots[j]];
+            ++*rows;
+        }
+    }
+    if (loop->seconds)
+        *loop->master_seconds += now() - loop->mark;
+    return result;
+}
+
+/* The layout of the structs, for the test against the ctypes mirror in c_loop.py:
+ * sizeof(Action), the offset of each of its fields, sizeof(Actions), sizeof(Loop),
+ * the offset of each of its fields. Returns how many numbers it wrote. */
+int robofmu_layout(long *out, int capacity)
+{
+    long values[] = {
+        (long)sizeof(Action), (long)offsetof(Action, kind), (long)offsetof(Action, instance),
+        (long)offsetof(Action, function), (long)offsetof(Action, component), (long)offsetof(Action, vrs),
+        (long)offsetof(Action, n), (long)offsetof(Action, values), (long)offsetof(Action, slots),
+        (long)offsetof(Action, targets), (long)offsetof(Action, skip), (long)offsetof(Action, inputs),
+        (long)sizeof(Actions), (long)offsetof(Actions, actions), (long)offsetof(Actions, n),
+        (long)sizeof(Loop), (long)offsetof(Loop, step), (long)offsetof(Loop, record),
+        (long)offsetof(Loop, bus), (long)offsetof(Loop, n_bus), (long)offsetof(Loop, record_slots),
+        (long)offsetof(Loop, n_record), (long)offsetof(Loop, data), (long)offsetof(Loop, record_every),
+        (long)offsetof(Loop, start), (long)offsetof(Loop, step_size), (long)offsetof(Loop, clock),
+        (long)offsetof(Loop, n_instances), (long)offsetof(Loop, seconds),
+        (long)offsetof(Loop, master_seconds), (long)offsetof(Loop, mark), (long)offsetof(Loop, generation), (long)offsetof(Loop, got),
+        (long)offsetof(Loop, sent), (long)offsetof(Loop, failed_instance), (long)offsetof(Loop, failed_kind),
+        (long)offsetof(Loop, failed_status), (long)offsetof(Loop, failed_slot),
+        (long)offsetof(Loop, failed_time),
+    };
+    int n = (int)(sizeof(values) / sizeof(values[0])), k;
+    for (k = 0; k < n && k < capacity; ++k)
+        out[k] = values[k];
+    return n;
+}

@@ -1,0 +1,142 @@
+"""The reference executor of a call plan: plain Python over the FMUs' C functions.
+
+It calls the raw ctypes functions fmpy loaded (``FMU2Slave._functions``) with arrays prepared
+once, reading and writing the same value bus the C loop uses, by the rules of
+:mod:`robofmu.cosim.plan` (see also ``loop.c``, which this file mirrors line for line).
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import time
+
+import numpy as np
+
+from ..plan import CallPlan, Clock, Kind, Skip
+from . import LoopFailure
+
+
+class PythonLoop:
+    def __init__(self, plan: CallPlan, slaves, start: float, step: float, record_every: int,
+                 profile: bool = False):
+        self.plan = plan
+        self.start, self.step_size, self.record_every = start, step, record_every
+        self.profile = profile
+        self._bus = (ctypes.c_double * max(1, plan.n_slots))()
+        self.bus = np.frombuffer(self._bus, dtype=np.float64)
+        self.sent = [math.nan] * plan.n_inputs
+        self.generation = [0] * len(plan.instances)
+        self.got = [-1] * max(1, plan.n_slots)
+        self.seconds_in_fmu = [0.0] * len(plan.instances)
+        self.seconds_in_master = 0.0
+        self._phases = {phase: [self._prepare(a, slaves) for a in actions]
+                        for phase, actions in plan.phases.items()}
+
+    def _prepare(self, a, slaves) -> tuple:
+        """(action, C function, component, vrs array, values array) for one action."""
+        if a.kind == Kind.COPY:
+            return a, None, None, None, None
+        slave = slaves[a.instance]
+        name = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep"}.get(a.kind)
+        if name is None:
+            return a, None, None, None, None           # unknown kind: refused when executed
+        function = slave._functions[name]
+        vrs = (ctypes.c_uint * max(1, len(a.vrs)))(*a.vrs)
+        if a.kind == Kind.GET_REAL:
+            values = ctypes.cast(ctypes.byref(self._bus, a.slots[0] * 8), ctypes.POINTER(ctypes.c_double))
+        else:
+            values = (ctypes.c_double * max(1, len(a.vrs)))()
+        return a, function, slave.component, vrs, values
+
+    # ------------------------------------------------------------ the rules
+    def _skipped(self, a) -> bool:
+        if a.skip == Skip.UNCHANGED_INPUTS:
+            return all(self.sent[i] == self.bus[s] for i, s in zip(a.inputs, a.slots))
+        if a.skip == Skip.FRESH_OUTPUTS:
+            return all(self.got[s] == self.generation[a.instance] for s in a.slots)
+        return False
+
+    def _act(self, prepared, t: float, h: float) -> None:
+        a, function, component, vrs, values = prepared
+        bus = self.bus
+        if a.kind == Kind.COPY:
+            for s, target in zip(a.slots, a.targets):
+                bus[target] = bus[s]
+            return
+        if a.skip != Skip.NEVER and self._skipped(a):
+            return
+        if function is None:
+            raise LoopFailure(t, a.kind, a.instance, -1, unsupported=True)
+        if self.profile:
+            started = time.perf_counter()
+            self.seconds_in_master += started - self._mark
+        if a.kind == Kind.GET_REAL:
+            status = function(component, vrs, len(a.vrs), values)
+            for s in a.slots:
+                self.got[s] = self.generation[a.instance]
+        elif a.kind == Kind.SET_REAL:
+            for j, (s, i) in enumerate(zip(a.slots, a.inputs)):
+                values[j] = self.sent[i] = float(bus[s])
+            status = function(component, vrs, len(a.vrs), values)
+            self.generation[a.instance] += 1
+        else:
+            status = function(component, t, h, 1)
+            self.generation[a.instance] += 1
+        if self.profile:
+            self._mark = time.perf_counter()
+            self.seconds_in_fmu[a.instance] += self._mark - started
+        if status > 1:                          # fmi2Discard, fmi2Error, fmi2Fatal
+            raise LoopFailure(t, a.kind, a.instance, status)
+
+    def _run(self, prepared: list, t: float, h: float) -> None:
+        """Every DO_STEP steps from t; any other action reports failures at t until the first
+        DO_STEP of the list, and at t + h after it."""
+        now = t
+        for item in prepared:
+            if item[0].kind == Kind.DO_STEP:
+                self._act(item, t, h)
+                now = t + h
+            else:
+                self._act(item, now, h)
+
+    def _check(self, time_: float) -> None:
+        finite = np.isfinite(self.bus)
+        if not finite.all():
+            raise LoopFailure(time_, None, slot=int(np.flatnonzero(~finite)[0]))
+
+    # ------------------------------------------------------------ interface
+    def reset_profile(self) -> None:
+        self.seconds_in_fmu = [0.0] * len(self.plan.instances)
+        self.seconds_in_master = 0.0
+
+    def execute(self, phase: str, time_: float) -> None:
+        self._mark = time.perf_counter()
+        self._run(self._phases[phase], time_, self.step_size)
+        if self.profile:
+            self.seconds_in_master += time.perf_counter() - self._mark
+
+    def run_steps(self, k_begin: int, k_end: int, data: np.ndarray, rows: int) -> int:
+        step, record = self._phases["step"], self._phases["record"]
+        slots = list(self.plan.record_slots)
+        self._mark = time.perf_counter()
+        try:
+            for k in range(k_begin, k_end):
+                t = self.start + k * self.step_size
+                h = self.step_size
+                if self.plan.clock == Clock.NANOSECONDS:
+                    t_ns = float(round(t * 1e9))
+                    end_ns = t_ns + float(round(h * 1e9))
+                    t = t_ns / 1e9
+                    h = end_ns / 1e9 - t
+                self._run(step, t, h)
+                self._check(t + h)
+                if (k + 1) % self.record_every == 0:
+                    self._run(record, t + h, h)
+                    self._check(t + h)
+                    data[rows] = self.bus[slots]
+                    rows += 1
+        finally:
+            self.rows = rows
+            if self.profile:
+                self.seconds_in_master += time.perf_counter() - self._mark
+        return rows

@@ -1,0 +1,275 @@
+"""The co-simulation master: the life cycle of one run.
+
+A run of a scenario: the coupling algorithm states the exchange as a call plan
+(:mod:`robofmu.cosim.coupling`); the master instantiates every FMU, sets up the experiment and
+the scenario's parameters, enters initialisation mode, runs the plan's ``initialize`` phase,
+exits, runs ``after_initialize``, records t0, then runs the plan's steps on a loop
+(:mod:`robofmu.cosim.loops`: C by default, or the Python reference) in chunks of about 1 % of
+the run (the progress bar moves and Ctrl-C is noticed between them), recording every m-th
+point, and terminates and frees every instance, also when the run fails.
+
+A failed FMI call or a non-finite value on the bus is a :class:`RunFailed` naming the FMU,
+the variable or call, the time and the FMU's own message, with what was recorded until then.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from fmpy import extract
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+from ..errors import RobofmuError
+from .coupling import for_ordering
+from .loops import LoopFailure, make_loop
+from .plan import Kind
+from .scenario import Scenario
+
+STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+CALLS = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep"}
+
+
+class RunFailed(RobofmuError):
+    """A run that diverged or whose FMU failed; ``partial`` holds what was recorded until then."""
+
+    def __init__(self, message: str, time: float, partial: pd.DataFrame | None = None):
+        super().__init__(message)
+        self.time = time
+        self.partial = partial
+
+
+class _Log:
+    """Collects the FMUs' log messages per instance (for error messages)."""
+
+    def __init__(self):
+        self.count = 0
+        self.messages: dict[str, list[tuple[int, int, str]]] = {}
+
+    def __call__(self, env, instance_name, status, category, message):
+        name = instance_name.decode("utf-8", "replace") if instance_name else "?"
+        text = message.decode("utf-8", "replace") if message else ""
+        self.messages.setdefault(name, []).append((self.count, status, text))
+        self.count += 1
+
+    def warnings(self) -> list[str]:
+        """Every warning the FMUs logged, as ``instance: message``."""
+        return [f"{name}: {' '.join(text.removeprefix(name + ': ').split())}"
+                for name, messages in self.messages.items() for _, status, text in messages if status == 1]
+
+    def problem_since(self, name: str, mark: int) -> str:
+        """The FMU's own warning/error messages logged since ``mark``, on one line.
+
+        pythonfmu adds a generic "Fatal py exception encountered ..." line after
+        the model's own message; it is left out when the model said more.
+        """
+        texts = [text for seq, status, text in self.messages.get(name, []) if seq >= mark and status >= 1]
+        specific = [t for t in texts if not t.startswith("Fatal py exception encountered")]
+        lines = [t.removeprefix(f"{name}: ") for t in (specific or texts)]
+        return "; ".join(" ".join(t.split()) for t in lines)
+
+
+class CoSimulation:
+    """One run of a scenario with a coupling algorithm on a loop. Use :func:`simulate` unless
+    you need the pieces.
+
+    ``coupling``: an algorithm of :mod:`robofmu.cosim.coupling` (default: the scenario's
+    ordering); ``loop``: "c", "python" or None (C if a compiler is there, else Python with a
+    note); ``profile``: measure each FMU's FMI calls and the loop's own time.
+    """
+
+    def __init__(self, scenario: Scenario, coupling=None, loop: str | None = None, progress: bool = False,
+                 profile: bool = False):
+        self.scenario = scenario
+        self.coupling = coupling or for_ordering(scenario.ordering)
+        self.plan = self.coupling.plan(scenario)
+        self.loop_name = loop
+        self.progress = progress
+        self.profile = profile
+        self.names = list(scenario.instances)
+        self.columns = [f"{inst}.{var}" for inst, var in scenario.record]
+        self.log = _Log()
+        self.loop = None
+        self.seconds_in_loop = 0.0
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self.log)
+        from fmpy import calloc, free
+
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.slaves: list[FMU2Slave] = []
+        self._instantiated: list[FMU2Slave] = []
+        self._tmp = tempfile.mkdtemp(prefix="robofmu_run_")
+
+    # ----------------------------------------------------------------- pieces
+    def _call(self, i: int, what: str, time: float, function, *args):
+        """Call an FMU function through fmpy (outside the loop); an FMI error becomes RunFailed
+        naming the instance, time and reason."""
+        mark = self.log.count
+        try:
+            return function(*args)
+        except FMICallException as error:
+            raise self._failure(i, what, error.status, time, mark) from None
+
+    def _failure(self, i: int, what: str, status: int, time: float, mark: int) -> RunFailed:
+        name = self.names[i]
+        reason = self.log.problem_since(name, mark) or "no message from the FMU"
+        label = STATUS[status] if 0 <= status < len(STATUS) else f"{status} (illegal)"
+        return RunFailed(f"{name}: {what} failed with status {label} at t = {time:.6g} s: {reason}", time)
+
+    def _loop_failure(self, failure: LoopFailure, mark: int) -> RunFailed:
+        if failure.kind is None:
+            slot = failure.slot
+            name = self.plan.slot_names[slot] if 0 <= slot < self.plan.n_slots else f"slot {slot}"
+            return RunFailed(f"{name} = {self.loop.bus[slot]} at t = {failure.time:.6g} s: the run diverged",
+                             failure.time)
+        if failure.unsupported:
+            return RunFailed(f"{self.plan.algorithm} plan: action kind {failure.kind!r} is not supported by "
+                             f"the {self.loop_name} loop", failure.time)
+        return self._failure(failure.instance, CALLS.get(failure.kind, str(failure.kind)), failure.status,
+                             failure.time, mark)
+
+    def _execute(self, phase: str, time: float) -> None:
+        mark = self.log.count
+        try:
+            self.loop.execute(phase, time)
+        except LoopFailure as failure:
+            raise self._loop_failure(failure, mark) from None
+
+    def _instantiate(self) -> None:
+        s = self.scenario
+        unzipped: dict[Path, str] = {}
+        for i, name in enumerate(self.names):
+            inst = s.instances[name]
+            path = inst.fmu.path
+            if path not in unzipped:
+                unzipped[path] = extract(str(path), unzipdir=str(Path(self._tmp) / f"{len(unzipped)}"))
+            md = inst.fmu.model_description
+            slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped[path],
+                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            self.slaves.append(slave)
+            self._call(i, "fmi2Instantiate", s.start, slave.instantiate, False, self._callbacks, False)
+            self._instantiated.append(slave)
+        self.loop_name, self.loop = make_loop(self.loop_name, self.plan, self.slaves, s.start, s.step,
+                                              s.record_every, self.profile)
+
+    def _apply_parameters(self) -> None:
+        """fmi2SetupExperiment and the scenario's parameter values, for every instance."""
+        s = self.scenario
+        for i, name in enumerate(self.names):
+            inst, slave = s.instances[name], self.slaves[i]
+            self._call(i, "fmi2SetupExperiment", s.start, slave.setupExperiment, None, s.start, s.stop)
+            if inst.real_parameters:
+                vrs = [inst.fmu.variables[n].value_reference for n in inst.real_parameters]
+                self._call(i, "setting parameters", s.start, slave.setReal, vrs,
+                           list(inst.real_parameters.values()))
+            if inst.string_parameters:
+                vrs = [inst.fmu.variables[n].value_reference for n in inst.string_parameters]
+                # fmpy's setString encodes the str values itself
+                self._call(i, "setting parameters", s.start, slave.setString, vrs,
+                           list(inst.string_parameters.values()))
+
+    def _initialize(self) -> None:
+        s = self.scenario
+        self._apply_parameters()
+        for i, slave in enumerate(self.slaves):
+            self._call(i, "fmi2EnterInitializationMode", s.start, slave.enterInitializationMode)
+        self._execute("initialize", s.start)
+        for i, slave in enumerate(self.slaves):
+            self._call(i, "fmi2ExitInitializationMode", s.start, slave.exitInitializationMode)
+        self._execute("after_initialize", s.start)
+        self._execute("record", s.start)
+        finite = np.isfinite(self.loop.bus[:self.plan.n_slots])
+        if not finite.all():
+            slot = int(np.flatnonzero(~finite)[0])
+            raise self._loop_failure(LoopFailure(s.start, None, slot=slot), self.log.count)
+
+    # -------------------------------------------------------------------- run
+    def run(self) -> pd.DataFrame:
+        """Run the scenario; the frame has ``time`` then the recorded variables, and
+        ``frame.attrs["warnings"]`` (the FMUs' logged warnings), ``frame.attrs["loop"]`` and,
+        when profiling, ``frame.attrs["profile"]`` (:meth:`profile_rows`)."""
+        s = self.scenario
+        n_steps = s.n_steps
+        every = s.record_every
+        n_rows = n_steps // every + 1
+        data = np.empty((n_rows, len(self.columns)))
+        times = s.start + s.step * np.arange(0, n_rows * every, every)
+        rows = 0
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n_steps, unit="step", desc=s.label, leave=False, mininterval=0.5)
+        try:
+            self._instantiate()
+            self._initialize()
+            data[0] = self.loop.bus[list(self.plan.record_slots)]
+            rows = 1
+            chunk = max(1, n_steps // 100)
+            self.loop.reset_profile()
+            started = time.perf_counter()
+            for begin in range(0, n_steps, chunk):
+                end = min(n_steps, begin + chunk)
+                mark = self.log.count
+                try:
+                    rows = self.loop.run_steps(begin, end, data, rows)
+                except LoopFailure as failure:
+                    rows = self.loop.rows
+                    raise self._loop_failure(failure, mark) from None
+                if bar is not None:
+                    bar.update(end - begin)
+            self.seconds_in_loop = time.perf_counter() - started
+        except RunFailed as failure:
+            failure.partial = self._frame(times[:rows], data[:rows])
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            self.close()
+        frame = self._frame(times, data)
+        frame.attrs["warnings"] = self.log.warnings()
+        frame.attrs["loop"] = self.loop_name
+        if self.profile:
+            frame.attrs["profile"] = self.profile_rows()
+        return frame
+
+    def profile_rows(self) -> list[dict]:
+        """Where a step's time went (after a run with ``profile=True``): each FMU's FMI calls (get,
+        set, doStep, with the model arithmetic inside them), the master's own time between those
+        calls (measured by the loop), and the whole loop as timed from outside ("loop")."""
+        steps = max(1, self.scenario.n_steps)
+        parts = list(zip(self.names, self.loop.seconds_in_fmu)) + [("master", self.loop.seconds_in_master)]
+        total = max(self.seconds_in_loop, 1e-12)
+        return [{"part": part, "seconds": seconds, "us_per_step": seconds / steps * 1e6, "share": seconds / total}
+                for part, seconds in parts + [("loop", self.seconds_in_loop)]]
+
+    def _frame(self, times: np.ndarray, data: np.ndarray) -> pd.DataFrame:
+        frame = pd.DataFrame(data, columns=self.columns)
+        frame.insert(0, "time", times)
+        return frame
+
+    def close(self) -> None:
+        """Terminate and free every instance that was created (also after a failure)."""
+        for slave in self._instantiated:
+            try:
+                slave.terminate()
+            except Exception:
+                pass  # an instance in error state may refuse to terminate; it is still freed
+            try:
+                slave.freeInstance()
+            except Exception:
+                pass
+        self._instantiated = []
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def simulate(scenario: Scenario, coupling=None, loop: str | None = None, progress: bool = False,
+             profile: bool = False) -> pd.DataFrame:
+    """Run a loaded scenario; returns the recorded variables over time (column ``time`` first)."""
+    return CoSimulation(scenario, coupling=coupling, loop=loop, progress=progress, profile=profile).run()

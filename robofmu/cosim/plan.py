@@ -1,0 +1,146 @@
+"""The call plan: a co-simulation algorithm stated as plain data.
+
+A coupling algorithm (:mod:`robofmu.cosim.coupling`) turns a scenario into a
+:class:`CallPlan`; a loop (:mod:`robofmu.cosim.loops`) executes it over FMU instances, and
+the study's theory (:mod:`robofmu.study.model_loop`) over the models' own step maps. The plan
+knows instances by index, variables by value reference and values by their slot in one value
+bus (a float64 array); nothing in it is specific to a model.
+
+Phases (each a tuple of :class:`Action`):
+
+* ``initialize``: after fmi2EnterInitializationMode, before fmi2ExitInitializationMode;
+* ``after_initialize``: right after fmi2ExitInitializationMode (the state at t0);
+* ``step``: one communication step t_k -> t_k + H;
+* ``record``: before a recorded point (every ``record_every``-th step, and t0) is copied
+  from the bus slots ``record_slots``.
+
+Action kinds (:class:`Kind`) and the rules every executor applies:
+
+* ``GET_REAL``: fmi2GetReal of ``vrs`` into the bus ``slots`` (contiguous, ascending);
+* ``SET_REAL``: fmi2SetReal of ``vrs`` with the values of the bus ``slots``; every value set
+  is remembered as the value last sent to that input (``inputs``: one index per value into
+  the plan's memory of ``n_inputs`` sent values);
+* ``DO_STEP``: fmi2DoStep of the instance over [t_k, t_k + H] (see :class:`Clock`); actions of
+  a step before its first DO_STEP happen at t_k, later ones at t_k + H;
+* ``COPY``: bus ``targets`` = bus ``slots`` (a transfer, no FMI call).
+
+Skip rules (:class:`Skip`), stated on the values so that a skipped call provably changes
+nothing an FMU sees:
+
+* ``UNCHANGED_INPUTS`` (a set): skipped when every value equals the value last sent to its input;
+* ``FRESH_OUTPUTS`` (a get): skipped when every slot was got after the instance's last executed
+  set or step.
+
+After every step the whole bus must be finite (else the run diverged at t_k + H).
+
+For later issues the enum stays open: input derivatives (fmi2SetRealInputDerivatives),
+Integer/Boolean/String values, and per-FMU rates (a DO_STEP that runs every m-th step) are new
+kinds or fields here and a ``case`` in each executor; an executor refuses a kind it does not
+know (the C loop with RUN_UNSUPPORTED, the Python loop with the same error).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+
+class Kind(IntEnum):
+    GET_REAL = 0
+    SET_REAL = 1
+    DO_STEP = 2
+    COPY = 3
+    # reserved: SET_REAL_INPUT_DERIVATIVES (issue 11), GET/SET_INTEGER, _BOOLEAN, _STRING (issue 15)
+
+
+class Skip(IntEnum):
+    NEVER = 0
+    UNCHANGED_INPUTS = 1
+    FRESH_OUTPUTS = 2
+
+
+class Clock(IntEnum):
+    """How a step's time and size are computed from its index k."""
+
+    NOMINAL = 0       # t_k = start + k H, step size H
+    NANOSECONDS = 1   # libcosim: t_k and t_k + H rounded to whole ns, step size their difference
+
+
+@dataclass(frozen=True)
+class Action:
+    kind: Kind
+    instance: int = -1
+    vrs: tuple[int, ...] = ()
+    slots: tuple[int, ...] = ()
+    targets: tuple[int, ...] = ()        # COPY: the slots written
+    skip: Skip = Skip.NEVER
+    inputs: tuple[int, ...] = ()         # SET_REAL: index of each value in the sent-values memory
+
+    def __str__(self) -> str:
+        if self.kind == Kind.COPY:
+            return f"COPY {list(self.slots)} -> {list(self.targets)}"
+        what = f"{self.kind.name} #{self.instance}"
+        if self.kind == Kind.DO_STEP:
+            return what
+        skip = f" skip if {self.skip.name.lower()}" if self.skip else ""
+        return f"{what} vr {list(self.vrs)} slots {list(self.slots)}{skip}"
+
+
+@dataclass(frozen=True)
+class CallPlan:
+    algorithm: str                       # e.g. "jacobi", "gauss-seidel", "once-per-step"
+    instances: tuple[str, ...]           # instance names by index
+    slot_names: tuple[str, ...]          # "instance.variable" of each bus slot (for messages)
+    n_inputs: int
+    initialize: tuple[Action, ...]
+    after_initialize: tuple[Action, ...]
+    step: tuple[Action, ...]
+    record: tuple[Action, ...]
+    record_slots: tuple[int, ...]
+    clock: Clock = Clock.NOMINAL
+    notes: dict = field(default_factory=dict, compare=False)   # what the algorithm wants to say (e.g. order)
+
+    @property
+    def n_slots(self) -> int:
+        return len(self.slot_names)
+
+    @property
+    def phases(self) -> dict[str, tuple[Action, ...]]:
+        return {"initialize": self.initialize, "after_initialize": self.after_initialize,
+                "step": self.step, "record": self.record}
+
+    def check(self) -> "CallPlan":
+        """Raise ValueError if the plan breaks a rule the executors rely on; returns the plan."""
+        n = len(self.instances)
+        for phase, actions in self.phases.items():
+            for a in actions:
+                where = f"{self.algorithm} plan, {phase}: {a}"
+                if a.kind == Kind.COPY:
+                    if len(a.slots) != len(a.targets) or a.instance != -1:
+                        raise ValueError(f"{where}: a copy needs as many targets as slots, no instance")
+                elif not 0 <= a.instance < n:
+                    raise ValueError(f"{where}: no instance {a.instance}")
+                if a.kind in (Kind.GET_REAL, Kind.SET_REAL) and len(a.vrs) != len(a.slots):
+                    raise ValueError(f"{where}: one slot per value reference")
+                if a.kind == Kind.GET_REAL and list(a.slots) != list(range(a.slots[0], a.slots[0] + len(a.slots))):
+                    raise ValueError(f"{where}: a get fills contiguous slots")
+                if a.kind == Kind.SET_REAL and len(a.inputs) != len(a.slots):
+                    raise ValueError(f"{where}: one sent-values index per value")
+                if a.kind == Kind.DO_STEP and phase != "step":
+                    raise ValueError(f"{where}: fmi2DoStep belongs to the step phase")
+                if any(not 0 <= s < self.n_slots for s in (*a.slots, *a.targets)):
+                    raise ValueError(f"{where}: slot out of range")
+                if any(not 0 <= i < self.n_inputs for i in a.inputs):
+                    raise ValueError(f"{where}: sent-values index out of range")
+                if a.skip == Skip.UNCHANGED_INPUTS and a.kind != Kind.SET_REAL or \
+                        a.skip == Skip.FRESH_OUTPUTS and a.kind != Kind.GET_REAL:
+                    raise ValueError(f"{where}: skip rule does not fit the action")
+        return self
+
+    def describe(self) -> str:
+        """The plan as text, one action a line."""
+        lines = [f"{self.algorithm} ({self.clock.name.lower()} time); instances: "
+                 + ", ".join(f"#{i} {name}" for i, name in enumerate(self.instances))]
+        for phase, actions in self.phases.items():
+            lines.append(f"{phase}:")
+            lines += [f"  {a}" for a in actions] or ["  (nothing)"]
+        return "\n".join(lines)

@@ -1,0 +1,309 @@
+"""A call plan executed over the models' own functions instead of FMUs.
+
+The study's sampled-loop theory and monolithic reference use the very plan the master runs
+(:mod:`robofmu.cosim.coupling`), executed here over the blocks the models offer
+(:mod:`robofmu.study.models`: ``initial_state``, ``rate``, ``outputs``, ``integrator``):
+
+* :class:`ModelLoop`: the nonlinear maps. A GET evaluates the block's outputs at its state and
+  inputs (in initialisation mode at the state its inputs imply, as the FMUs do), a SET writes
+  the block's inputs, a DO_STEP integrates the block over the step with its inputs held (RK4
+  in ceil(H/h_int) substeps, or one Euler step: the FMUs' integrators), a COPY copies slots.
+* :class:`LinearLoop`: the same plan over the blocks linearized at an operating point, values
+  being rows over the deviation of the whole state vector: its result is the Jacobian of
+  ModelLoop's one-step map, built from each block's continuous Jacobians and the linear form of
+  its integrator.
+
+The plan's skip rules are optimisations that change nothing a block sees, so both execute
+every action. Variables are matched by value reference to the blocks' inputs and outputs by
+FMU variable name (``q[2]`` is element 2 of the block's ``q``).
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from robomodels.integrate import euler, rk4, substeps
+
+from ..cosim.plan import Action, CallPlan, Kind
+from ..cosim.scenario import Scenario
+
+_ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+def _element(name: str) -> tuple[str, int | None]:
+    match = _ELEMENT.match(name)
+    return (match.group(1), int(match.group(2)) - 1) if match else (name, None)
+
+
+class _Signals:
+    """One instance's inputs (or outputs) as a flat vector, keyed by value reference, and as the
+    dict by base name the blocks read."""
+
+    def __init__(self, fmu, causality: str):
+        self.names = [n for n, v in fmu.variables.items() if v.causality == causality]
+        self.position = {fmu.variables[n].value_reference: k for k, n in enumerate(self.names)}
+        groups: dict[str, tuple[list[int], list[int]]] = {}
+        self.scalars: set[str] = set()
+        for k, name in enumerate(self.names):
+            base, index = _element(name)
+            if index is None:
+                self.scalars.add(base)
+                index = 0
+            positions, indices = groups.setdefault(base, ([], []))
+            positions.append(k)
+            indices.append(index)
+        # per base: (positions in the flat vector, element indices, size of the base's vector)
+        self.groups = {base: (np.array(pos), np.array(idx), max(idx) + 1) for base, (pos, idx) in groups.items()}
+        # the usual layout: each vector's elements 1..n in a row, the vectors one after another
+        flat = [k for positions, indices, size in self.groups.values() for k in positions]
+        self.slices = None
+        if flat == list(range(len(self.names))) and all(
+                list(indices) == list(range(size)) for _, indices, size in self.groups.values()):
+            bounds = np.cumsum([0] + [size for _, _, size in self.groups.values()])
+            self.slices = {base: (int(a), int(b)) for base, a, b in zip(self.groups, bounds[:-1], bounds[1:])}
+        start = {v.name: v.start for v in fmu.model_description.modelVariables}
+        self.start = np.array([float(start.get(n) or 0.0) for n in self.names])
+
+    def as_dict(self, flat) -> dict:
+        if self.slices is not None:
+            return {base: (float(flat[a]) if base in self.scalars else flat[a:b].copy())
+                    for base, (a, b) in self.slices.items()}
+        out = {}
+        for base, (positions, indices, size) in self.groups.items():
+            if base in self.scalars:
+                out[base] = float(flat[positions[0]])
+            else:
+                values = np.zeros(size)
+                values[indices] = flat[positions]
+                out[base] = values
+        return out
+
+    def flatten(self, values: dict) -> np.ndarray:
+        if self.slices is not None:
+            return np.concatenate([np.atleast_1d(values[base]) for base in self.slices]).astype(float, copy=False)
+        out = np.empty(len(self.names))
+        for base, (positions, indices, _) in self.groups.items():
+            out[positions] = np.asarray(values[base], dtype=float).reshape(-1)[indices]
+        return out
+
+
+class ModelLoop:
+    """The nonlinear co-simulation over the blocks (see the module docstring).
+
+    ``blocks``: one study object per instance, in the scenario's order; ``integrators``
+    overrides a block's integrator by instance index.
+    """
+
+    def __init__(self, scenario: Scenario, blocks: list, plan: CallPlan, integrators: dict[int, str] | None = None):
+        self.blocks = blocks
+        self.plan = plan
+        fmus = [inst.fmu for inst in scenario.instances.values()]
+        self.inputs = [_Signals(f, "input") for f in fmus]
+        self.outputs = [_Signals(f, "output") for f in fmus]
+        self.u = [s.start.copy() for s in self.inputs]
+        self.x: list[np.ndarray | None] = [None] * len(blocks)
+        self.integrators = {i: (integrators or {}).get(i, b.integrator) for i, b in enumerate(blocks)}
+        self.bus = np.zeros(max(1, plan.n_slots))
+        self.initializing = False
+        self._cache: dict[int, np.ndarray] = {}        # outputs per instance, until its inputs or state change
+        self._input_dicts: dict[int, dict] = {}        # inputs per instance as the block reads them
+        self._actions: dict[int, tuple] = {}
+
+    # ------------------------------------------------------------ the blocks
+    def _inputs(self, i: int) -> dict:
+        if i not in self._input_dicts:
+            self._input_dicts[i] = self.inputs[i].as_dict(self.u[i])
+        return self._input_dicts[i]
+
+    def _outputs(self, i: int, t: float) -> np.ndarray:
+        if i not in self._cache:
+            u = self._inputs(i)
+            x = self.blocks[i].initial_state(u) if self.initializing else self.x[i]
+            self._cache[i] = self.outputs[i].flatten(self.blocks[i].outputs(t, x, u))
+        return self._cache[i]
+
+    def _step(self, i: int, t: float, h: float) -> None:
+        block, x = self.blocks[i], self.x[i]
+        if len(x):
+            u = self._inputs(i)
+
+            def rate(s, state):
+                return block.rate(s, state, u)
+
+            self.x[i] = (rk4(rate, t, x, h, block.h_int) if self.integrators[i] == "rk4" else euler(rate, t, x, h))
+
+    def _compiled(self, a: Action) -> tuple:
+        """(kind, instance, positions in the block's signals, bus slots) of an action, once."""
+        key = id(a)
+        if key not in self._actions:
+            signals = (self.outputs if a.kind == Kind.GET_REAL else self.inputs)[a.instance] \
+                if a.kind in (Kind.GET_REAL, Kind.SET_REAL) else None
+            positions = np.array([signals.position[vr] for vr in a.vrs], dtype=int) if signals else a.targets
+            self._actions[key] = (a, a.kind, a.instance, np.array(positions, dtype=int),
+                                  np.array(a.slots, dtype=int))
+        return self._actions[key]
+
+    def act(self, a: Action, t: float, h: float) -> None:
+        a, kind, i, positions, slots = self._compiled(a)
+        if kind == Kind.GET_REAL:
+            self.bus[slots] = self._outputs(i, t)[positions]
+        elif kind == Kind.SET_REAL:
+            self.u[i][positions] = self.bus[slots]
+            self._cache.pop(i, None)
+            self._input_dicts.pop(i, None)
+        elif kind == Kind.DO_STEP:
+            self._step(i, t, h)
+            self._cache.pop(i, None)
+        elif kind == Kind.COPY:
+            self.bus[positions] = self.bus[slots]
+        else:
+            raise ValueError(f"{self.plan.algorithm} plan: action kind {kind!r} cannot be run over the models")
+
+    def run(self, actions, t: float, h: float = 0.0) -> None:
+        for a in actions:
+            self.act(a, t, h)
+
+    # ------------------------------------------------------------ life cycle
+    def initialize(self, t0: float) -> None:
+        """As the master initialises FMUs: the plan's initialisation exchange with the states
+        following the inputs, then the states fixed, then the exchange after initialisation."""
+        self.initializing = True
+        self._cache.clear()
+        self.run(self.plan.initialize, t0)
+        self.x = [np.asarray(b.initial_state(self._inputs(i)), dtype=float) for i, b in enumerate(self.blocks)]
+        self.initializing = False
+        self._cache.clear()
+        self.run(self.plan.after_initialize, t0)
+
+    @property
+    def sizes(self) -> list[int]:
+        return [len(x) for x in self.x]
+
+    def state(self) -> np.ndarray:
+        return np.concatenate([np.asarray(x, dtype=float) for x in self.x])
+
+    def set_state(self, s: np.ndarray) -> None:
+        k = 0
+        for i, n in enumerate(self.sizes):
+            self.x[i] = np.asarray(s[k:k + n], dtype=float)
+            k += n
+        self._cache.clear()
+
+    def rates(self, t: float) -> np.ndarray:
+        return np.concatenate([np.asarray(b.rate(t, self.x[i], self._inputs(i)), dtype=float) if len(self.x[i])
+                               else np.zeros(0) for i, b in enumerate(self.blocks)])
+
+    def one_step(self, s: np.ndarray, t: float, h: float) -> np.ndarray:
+        """From the states s at t: the exchange at t (the plan's initialisation exchange, which for
+        Jacobi and Gauss-Seidel is the full feedthrough resolution), then one step of the plan."""
+        self.set_state(s)
+        self.run(self.plan.initialize, t)
+        self.run(self.plan.step, t, h)
+        return self.state()
+
+    def output_names(self) -> list[str]:
+        """``instance.variable`` of every output of every instance, in :meth:`output_values` order."""
+        return [f"{instance}.{n}" for instance, signals in zip(self.plan.instances, self.outputs)
+                for n in signals.names]
+
+    def output_values(self, t: float) -> np.ndarray:
+        """Every output of every instance at the current states and inputs."""
+        return np.concatenate([self._outputs(i, t) for i in range(len(self.blocks))])
+
+
+def jacobian(f, x0: np.ndarray, eps: float = 1e-7) -> np.ndarray:
+    """Central finite differences of f at x0 (steps eps max(1, |x0_i|))."""
+    x0 = np.asarray(x0, dtype=float)
+    f0 = np.asarray(f(x0))
+    J = np.empty((len(f0), len(x0)))
+    for i in range(len(x0)):
+        d = np.zeros_like(x0)
+        d[i] = eps * max(1.0, abs(x0[i]))
+        J[:, i] = (np.asarray(f(x0 + d)) - np.asarray(f(x0 - d))) / (2 * d[i])
+    return J
+
+
+def rk4_linear(A: np.ndarray, B: np.ndarray, step: float, h_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, Bd) of RK4 over ``step`` in ceil(step/h_max) substeps for x' = A x + B u, u held: one
+    substep is x <- R(hA) x + h S(hA) B u with R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 and
+    S(z) = 1 + z/2 + z^2/6 + z^3/24."""
+    n = substeps(step, h_max)
+    h = step / n
+    Z = h * A
+    eye = np.eye(len(A))
+    Z2 = Z @ Z
+    Z3 = Z2 @ Z
+    R = eye + Z + Z2 / 2 + Z3 / 6 + Z3 @ Z / 24
+    S = eye + Z / 2 + Z2 / 6 + Z3 / 24
+    Bh = h * S @ B
+    Ad, Bd = eye, np.zeros_like(B)
+    for _ in range(n):          # x_{j+1} = R x_j + Bh u
+        Ad, Bd = R @ Ad, R @ Bd + Bh
+    return Ad, Bd
+
+
+class LinearLoop:
+    """The plan over the blocks linearized at the operating point of ``model_loop`` (its states
+    and inputs now): continuous Jacobians A = df/dx, B = df/du, C = dg/dx, D = dg/du of each
+    block by central differences."""
+
+    def __init__(self, model_loop: ModelLoop, t: float = 0.0):
+        self.loop = model_loop
+        self.jacobians = []
+        for i, block in enumerate(model_loop.blocks):
+            x0, u0 = np.asarray(model_loop.x[i], dtype=float), model_loop.u[i].copy()
+            inputs, outputs = model_loop.inputs[i], model_loop.outputs[i]
+
+            def f(x, u, block=block, inputs=inputs):
+                return np.asarray(block.rate(t, x, inputs.as_dict(u)), dtype=float)
+
+            def g(x, u, block=block, inputs=inputs, outputs=outputs):
+                return outputs.flatten(block.outputs(t, x, inputs.as_dict(u)))
+
+            nx, nu, ny = len(x0), len(u0), len(outputs.names)
+            self.jacobians.append({
+                "A": jacobian(lambda x: f(x, u0), x0) if nx else np.zeros((0, 0)),
+                "B": jacobian(lambda u: f(x0, u), u0) if nx and nu else np.zeros((nx, nu)),
+                "C": jacobian(lambda x: g(x, u0), x0) if nx else np.zeros((ny, 0)),
+                "D": jacobian(lambda u: g(x0, u), u0) if nu else np.zeros((ny, 0)),
+            })
+
+    def one_step_matrix(self, plan: CallPlan, h: float, integrators: dict[int, str]) -> np.ndarray:
+        """d s_{k+1} / d s_k of :meth:`ModelLoop.one_step` for ``plan``."""
+        loop, J = self.loop, self.jacobians
+        sizes = loop.sizes
+        n = sum(sizes)
+        offsets = np.cumsum([0] + sizes)
+        X = [np.eye(n)[offsets[i]:offsets[i + 1]] for i in range(len(sizes))]
+        U = [np.zeros((len(u), n)) for u in loop.u]
+        bus = np.zeros((max(1, plan.n_slots), n))
+        discrete: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+        def act(a: Action) -> None:
+            i = a.instance
+            if a.kind == Kind.GET_REAL:
+                Y = J[i]["C"] @ X[i] + J[i]["D"] @ U[i]
+                position = loop.outputs[i].position
+                for vr, slot in zip(a.vrs, a.slots):
+                    bus[slot] = Y[position[vr]]
+            elif a.kind == Kind.SET_REAL:
+                position = loop.inputs[i].position
+                for vr, slot in zip(a.vrs, a.slots):
+                    U[i][position[vr]] = bus[slot]
+            elif a.kind == Kind.DO_STEP:
+                if sizes[i]:
+                    if i not in discrete:
+                        A, B = J[i]["A"], J[i]["B"]
+                        discrete[i] = (rk4_linear(A, B, h, loop.blocks[i].h_int) if integrators[i] == "rk4"
+                                       else (np.eye(len(A)) + h * A, h * B))
+                    Ad, Bd = discrete[i]
+                    X[i] = Ad @ X[i] + Bd @ U[i]
+            elif a.kind == Kind.COPY:
+                bus[list(a.targets)] = bus[list(a.slots)]
+            else:
+                raise ValueError(f"{plan.algorithm} plan: action kind {a.kind!r} cannot be linearized")
+
+        for a in (*plan.initialize, *plan.step):
+            act(a)
+        return np.vstack(X)

@@ -1,0 +1,236 @@
+"""Discretization theory for the observer study: what the communication step H should do.
+
+Three predictions, unit-tested in tests/test_theory.py, each asked of the models
+(:mod:`robofmu.study.models`), so that any observer offering the pieces gets them:
+
+1. **Velocity-estimate bias** (the observer's ``bias_coefficients``; for the Khelfi observers
+   :func:`robomodels.reduced_order.hold_bias_coefficients` and
+   :func:`robomodels.high_gain.hold_bias_coefficients`, with their derivations): an observer
+   whose inputs are held over H does not reproduce q' exactly at the communication points even
+   when its transient has died out. :func:`predicted_floor` turns it into the error floor.
+2. **Step-size limit of a forward-Euler observer** (:func:`euler_step_limit`,
+   :func:`observer_step_matrix`): one Euler step per H of the observer's linear error dynamics
+   e' = A_obs e maps it to e_{k+1} = (I + H A_obs) e_k, stable iff |1 + H p| < 1 for every
+   design pole p: H < 2/|p| for a real pole (|N| H < 2 for the reduced-order observer, theta H
+   < 2 for the high-gain observer's double pole, where I + H F is not diagonalizable and the
+   error grows like k at theta H = 2). The error decays per step by the spectral radius of that
+   matrix; its rate -ln(rho)/H (:func:`observer_rate`) is the continuous-time rate for exact
+   integration.
+3. **Eigenvalues of the sampled linearized closed loop** (:class:`SampledLoop`): every block
+   (plant, observer, controller, reference) linearized at the set-point, discretized the way the
+   FMUs integrate (RK4 substeps or one Euler step), composed by executing the coupling
+   algorithm's own call plan (:mod:`robofmu.study.model_loop`); the largest H with spectral
+   radius < 1 is the predicted stability boundary.
+
+The hold (:func:`measurement_hold`): over [t_k, t_k + H] the observer's measurement is held at
+the value the master gives it, q_k ("start": jacobi, or an observer stepping before the plant)
+or q_{k+1} ("end": gauss-seidel with the plant stepped first, the derived order of every Khelfi
+scenario).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..cosim.coupling import for_ordering
+from ..cosim.scenario import ORDERINGS, Scenario
+from ..cosim.schedule import stepping_order
+from .model_loop import LinearLoop, ModelLoop
+from .models import StudyModel, study_models, with_role
+
+INTEGRATORS = ("rk4", "euler")
+
+
+def _check(ordering: str, integrator: str) -> None:
+    if ordering not in ORDERINGS:
+        raise ValueError(f"ordering {ordering!r}: expected one of {', '.join(ORDERINGS)}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator {integrator!r}: expected one of {', '.join(INTEGRATORS)}")
+
+
+def measurement_hold(scenario: Scenario, ordering: str) -> str:
+    """"end" when the observer steps after the plant under gauss-seidel (it holds q_{k+1}),
+    else "start" (it holds q_k); needs instances with the roles plant and observer."""
+    if ordering == "jacobi":
+        return "start"
+    order = stepping_order(scenario)
+    plant, observer = (with_role(scenario, role).instance for role in ("plant", "observer"))
+    return "end" if order.index(plant) < order.index(observer) else "start"
+
+
+# --------------------------------------------------------------------------- 1. bias
+def predicted_floor(observer, H: float, hold: str, integrator: str, vv: float, va: float, aa: float) -> float:
+    """RMS of beta_v q' + beta_a q'' over a window, from the window's mean products
+    vv = <q'.q'>, va = <q'.q''>, aa = <q''.q''> (summed over the joints)."""
+    bv, ba = observer.bias_coefficients(H, hold, integrator)
+    return math.sqrt(max(bv * bv * vv + 2 * bv * ba * va + ba * ba * aa, 0.0))
+
+
+# ----------------------------------------------------------- 2. Euler step limit, rates
+def observer_step_matrix(A_obs: np.ndarray, H: float, integrator: str) -> np.ndarray:
+    """One communication step of the observer error dynamics: e^{H A_obs} (rk4, exact) or I + H A_obs."""
+    from scipy.linalg import expm
+
+    A_obs = np.atleast_2d(np.asarray(A_obs, dtype=float))
+    return expm(A_obs * H) if integrator == "rk4" else np.eye(len(A_obs)) + H * A_obs
+
+
+def euler_step_limit(poles) -> float:
+    """Largest H with a stable forward-Euler observer: min over the design poles p of 2/|p|
+    (real p) or -2 Re p / |p|^2."""
+    limits = [2.0 / abs(p.real) if p.imag == 0 else -2.0 * p.real / abs(p) ** 2
+              for p in np.asarray(poles, dtype=complex)]
+    return float(min(limits))
+
+
+def observer_rate(A_obs: np.ndarray, H: float, integrator: str) -> float:
+    """-ln(rho)/H of :func:`observer_step_matrix`: the per-step decay as a rate (<= 0: unstable)."""
+    rho = max(abs(np.linalg.eigvals(observer_step_matrix(A_obs, H, integrator))))
+    return -math.log(rho) / H if rho > 0 else math.inf
+
+
+def observer_error_signal(A_obs: np.ndarray, H: float, integrator: str, e0_velocity: float,
+                          n_steps: int) -> np.ndarray:
+    """Velocity error at the communication points of the linear observer error dynamics alone,
+    started from a velocity error ``e0_velocity`` (position error 0, as in the Khelfi scenarios).
+
+    Used to predict what the fitted decay rate of :func:`robofmu.study.metrics.decay_rate` should
+    be: for the double pole of the high-gain observer, (1 + theta t) e^{-theta t} fits slower than
+    theta.
+    """
+    M = observer_step_matrix(A_obs, H, integrator)
+    e = np.zeros(M.shape[0])
+    e[-1] = e0_velocity
+    out = np.empty(n_steps + 1)
+    out[0] = e[-1]
+    for k in range(n_steps):
+        e = M @ e
+        out[k + 1] = e[-1]
+    return out
+
+
+# --------------------------------------------------- 3. sampled linearized closed loop
+@dataclass
+class SampledLoop:
+    """A set-point scenario's closed loop as the master couples it, over the models' own maps.
+
+    State s: the blocks' states in the scenario's instance order (for the Khelfi scenarios
+    (q, q', w) with w the observer state). :meth:`step` is one co-simulation step of the
+    nonlinear blocks (the exchange at t_k, then the coupling algorithm's step plan);
+    :meth:`matrix` its Jacobian at the set-point, by the same plan over the linearized blocks.
+    """
+
+    scenario: Scenario
+    models: dict[str, StudyModel]
+    observer_index: int
+    set_point: np.ndarray
+    _plans: dict = field(default_factory=dict, repr=False)
+    _linear: LinearLoop | None = field(default=None, repr=False)
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> "SampledLoop":
+        """Every instance must offer its block and the reference a set-point; ValueError naming
+        what is missing otherwise."""
+        models = study_models(scenario)
+        for m in models.values():
+            if not m.is_block:
+                raise ValueError(f"{scenario.label}: {m.instance} ({m.model}) does not offer its dynamics "
+                                 "(initial_state, equilibrium_state, rate, outputs, integrator)")
+        reference = with_role(scenario, "reference", models)
+        set_point = reference.study.set_point() if reference.offers("set_point") else None
+        if set_point is None:
+            raise ValueError(f"{scenario.label}: the reference moves: no set-point to linearize at")
+        observer = with_role(scenario, "observer", models)
+        return cls(scenario, models, list(models).index(observer.instance), np.asarray(set_point, dtype=float))
+
+    # ------------------------------------------------------------ the pieces
+    @property
+    def observer(self):
+        return list(self.models.values())[self.observer_index].study
+
+    @property
+    def kind(self) -> str:
+        return getattr(self.observer, "kind", "")
+
+    @property
+    def pole(self) -> float:
+        return float(getattr(self.observer, "pole", math.nan))
+
+    @property
+    def integrator(self) -> str:
+        return self.observer.integrator
+
+    def _plan(self, ordering: str):
+        if ordering not in self._plans:
+            self._plans[ordering] = for_ordering(ordering).plan(self.scenario)
+        return self._plans[ordering]
+
+    def _model_loop(self, ordering: str, integrator: str | None) -> ModelLoop:
+        """A ModelLoop of the plan of ``ordering``, every block at the set-point."""
+        blocks = [m.study for m in self.models.values()]
+        loop = ModelLoop(self.scenario, blocks, self._plan(ordering),
+                         {self.observer_index: integrator or self.integrator})
+        loop.x = [np.asarray(b.equilibrium_state(self.set_point), dtype=float) for b in blocks]
+        return loop
+
+    def equilibrium(self) -> np.ndarray:
+        """Every block at rest at the set-point (the observer estimating q' = 0 at q = q_d)."""
+        return np.concatenate([np.asarray(m.study.equilibrium_state(self.set_point), dtype=float)
+                               for m in self.models.values()])
+
+    def step(self, s: np.ndarray, H: float, ordering: str, integrator: str | None = None) -> np.ndarray:
+        """One co-simulation step of the nonlinear loop from the states s (the master's algorithm)."""
+        integrator = integrator or self.integrator
+        _check(ordering, integrator)
+        return self._model_loop(ordering, integrator).one_step(np.asarray(s, dtype=float), self.scenario.start, H)
+
+    # --------------------------------------------------------- linearization
+    def continuous_jacobians(self) -> LinearLoop:
+        """The blocks' continuous Jacobians at the set-point (state and inputs of the resolved
+        exchange there)."""
+        if self._linear is None:
+            loop = self._model_loop("jacobi", None)
+            loop.run(self._plan("jacobi").initialize, self.scenario.start)
+            self._linear = LinearLoop(loop, self.scenario.start)
+        return self._linear
+
+    def matrix(self, H: float, ordering: str, integrator: str | None = None,
+               jacobians: LinearLoop | None = None) -> np.ndarray:
+        """The one-step matrix of the sampled loop linearized at the set-point."""
+        integrator = integrator or self.integrator
+        _check(ordering, integrator)
+        linear = jacobians or self.continuous_jacobians()
+        integrators = {i: (integrator if i == self.observer_index else m.study.integrator)
+                       for i, m in enumerate(self.models.values())}
+        return linear.one_step_matrix(self._plan(ordering), H, integrators)
+
+    def spectral_radius(self, H: float, ordering: str, integrator: str | None = None,
+                        jacobians: LinearLoop | None = None) -> float:
+        return float(max(abs(np.linalg.eigvals(self.matrix(H, ordering, integrator, jacobians)))))
+
+    def stability_boundary(self, ordering: str, integrator: str | None = None, H_min: float = 1e-4,
+                           H_max: float = 1.0, points: int = 200, rtol: float = 1e-4) -> float:
+        """Largest H in [H_min, H_max] below which every scanned H has spectral radius < 1.
+
+        A log-spaced scan finds the first H with rho >= 1; bisection refines it. Returns
+        H_max when no scanned H is unstable, NaN when H_min is already unstable.
+        """
+        J = self.continuous_jacobians()
+        grid = np.geomspace(H_min, H_max, points)
+        rho = [self.spectral_radius(h, ordering, integrator, J) for h in grid]
+        unstable = [i for i, r in enumerate(rho) if r >= 1.0]
+        if not unstable:
+            return float(H_max)
+        i = unstable[0]
+        if i == 0:
+            return float("nan")
+        lo, hi = grid[i - 1], grid[i]
+        while hi - lo > rtol * lo:
+            mid = 0.5 * (lo + hi)
+            if self.spectral_radius(mid, ordering, integrator, J) < 1.0:
+                lo = mid
+            else:
+                hi = mid
+        return float(lo)
