@@ -1,20 +1,44 @@
-"""The Python API: ``robofmu.run(scenario, step=..., ordering=...) -> DataFrame``."""
+"""The Python API: what ``robofmu``'s commands do, as functions (the CLI only parses arguments).
+
+A *scenario* argument is a shipped scenario's name (``"khelfi_p2p_roo"``, see :func:`scenarios`),
+a path to a TOML file, or a loaded :class:`~robofmu.cosim.scenario.Scenario`. ``fmu_dir`` follows
+the one FMU folder rule (:mod:`robofmu.locations`): given, else ``./fmus`` if it exists, else the
+user cache; FMUs are built there when missing or out of date unless ``build=False``.
+"""
 from __future__ import annotations
 
 import sys
+import tomllib
 from pathlib import Path
 
 import pandas as pd
 
-from .cosim.master import simulate
-from .cosim.scenario import Scenario, load_scenario, with_overrides
+from .cosim.compare import Comparison, load_result
+from .cosim.compare import compare as compare_frames
+from .cosim.master import RunFailed, simulate
+from .cosim.scenario import Scenario
+from .cosim.scenario import load_scenario as load_scenario_file
+from .cosim.scenario import with_overrides
+from .errors import RobofmuError
+from .locations import fmu_dir as resolve_fmu_dir
+from .locations import shipped
+
+__all__ = ["build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "run", "scenario_path",
+           "scenarios", "sweep", "RunFailed", "RobofmuError"]
 
 
-def ensure_fmus(fmu_dir: Path | None = None, quiet: bool = False) -> Path:
-    """Build the FMUs into ``fmu_dir`` (default: :func:`robofmu.locations.default_fmu_dir`) if
-    any is missing or was built from other sources than today's."""
+# ------------------------------------------------------------------- FMUs
+def build(fmu_dir=None, shim: bool = True) -> list[Path]:
+    """Build every FMU into ``fmu_dir``; returns their paths."""
+    from .build import build_all
+
+    return build_all(resolve_fmu_dir(fmu_dir), shim=shim)
+
+
+def ensure_fmus(fmu_dir=None, quiet: bool = False) -> Path:
+    """Build the FMUs into ``fmu_dir`` that are missing or were built from other contents than
+    today's sources (one line on stderr unless ``quiet``); returns the folder."""
     from .build import ensure_built, stale_fmus
-    from .locations import fmu_dir as resolve_fmu_dir
 
     fmu_dir = resolve_fmu_dir(fmu_dir)
     if stale_fmus(fmu_dir):
@@ -25,19 +49,94 @@ def ensure_fmus(fmu_dir: Path | None = None, quiet: bool = False) -> Path:
     return fmu_dir
 
 
-def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,
-        settings: dict | None = None, fmu_dir: Path | None = None, progress: bool = False,
-        build: bool = True) -> pd.DataFrame:
-    """Co-simulate a scenario (a path to a TOML file, or a loaded :class:`Scenario`).
+# -------------------------------------------------------------- scenarios
+def scenarios() -> list[tuple[str, str]]:
+    """The shipped scenarios: (name, the first line of its description)."""
+    found = []
+    for path in sorted(shipped("scenarios").glob("*.toml")):
+        try:
+            description = str(tomllib.loads(path.read_text()).get("description", ""))
+        except tomllib.TOMLDecodeError:
+            description = ""
+        found.append((path.stem, (description.strip().splitlines() or [""])[0]))
+    return found
 
-    ``step``, ``ordering``, ``stop`` override the scenario's experiment;
-    ``settings`` maps ``"instance.parameter"`` to a value. Raises
-    :class:`robofmu.errors.RobofmuError` on bad input and
-    :class:`robofmu.cosim.master.RunFailed` (with ``.partial``) when a run fails.
-    """
+
+def scenario_path(scenario) -> Path:
+    """A scenario file: ``scenario`` itself if it is a path (it ends in .toml, names a folder or an
+    existing file), else the shipped scenario of that name."""
+    path = Path(scenario)
+    if path.suffix == ".toml" or path.exists() or len(path.parts) > 1:
+        return path
+    shipped_path = shipped("scenarios") / f"{scenario}.toml"
+    if shipped_path.is_file():
+        return shipped_path
+    names = ", ".join(name for name, _ in scenarios())
+    raise RobofmuError(f"{scenario}: no scenario file and no shipped scenario of that name (shipped: {names})")
+
+
+def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None = None,
+                  ordering: str | None = None, stop: float | None = None, settings: dict | None = None,
+                  every: int | None = None) -> Scenario:
+    """A scenario (name, path or Scenario) loaded and checked against its FMUs (built first unless
+    ``build=False``), with the overrides of :func:`run` applied and checked."""
     if not isinstance(scenario, Scenario):
-        if build:
-            fmu_dir = ensure_fmus(fmu_dir, quiet=True)
-        scenario = load_scenario(scenario, fmu_dir)
-    scenario = with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings)
-    return simulate(scenario, progress=progress)
+        folder = ensure_fmus(fmu_dir, quiet=True) if build else resolve_fmu_dir(fmu_dir)
+        scenario = load_scenario_file(scenario_path(scenario), folder)
+    return with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings, every=every)
+
+
+# -------------------------------------------------------------------- runs
+def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,
+        settings: dict | None = None, every: int | None = None, fmu_dir=None, loop: str | None = None,
+        engine: str = "robofmu", profile: bool = False, progress: bool = False, build: bool = True) -> pd.DataFrame:
+    """Co-simulate a scenario; returns the recorded variables over time (``time`` first).
+
+    ``step``, ``ordering``, ``stop``, ``every`` override the scenario's experiment and record;
+    ``settings`` maps ``"instance.parameter"`` to a value. ``loop``: "c", "python" or None (C,
+    or Python with a note when there is no C compiler); ``engine``: "robofmu" or "libcosim" (the
+    scenario exported as SSP and run in libcosim). The frame's ``attrs`` hold ``"warnings"`` (the
+    FMUs' logged warnings), ``"loop"`` and, with ``profile``, ``"profile"`` (where a step's time
+    went). Raises :class:`RobofmuError` on bad input and :class:`RunFailed` (with ``.partial``)
+    when a run fails.
+    """
+    scenario = load_scenario(scenario, fmu_dir, build, step=step, ordering=ordering, stop=stop, settings=settings,
+                             every=every)
+    if engine == "libcosim":
+        if profile:
+            raise RobofmuError("--profile: only the robofmu engine can be profiled")
+        from .engines.libcosim import simulate_libcosim
+
+        return simulate_libcosim(scenario)
+    if engine != "robofmu":
+        raise RobofmuError(f"--engine {engine!r}: expected robofmu or libcosim")
+    return simulate(scenario, loop=loop, progress=progress, profile=profile)
+
+
+def compare(result, reference, signals: list[str] | None = None, rtol: float = 1e-6, atol: float = 1e-9) -> Comparison:
+    """Per-signal maximum deviation of ``result`` from ``reference`` (DataFrames or result CSV paths
+    of robofmu, fmpy or libcosim); ``.within`` says whether every signal is within
+    ``atol + rtol |reference|``."""
+    labels = (str(result) if not isinstance(result, pd.DataFrame) else "result",
+              str(reference) if not isinstance(reference, pd.DataFrame) else "reference")
+    frames = [x if isinstance(x, pd.DataFrame) else load_result(x) for x in (result, reference)]
+    return compare_frames(*frames, signals, rtol=rtol, atol=atol, labels=labels)
+
+
+def export_ssp(scenario, out, step: float | None = None, stop: float | None = None, settings: dict | None = None,
+               fmu_dir=None) -> Path:
+    """Write a scenario as an SSP 1.0 archive (for libcosim, fmpy.ssp and other tools)."""
+    from .engines.ssp import export_ssp as write_ssp
+
+    return write_ssp(load_scenario(scenario, fmu_dir, step=step, stop=stop, settings=settings), Path(out))
+
+
+def sweep(scenarios_, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep", workers=None,
+          scheduler=None, fmu_dir=None, progress: bool = False, options: dict | None = None, log=None):
+    """A communication-step sweep (see :mod:`robofmu.study.sweep`); scenarios by name or path."""
+    from .study.sweep import sweep as run_sweep
+
+    folder = ensure_fmus(fmu_dir, quiet=not progress)
+    return run_sweep([scenario_path(s) for s in scenarios_], steps, orderings, settings, vary, stop, out,
+                     workers=workers, scheduler=scheduler, fmu_dir=folder, progress=progress, options=options,
+                     log=log)

@@ -1,6 +1,9 @@
 """robofmu: co-simulate robot plant, observer and controller FMUs.
 
-A thin layer over the Python API (robofmu.run, robofmu.cosim.compare, ...).
+Every command takes a scenario by name (robofmu scenarios lists the shipped ones) or as a path
+to a TOML file, and finds its FMUs by one rule: --fmus DIR if given, else ./fmus if that folder
+exists, else the user cache $XDG_CACHE_HOME/robofmu/fmus (~/.cache/robofmu/fmus); FMUs are
+built there when missing or out of date. Bad input is one line and exit status 2.
 """
 from __future__ import annotations
 
@@ -8,46 +11,45 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import __version__, api
 from .errors import RobofmuError
 
 FMUS_HELP = ("folder of the FMUs (default: ./fmus if that folder exists, else the user cache "
-             "$XDG_CACHE_HOME/robofmu/fmus; built or rebuilt when missing or out of date)")
+             "$XDG_CACHE_HOME/robofmu/fmus); built or rebuilt there when missing or out of date")
+SCENARIO_HELP = "a shipped scenario's name (see robofmu scenarios) or a scenario TOML file"
+
+
+def _settings(items: list[str]) -> dict:
+    from .cosim.scenario import parse_setting
+
+    return dict(parse_setting(s) for s in items)
 
 
 def _build(args) -> int:
-    from .build import build_all
-    from .locations import fmu_dir
-
-    for fmu in build_all(fmu_dir(args.fmus), shim=not args.no_shim):
+    for fmu in api.build(args.fmus, shim=not args.no_shim):
         print(fmu)
+    return 0
+
+
+def _scenarios(args) -> int:
+    for name, description in api.scenarios():
+        print(f"{name:20s} {description}")
     return 0
 
 
 def _run(args) -> int:
     import time
 
-    from .api import ensure_fmus
-    from .cosim.master import CoSimulation, RunFailed
     from .cosim.results import failed_path, write_result
-    from .cosim.scenario import load_scenario, parse_setting, with_overrides
 
-    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
-    scenario = load_scenario(args.scenario, fmu_dir)
-    settings = dict(parse_setting(s) for s in args.set)
-    scenario = with_overrides(scenario, step=args.step, ordering=args.ordering, stop=args.stop,
-                              settings=settings, every=args.every)
-    out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}.csv"
-    if args.profile and args.engine != "robofmu":
-        raise RobofmuError("--profile: only the robofmu engine can be profiled")
+    scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, ordering=args.ordering, stop=args.stop,
+                                 settings=_settings(args.set), every=args.every)
+    out = Path(args.out) if args.out else Path("results") / f"{api.scenario_path(args.scenario).stem}.csv"
     started = time.perf_counter()
     try:
-        if args.engine == "libcosim":
-            from .engines.libcosim import simulate_libcosim
-
-            frame = simulate_libcosim(scenario)
-        else:
-            frame = CoSimulation(scenario, loop=args.loop, progress=sys.stderr.isatty(), profile=args.profile).run()
-    except RunFailed as failure:
+        frame = api.run(scenario, loop=args.loop, engine=args.engine, profile=args.profile,
+                        progress=sys.stderr.isatty())
+    except api.RunFailed as failure:
         if failure.partial is not None and len(failure.partial):
             partial = write_result(failure.partial, failed_path(out))
             raise RobofmuError(f"{scenario.label}: run failed: {failure} "
@@ -71,14 +73,10 @@ def _run(args) -> int:
 
 
 def _compare(args) -> int:
-    from .cosim.compare import compare, load_result
-
-    result, reference = load_result(args.result), load_result(args.reference)
-    signals = [s for group in args.signals for s in group.split(",")] if args.signals else None
-    comparison = compare(result, reference, signals, rtol=args.rtol, atol=args.atol,
-                         labels=(args.result, args.reference))
     import pandas as pd
 
+    signals = [s for group in args.signals for s in group.split(",")] if args.signals else None
+    comparison = api.compare(args.result, args.reference, signals, rtol=args.rtol, atol=args.atol)
     with pd.option_context("display.float_format", "{:.3e}".format, "display.width", 120):
         print(comparison.table.to_string())
     verdict = "within" if comparison.within else "NOT within"
@@ -88,15 +86,8 @@ def _compare(args) -> int:
 
 
 def _export_ssp(args) -> int:
-    from .api import ensure_fmus
-    from .cosim.scenario import load_scenario, parse_setting, with_overrides
-    from .engines.ssp import export_ssp
-
-    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
-    scenario = load_scenario(args.scenario, fmu_dir)
-    scenario = with_overrides(scenario, step=args.step, stop=args.stop,
-                              settings=dict(parse_setting(s) for s in args.set))
-    path = export_ssp(scenario, Path(args.out))
+    scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, stop=args.stop, settings=_settings(args.set))
+    path = api.export_ssp(scenario, args.out)
     print(f"{scenario.label}: {len(scenario.instances)} components, {len(scenario.connections)} "
           f"connections -> {path}")
     return 0
@@ -114,39 +105,71 @@ def _plot(args) -> int:
 
 def _figures(args) -> int:
     from .study.figures import khelfi_figures
+    from .study.figures_vdc import vdc_figures
 
-    fmu_dir = Path(args.fmus) if args.fmus else None
-    paths = khelfi_figures(Path(args.out), fmu_dir)
-    try:
-        from .study.figures_vdc import vdc_figures
-    except ImportError:
-        vdc_figures = None
-    if vdc_figures is not None:
-        paths += vdc_figures(Path(args.out), fmu_dir)
-    for path in paths:
+    fmu_dir = api.ensure_fmus(args.fmus)
+    for path in khelfi_figures(Path(args.out), fmu_dir) + vdc_figures(Path(args.out), fmu_dir):
         print(path)
     return 0
 
 
 def _bench(args) -> int:
-    from .study.bench import main as bench_main
+    from .study.bench import bench
 
-    return bench_main(args)
+    bench(args.fmus, args.stop)
+    return 0
+
+
+def _sweep(args) -> int:
+    from .cosim.scenario import ORDERINGS
+    from .study.sweep import METRICS_FILE, parse_steps, parse_vary
+
+    steps = parse_steps(args.steps)
+    orderings = None
+    if args.ordering:
+        orderings = [o.strip() for o in args.ordering.split(",") if o.strip()]
+        for o in orderings:
+            if o not in ORDERINGS:
+                raise RobofmuError(f"--ordering {o!r}: expected one of {', '.join(ORDERINGS)}")
+    vary = dict(parse_vary(v) for v in args.vary)
+    try:
+        result = api.sweep(args.scenarios, steps, orderings, _settings(args.set), vary, args.stop, Path(args.out),
+                           workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmus,
+                           progress=sys.stderr.isatty())
+    except KeyboardInterrupt:
+        print(f"robofmu sweep: interrupted; the finished runs are kept in {Path(args.out) / METRICS_FILE}; "
+              "run the same command again to resume", file=sys.stderr)
+        return 130
+    print(f"{len(result.rows)} runs ({result.executed} executed, {result.reused} reused, "
+          f"{result.failed} not ok) in {result.wall_time:.1f} s -> {result.out / METRICS_FILE}")
+    return 0
+
+
+def _report(args) -> int:
+    from .study.report import write_report
+
+    for path in write_report(Path(args.directory), Path(args.out) if args.out else None):
+        print(path)
+    return 0
 
 
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="robofmu", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"robofmu {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    build = commands.add_parser("build", help="build the FMUs from plant/, observer/, controller/")
-    build.add_argument("--fmus", "--out", dest="fmus", help=FMUS_HELP)
+    build = commands.add_parser("build", help="build the FMUs from the shipped plant/, observer/, controller/ sources")
+    build.add_argument("--fmus", "--out", dest="fmus", help="folder to build into (the FMU folder rule, see robofmu -h)")
     build.add_argument("--no-shim", action="store_true",
                        help="keep pythonfmu's binary as is (Python exceptions then give fmi2Fatal)")
     build.set_defaults(handler=_build)
 
+    listing = commands.add_parser("scenarios", help="the shipped scenarios, with one line of description each")
+    listing.set_defaults(handler=_scenarios)
+
     run = commands.add_parser("run", help="co-simulate a scenario and write its result CSV")
-    run.add_argument("scenario", help="scenario TOML file")
+    run.add_argument("scenario", help=SCENARIO_HELP)
     run.add_argument("--step", type=float, help="communication step H in s (default: the scenario's)")
     run.add_argument("--ordering", choices=["jacobi", "gauss-seidel"])
     run.add_argument("--stop", type=float, help="stop time in s")
@@ -165,7 +188,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.set_defaults(handler=_run)
 
     ssp = commands.add_parser("export-ssp", help="write a scenario as an SSP 1.0 archive for other FMI tools")
-    ssp.add_argument("scenario", help="scenario TOML file")
+    ssp.add_argument("scenario", help=SCENARIO_HELP)
     ssp.add_argument("--out", required=True, help="SSP archive to write (FILE.ssp)")
     ssp.add_argument("--step", type=float, help="communication step H in s (default: the scenario's)")
     ssp.add_argument("--stop", type=float, help="stop time in s")
@@ -198,10 +221,29 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--stop", type=float, default=10.0, help="simulated time of the scenario run (s)")
     bench.set_defaults(handler=_bench)
 
-    from .study import report, sweep  # the discretization study
+    sweep = commands.add_parser("sweep", help="communication-step sweep of scenarios (parallel, resumable)",
+                                description="Communication-step sweeps of scenarios, in parallel or on a Dask "
+                                            "cluster (see robofmu.study.sweep).")
+    sweep.add_argument("scenarios", nargs="+", metavar="SCENARIO", help=SCENARIO_HELP + " (several)")
+    sweep.add_argument("--steps", required=True,
+                       help="FIRST:LAST:COUNT (log-spaced) or a comma-separated list of steps H in s")
+    sweep.add_argument("--ordering", help="comma-separated orderings (default: each scenario's own)")
+    sweep.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                       help="fixed parameter override, as for `robofmu run` (repeatable)")
+    sweep.add_argument("--vary", action="append", default=[], metavar="INSTANCE.NAME=V1,V2,...",
+                       help="sweep a parameter over values too, e.g. observer.integrator=rk4,euler (repeatable)")
+    sweep.add_argument("--stop", type=float, help="stop time in s (default: each scenario's)")
+    sweep.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on a Dask distributed cluster, e.g. tcp://host:8786 (needs robofmu[dask])")
+    sweep.add_argument("--fmus", help=FMUS_HELP)
+    sweep.add_argument("--out", required=True, help="output folder (metrics.csv and runs/)")
+    sweep.set_defaults(handler=_sweep)
 
-    sweep.add_parser(commands)
-    report.add_parser(commands)
+    report = commands.add_parser("report", help="figures and a Markdown report of a sweep's metrics.csv")
+    report.add_argument("directory", help="the sweep's --out folder")
+    report.add_argument("--out", help="where to write report.md and figures/ (default: the sweep's folder)")
+    report.set_defaults(handler=_report)
     return parser
 
 

@@ -1,4 +1,6 @@
-"""The command line: one-line errors with exit 2, summaries, compare exit codes (issue 3)."""
+"""The command line: one-line errors with exit 2, summaries, compare exit codes, scenarios by name,
+the FMU folder rule, the version."""
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -111,3 +113,65 @@ def test_loop_python_and_c_write_the_same_bytes(fmu_dir, tmp_path):
         assert code == 0, stderr
     assert outs["c"].read_bytes() == outs["python"].read_bytes()
     assert len(outs["c"].read_bytes().splitlines()) == 1002
+
+
+def test_version_and_python_dash_m(tmp_path):
+    from robofmu import __version__
+
+    for command in ([sys.executable, "-m", "robofmu", "--version"], [sys.executable, "-m", "robofmu.cli", "--version"]):
+        result = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path)
+        assert result.returncode == 0 and result.stdout.strip() == f"robofmu {__version__}", result
+
+
+def test_shipped_scenarios_are_listed_and_run_by_name(fmu_dir, tmp_path):
+    code, stdout, _ = robofmu("scenarios")
+    lines = dict(line.split(None, 1) for line in stdout.splitlines())
+    assert sorted(lines) == sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
+    assert lines["khelfi_p2p_roo"].strip() == ("Point-to-point PD control with gravity compensation, "
+                                                "reduced-order observer N = -30 (Khelfi 1996).")
+    out = tmp_path / "r.csv"
+    code, stdout, stderr = robofmu("run", "khelfi_p2p_roo", "--stop", "0.1", "--out", out, "--fmus", fmu_dir,
+                                   cwd=tmp_path)
+    assert code == 0, stderr
+    by_path = tmp_path / "p.csv"
+    assert robofmu("run", SCENARIO, "--stop", "0.1", "--out", by_path, "--fmus", fmu_dir)[0] == 0
+    assert out.read_bytes() == by_path.read_bytes()
+    code, _, stderr = robofmu("run", "khelfi_nope", cwd=tmp_path)
+    assert code == 2 and "khelfi_nope: no scenario file and no shipped scenario" in stderr
+    assert len(stderr.strip().splitlines()) == 1
+
+
+def test_one_fmu_folder_rule(fmu_dir, tmp_path, monkeypatch):
+    """--fmus if given; else ./fmus if it exists; else the user cache. A run uses ./fmus as is."""
+    from robofmu.locations import default_fmu_dir
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert default_fmu_dir() == tmp_path / "cache" / "robofmu" / "fmus"
+    shutil.copytree(fmu_dir, tmp_path / "fmus")
+    assert default_fmu_dir() == Path("fmus")
+    code, stdout, stderr = robofmu("run", "khelfi_p2p_roo", "--stop", "0.01", "--out", "r.csv", cwd=tmp_path)
+    assert code == 0 and "building" not in stderr, stderr
+    assert not (tmp_path / "cache" / "robofmu" / "fmus").exists()     # (the cache holds the compiled C loop)
+    for command in ("run", "build", "export-ssp", "sweep", "figures", "bench"):
+        help_text = " ".join(robofmu(command, "--help")[1].split())
+        assert "./fmus" in help_text or "FMU folder rule" in help_text, command
+    assert "$XDG_CACHE_HOME/robofmu/fmus" in " ".join(robofmu("--help")[1].split())
+
+
+def test_run_keeps_the_fmus_warnings_on_the_frame(fmu_dir):
+    import robofmu as api
+
+    frame = api.run("humaloja_vdc2", stop=0.01, settings={"controller.k": [50.0, 50.0]}, fmu_dir=fmu_dir, build=False)
+    assert any("Lemma 5.2" in w for w in frame.attrs["warnings"]) and frame.attrs["loop"] == "c"
+    code, _, stderr = robofmu("run", "humaloja_vdc2", "--stop", "0.01", "--set", "controller.k=[50,50]",
+                              "--out", Path(fmu_dir).parent / "w.csv", "--fmus", fmu_dir)
+    assert code == 0 and "robofmu: warning: controller: design condition violated: Lemma 5.2" in stderr
+
+
+def test_a_dask_scheduler_without_dask_is_one_line_naming_the_extra(fmu_dir, tmp_path, monkeypatch):
+    import robofmu as api
+
+    monkeypatch.setitem(sys.modules, "distributed", None)          # as if robofmu[dask] were not installed
+    with pytest.raises(api.RobofmuError, match=r"pip install 'robofmu\[dask\]'"):
+        api.sweep(["khelfi_p2p_roo"], [1e-2], stop=0.1, out=tmp_path, scheduler="tcp://127.0.0.1:1", fmu_dir=fmu_dir)

@@ -136,27 +136,27 @@ def timed(function, *args):
     return time.perf_counter() - started, value
 
 
-def main(args) -> int:
+def bench(fmu_dir=None, stop: float = 10.0, out=print) -> None:
+    """Run the benchmark and ``out`` its report lines (``robofmu bench``)."""
+    import importlib.util
+
     from ..api import ensure_fmus
-    from ..cosim.master import simulate
-    from .monolithic import solve
-    from ..cosim.scenario import load_scenario, with_overrides
-
     from ..cosim.compare import compare
+    from ..cosim.master import simulate
     from ..cosim.results import read_result
+    from ..cosim.scenario import load_scenario, with_overrides
+    from .monolithic import solve
 
-    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
-    scenario = with_overrides(load_scenario(shipped("scenarios") / "khelfi_p2p_roo.toml", fmu_dir),
-                              stop=args.stop)
+    fmu_dir = ensure_fmus(fmu_dir)
+    scenario = with_overrides(load_scenario(shipped("scenarios") / "khelfi_p2p_roo.toml", fmu_dir), stop=stop)
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
-    try:
+    libcosim = ours_jacobi = None
+    if importlib.util.find_spec("libcosimpy") is not None:     # libcosimpy is an optional extra
         from ..engines.libcosim import simulate_libcosim
 
         libcosim, _ = timed(simulate_libcosim, with_overrides(scenario, ordering="jacobi"))
         ours_jacobi, _ = timed(simulate, with_overrides(scenario, ordering="jacobi"))
-    except ImportError:  # libcosimpy is an optional extra
-        libcosim = ours_jacobi = None
     mono, _ = timed(solve, scenario)
     with tempfile.TemporaryDirectory() as tmp:
         trivial = build_trivial(Path(tmp))
@@ -172,26 +172,25 @@ def main(args) -> int:
     reference_check = compare(result, reference[reference["time"] <= scenario.stop + 1e-12],
                               rtol=1e-7, atol=1e-9)
     us = 1e6 / n
-    print(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
-    print(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
-    print(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
-    print(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
-    print(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
-    print(f"  3 trivial FMUs, fmpy container FMU  {floor_container:8.3f} s  {floor_container * us:8.1f} us/step")
+    out(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
+    out(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
+    out(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
+    out(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
+    out(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
+    out(f"  3 trivial FMUs, fmpy container FMU  {floor_container:8.3f} s  {floor_container * us:8.1f} us/step")
     if libcosim is not None:
-        print(f"  khelfi_p2p_roo jacobi, libcosim     {libcosim:8.3f} s  {libcosim * us:8.1f} us/step (end to end)")
-        print(f"  khelfi_p2p_roo jacobi, robofmu      {ours_jacobi:8.3f} s  {ours_jacobi * us:8.1f} us/step (end to end)")
-    print("ratios:")
-    print(f"  real scenario / plain fmpy floor    {real / floor_fmpy:8.2f}")
-    print(f"  real scenario / master floor        {real / floor_master:8.2f}")
-    print(f"  real scenario / monolithic          {real / mono:8.2f}")
-    print(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
-    print(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
+        out(f"  khelfi_p2p_roo jacobi, libcosim     {libcosim:8.3f} s  {libcosim * us:8.1f} us/step (end to end)")
+        out(f"  khelfi_p2p_roo jacobi, robofmu      {ours_jacobi:8.3f} s  {ours_jacobi * us:8.1f} us/step (end to end)")
+    out("ratios:")
+    out(f"  real scenario / plain fmpy floor    {real / floor_fmpy:8.2f}")
+    out(f"  real scenario / master floor        {real / floor_master:8.2f}")
+    out(f"  real scenario / monolithic          {real / mono:8.2f}")
+    out(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
+    out(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
     if libcosim is not None:
-        print(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
-    print("numerics:")
-    print(f"  max |q - q(h_int = 1e-4)| = {finer_deviation:.2e} rad (default h_int = 1e-3 s)")
-    print(f"  against scenarios/reference/khelfi_p2p_roo.csv (rtol 1e-7, atol 1e-9): "
-          f"{'within' if reference_check.within else 'NOT within'}, "
-          f"max deviation {reference_check.table['max_abs'].max():.2e}")
-    return 0
+        out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
+    out("numerics:")
+    out(f"  max |q - q(h_int = 1e-4)| = {finer_deviation:.2e} rad (default h_int = 1e-3 s)")
+    out(f"  against scenarios/reference/khelfi_p2p_roo.csv (rtol 1e-7, atol 1e-9): "
+        f"{'within' if reference_check.within else 'NOT within'}, "
+        f"max deviation {reference_check.table['max_abs'].max():.2e}")

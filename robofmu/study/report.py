@@ -349,16 +349,3 @@ def write_report(directory, out: Path | None = None) -> list[Path]:
     write_text(report, "\n".join(lines) + "\n")
     write_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"))
     return [report, out / "summary.csv"] + paths
-
-
-def add_parser(commands) -> None:
-    p = commands.add_parser("report", help="figures and a Markdown report of a sweep's metrics.csv")
-    p.add_argument("directory", help="the sweep's --out folder")
-    p.add_argument("--out", help="where to write report.md and figures/ (default: the sweep's folder)")
-    p.set_defaults(handler=main)
-
-
-def main(args) -> int:
-    for path in write_report(Path(args.directory), Path(args.out) if args.out else None):
-        print(path)
-    return 0

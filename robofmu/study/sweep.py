@@ -297,7 +297,10 @@ class LocalPool:
 
 def _dask_results(tasks, bundle, scheduler):
     """Yield (task, result) from a Dask cluster (an address or a distributed.Client)."""
-    from distributed import Client, as_completed
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise RobofmuError("--scheduler needs Dask's distributed scheduler: pip install 'robofmu[dask]'") from None
 
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
@@ -606,50 +609,3 @@ def _json_default(value):
         return value.item()     # numpy scalars
     except AttributeError:
         return str(value)
-
-
-# ------------------------------------------------------------------------ CLI
-def add_parser(commands) -> None:
-    p = commands.add_parser("sweep", help="communication-step sweep of scenarios (parallel, resumable)",
-                            description=__doc__.split("\n\n")[0])
-    p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario TOML files")
-    p.add_argument("--steps", required=True,
-                   help="FIRST:LAST:COUNT (log-spaced) or a comma-separated list of steps H in s")
-    p.add_argument("--ordering", help="comma-separated orderings (default: each scenario's own)")
-    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                   help="fixed parameter override, as for `robofmu run` (repeatable)")
-    p.add_argument("--vary", action="append", default=[], metavar="INSTANCE.NAME=V1,V2,...",
-                   help="sweep a parameter over values too, e.g. observer.integrator=rk4,euler (repeatable)")
-    p.add_argument("--stop", type=float, help="stop time in s (default: each scenario's)")
-    p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster, e.g. tcp://host:8786")
-    p.add_argument("--fmus", help="folder of the FMUs (default: fmus/, built when missing)")
-    p.add_argument("--out", required=True, help="output folder (metrics.csv and runs/)")
-    p.set_defaults(handler=main)
-
-
-def main(args) -> int:
-    from ..api import ensure_fmus
-    from ..cosim.scenario import ORDERINGS, parse_setting
-
-    fmu_dir = ensure_fmus(Path(args.fmus) if args.fmus else None)
-    steps = parse_steps(args.steps)
-    orderings = None
-    if args.ordering:
-        orderings = [o.strip() for o in args.ordering.split(",") if o.strip()]
-        for o in orderings:
-            if o not in ORDERINGS:
-                raise RobofmuError(f"--ordering {o!r}: expected one of {', '.join(ORDERINGS)}")
-    settings = dict(parse_setting(s) for s in args.set)
-    vary = dict(parse_vary(v) for v in args.vary)
-    try:
-        result = sweep(args.scenarios, steps, orderings, settings, vary, args.stop, Path(args.out),
-                       workers=args.workers, scheduler=args.scheduler, fmu_dir=fmu_dir,
-                       progress=sys.stderr.isatty())
-    except KeyboardInterrupt:
-        print(f"robofmu sweep: interrupted; the finished runs are kept in {Path(args.out) / METRICS_FILE}; "
-              "run the same command again to resume", file=sys.stderr)
-        return 130
-    print(f"{len(result.rows)} runs ({result.executed} executed, {result.reused} reused, "
-          f"{result.failed} not ok) in {result.wall_time:.1f} s -> {result.out / METRICS_FILE}")
-    return 0
