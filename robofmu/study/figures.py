@@ -5,13 +5,12 @@ the high-gain observer with theta = 30 and dotted with theta = 60, as in the pap
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pandas as pd
 
 from ..locations import shipped
+from ..cosim.parallel import map_ordered
 from ..cosim.plotting import overlay
 
 OBSERVERS = {"roo": "reduced-order, N = -30", "hgo30": "high-gain, theta = 30",
@@ -38,9 +37,10 @@ KHELFI_FIGURES = [
 ]
 
 
-def _run(path: str, fmu_dir: str | None) -> pd.DataFrame:
+def _run(task: tuple[str, str]) -> pd.DataFrame:
     from ..api import run
 
+    path, fmu_dir = task
     return run(path, fmu_dir=fmu_dir, build=False)
 
 
@@ -50,10 +50,9 @@ def khelfi_runs(fmu_dir: Path | None = None, workers: int | None = None) -> dict
 
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = [f"{family}_{obs}" for family in ("p2p", "traj") for obs in OBSERVERS]
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
-        frames = pool.map(_run, [str(shipped("scenarios") / f"khelfi_{n}.toml") for n in names],
-                          [str(fmu_dir)] * len(names))
-        return dict(zip(names, frames))
+    frames = map_ordered(_run, [(str(shipped("scenarios") / f"khelfi_{n}.toml"), str(fmu_dir)) for n in names],
+                         workers)
+    return dict(zip(names, frames))
 
 
 def khelfi_figures(out_dir: Path, fmu_dir: Path | None = None,

@@ -14,26 +14,23 @@ From runs of the shipped scenarios ``humaloja_vdc2`` (the paper's 2-link case) a
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ..cosim.parallel import map_ordered
 from ..locations import shipped
 
 SCENARIOS = {"humaloja": "humaloja_vdc2.toml", "humaloja4": "humaloja_vdc4.toml"}
 DETAIL_FROM = 1.0   # s, the red detail axes of Figs 3 and 4
 
 
-def _run(path: str, fmu_dir: str | None) -> pd.DataFrame:
+def _run(task: tuple[str, str]) -> pd.DataFrame:
     from ..api import run
-    from ..cosim.scenario import load_scenario
 
-    scenario = load_scenario(path, fmu_dir)
-    scenario.record_every = 1
-    return run(scenario)
+    path, fmu_dir = task
+    return run(path, fmu_dir=fmu_dir, every=1, build=False)
 
 
 def vdc_runs(fmu_dir: Path | None = None) -> dict[str, pd.DataFrame]:
@@ -42,9 +39,8 @@ def vdc_runs(fmu_dir: Path | None = None) -> dict[str, pd.DataFrame]:
 
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = list(SCENARIOS)
-    with ProcessPoolExecutor(max_workers=min(len(names), os.cpu_count() or 1)) as pool:
-        frames = pool.map(_run, [str(shipped("scenarios") / SCENARIOS[n]) for n in names], [str(fmu_dir)] * len(names))
-        return dict(zip(names, frames))
+    frames = map_ordered(_run, [(str(shipped("scenarios") / SCENARIOS[n]), str(fmu_dir)) for n in names])
+    return dict(zip(names, frames))
 
 
 def joints(frame: pd.DataFrame) -> int:

@@ -2,12 +2,13 @@
 
 One *run* is a scenario with one communication step H, one ordering and one value of
 every ``--vary`` parameter, on top of the fixed ``--set`` overrides. Runs are
-independent: they execute in a local pool of worker processes (``--workers``,
-default the number of cores) or, with ``--scheduler tcp://host:port``, as tasks on a
-Dask distributed cluster. The FMUs travel as files: the parent reads each FMU's
-bytes once; workers write them into their own temporary folder (once per worker
-process) and the master extracts them per run as usual, so no shared file system is
-assumed.
+independent: they execute through the one executor interface of
+:mod:`robofmu.cosim.parallel`, in a local process pool (``--workers``, default the number
+of cores) or, with ``--scheduler tcp://host:port``, on a Dask distributed cluster; each gives
+back a :class:`RunOutcome`. The FMUs travel as files: the parent reads each FMU's bytes once;
+a local pool reads them from one temporary folder of the parent's, Dask workers get them
+scattered and write them into their own temporary folder (once per worker process), so no
+shared file system is assumed there.
 
 Steps: ``--steps 1e-4:5e-2:25`` is 25 log-spaced values, ``--steps 1e-3,2e-3`` a list.
 The master needs stop - start to be a whole multiple of H, so each value is rounded
@@ -30,7 +31,8 @@ the varied values), the stop time, the step and the ordering. A run whose
 the same command resumes an interrupted sweep; rows of status ``error`` (a worker
 process that died, a lost Dask worker) are run again. A run that diverges or whose
 FMU fails is a row with its reason, never the end of the sweep; so is a worker
-process that crashes (the local pool replaces it).
+process that crashes (a native crash in an FMU: the pool is replaced, the runs that were
+pending go on, see :mod:`robofmu.cosim.parallel`).
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..cosim.atomic import write_text
+from ..cosim.parallel import map_unordered
 from ..errors import RobofmuError
 
 KEY_VERSION = 1
@@ -139,6 +142,25 @@ def run_key(scenario_text: str, settings: dict, stop: float, step: float, orderi
 
 
 # --------------------------------------------------------------------- worker
+@dataclass
+class RunOutcome:
+    """What one run of a sweep gives back (from a local worker or a Dask worker)."""
+
+    status: str = "ok"                   # "ok", "failed" (diverged, an FMU error, bad input) or "error"
+    reason: str = ""
+    failed_time: float | None = None
+    metrics: dict = field(default_factory=dict)
+    n_steps: int | None = None
+    wall_time: float = math.nan
+    host: str = ""
+    frame: object = None                 # the result (Dask: the parent writes it), or None
+    written: str | None = None           # the result CSV the worker wrote itself (local pool)
+
+
+def _crashed(task: "Task", reason: str) -> RunOutcome:
+    return RunOutcome(status="error", reason=reason)
+
+
 _LOCK = threading.Lock()          # one run at a time per process (Dask workers may have threads)
 _MATERIALIZED: dict[str, Path] = {}
 
@@ -160,174 +182,58 @@ def _materialize(bundle: dict[str, bytes]) -> Path:
     return root
 
 
-def execute(payload: dict, bundle: dict[str, bytes]) -> dict:
-    """Run one task (in a worker process or a Dask worker): the scenario text with its FMUs
-    replaced by this process's copies, the overrides, then the metrics. Never raises for a
-    failing run: the result says ``failed`` (the master's RunFailed: divergence, FMU error)
-    or ``error`` (anything else) with the reason."""
+def execute(task: "Task", bundle: dict[str, bytes] | None = None) -> RunOutcome:
+    """Run one task (in a local worker process or a Dask worker): the scenario text with its FMUs
+    replaced by the copies in the task's ``fmu_root`` (local) or this process's copies of the
+    ``bundle`` (Dask), the overrides, then the metrics. Never raises for a failing run: the
+    outcome says ``failed`` (the master's RunFailed: divergence, FMU error) or ``error``
+    (anything else) with the reason."""
     import tomllib
 
     from ..cosim.master import RunFailed, simulate
-    from .metrics import run_metrics
     from ..cosim.scenario import parse_scenario, with_overrides
+    from .metrics import run_metrics
 
+    payload = task.payload
     with _LOCK:
         started = time.perf_counter()
-        frame, status, reason, failed_time, n_steps = None, "ok", "", None, None
+        outcome = RunOutcome(host=f"{os.uname().nodename}:{os.getpid()}")
+        frame = None
         try:
-            root = _materialize(bundle)
+            root = Path(payload["fmu_root"]) if payload.get("fmu_root") else _materialize(bundle)
             data = tomllib.loads(payload["scenario_text"])
             for instance, name in payload["fmu_files"].items():
                 data["fmus"][instance]["fmu"] = str(root / name)
             scenario = parse_scenario(data, Path(payload["scenario_path"]), root)
             scenario = with_overrides(scenario, step=payload["step"], ordering=payload["ordering"],
                                       stop=payload["stop"], settings=payload["settings"])
-            n_steps = scenario.n_steps
+            outcome.n_steps = scenario.n_steps
             try:
                 frame = simulate(scenario)
             except RunFailed as failure:
-                frame, status, reason, failed_time = failure.partial, "failed", str(failure), failure.time
+                frame, outcome.status, outcome.reason, outcome.failed_time = (failure.partial, "failed", str(failure),
+                                                                              failure.time)
         except RobofmuError as error:
-            status, reason = "failed", str(error)
+            outcome.status, outcome.reason = "failed", str(error)
         except Exception as error:  # a bug or an environment problem: a row, not the end of the sweep
-            status = "error"
-            reason = f"{type(error).__name__}: {error} | " + " ".join(
+            outcome.status = "error"
+            outcome.reason = f"{type(error).__name__}: {error} | " + " ".join(
                 traceback.format_exc().strip().splitlines()[-3:])
-        metrics, written = {}, None
+        outcome.reason = " ".join(outcome.reason.split())
         if frame is not None and len(frame):
-            metrics = run_metrics(frame, failed_time, payload.get("options"))
+            outcome.metrics = run_metrics(frame, outcome.failed_time, payload.get("options"))
             if payload.get("write_to"):     # local pool: the worker writes its own CSV, in parallel
                 from ..cosim.results import failed_path, write_result
 
                 target = Path(payload["write_to"])
-                written = str(write_result(frame, target if status == "ok" else failed_path(target)))
-                frame = None
-        elif status != "ok":
-            metrics = {"diverged": status == "failed" and failed_time is not None,
-                       "divergence_time": failed_time if failed_time is not None else math.nan}
-        return {"frame": frame, "written": written, "status": status, "reason": " ".join(reason.split()),
-                "failed_time": failed_time, "metrics": metrics, "n_steps": n_steps,
-                "wall_time": time.perf_counter() - started, "host": f"{os.uname().nodename}:{os.getpid()}"}
-
-
-def _worker_main(conn, bundle) -> None:
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides about interrupts
-    while True:
-        try:
-            payload = conn.recv()
-        except EOFError:
-            return
-        if payload is None:
-            return
-        conn.send(execute(payload, bundle))
-
-
-class LocalPool:
-    """Worker processes that each run one task at a time; a worker that dies (a crash in
-    an FMU's native code) is replaced and its task reported as an ``error`` row."""
-
-    def __init__(self, workers: int, bundle: dict[str, bytes]):
-        import multiprocessing
-
-        # fork (as robofmu.study.figures' pool): no re-import of the caller's __main__, instant start;
-        # the parent never holds FMU instances while the pool runs.
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        self.ctx = multiprocessing.get_context(method)
-        self.bundle = bundle
-        self.workers = [self._spawn() for _ in range(max(1, workers))]
-
-    def _spawn(self) -> dict:
-        parent, child = self.ctx.Pipe()
-        process = self.ctx.Process(target=_worker_main, args=(child, self.bundle), daemon=True)
-        process.start()
-        child.close()
-        return {"process": process, "conn": parent, "task": None}
-
-    def run(self, tasks):
-        """Yield (task, result) as runs finish."""
-        from multiprocessing.connection import wait
-
-        pending = list(reversed(tasks))
-        while pending or any(w["task"] for w in self.workers):
-            for w in self.workers:
-                if w["task"] is None and pending:
-                    w["task"] = pending.pop()
-                    w["conn"].send(w["task"].payload)
-            busy = [w for w in self.workers if w["task"] is not None]
-            ready = wait([w["conn"] for w in busy] + [w["process"].sentinel for w in busy])
-            for i, w in enumerate(self.workers):
-                if w["task"] is None:
-                    continue
-                task = w["task"]
-                if w["conn"] in ready or w["process"].sentinel in ready:
-                    result = None
-                    try:
-                        if w["conn"].poll():
-                            result = w["conn"].recv()
-                    except (EOFError, OSError):
-                        result = None
-                    if result is None:
-                        w["process"].join(timeout=1)
-                        code = w["process"].exitcode
-                        result = {"frame": None, "status": "error", "metrics": {}, "n_steps": None,
-                                  "reason": f"worker process died (exit code {code}) during the run",
-                                  "failed_time": None, "wall_time": math.nan, "host": ""}
-                        self.workers[i] = self._spawn()
-                    else:
-                        w["task"] = None
-                    yield task, result
-
-    def close(self, kill: bool = False) -> None:
-        for w in self.workers:
-            try:
-                if kill:
-                    w["process"].terminate()
-                else:
-                    w["conn"].send(None)
-            except (OSError, BrokenPipeError):
-                pass
-        for w in self.workers:
-            w["process"].join(timeout=5)
-            if w["process"].is_alive():
-                w["process"].kill()
-                w["process"].join()
-
-
-def _dask_results(tasks, bundle, scheduler):
-    """Yield (task, result) from a Dask cluster (an address or a distributed.Client)."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise RobofmuError("--scheduler needs Dask's distributed scheduler: pip install 'robofmu[dask]'") from None
-
-    own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
-    futures = []
-    try:
-        [bundle_future] = client.scatter([bundle], broadcast=True, hash=False)
-        by_future = {}
-        for task in tasks:
-            future = client.submit(execute, task.payload, bundle_future, pure=False,
-                                   key=f"robofmu-run-{task.key}-{os.urandom(4).hex()}")
-            futures.append(future)
-            by_future[future.key] = task
-        for future in as_completed(futures):
-            task = by_future[future.key]
-            try:
-                result = future.result()
-            except Exception as error:   # KilledWorker, a lost connection, ...
-                result = {"frame": None, "status": "error", "metrics": {}, "n_steps": None,
-                          "reason": f"Dask: {type(error).__name__}: {error}", "failed_time": None,
-                          "wall_time": math.nan, "host": ""}
-            yield task, result
-            future.release()
-    finally:
-        for future in futures:
-            future.cancel()
-        if own:
-            client.close()
+                outcome.written = str(write_result(frame, target if outcome.status == "ok" else failed_path(target)))
+            else:
+                outcome.frame = frame
+        elif outcome.status != "ok":
+            outcome.metrics = {"diverged": outcome.status == "failed" and outcome.failed_time is not None,
+                               "divergence_time": outcome.failed_time if outcome.failed_time is not None else math.nan}
+        outcome.wall_time = time.perf_counter() - started
+        return outcome
 
 
 # --------------------------------------------------------------------- parent
@@ -493,8 +399,6 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
           options: dict | None = None, log=None) -> SweepResult:
     """Run (or resume) a sweep; see the module docstring. ``scheduler`` is a Dask address or a
     ``distributed.Client``; ``log`` receives one line per failed run (default: stderr)."""
-    from ..cosim.results import failed_path, write_result
-
     started = time.perf_counter()
     out = Path(out)
     runs_dir = out / RUNS_DIR
@@ -536,19 +440,21 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
         emit_line = emit
 
     executed = failed = 0
-    pool = None
-    try:
-        if todo:
-            if scheduler:
-                results = _dask_results(todo, bundle, scheduler)
-            else:
-                for task in todo:    # a local pool shares this file system: workers write the CSVs
-                    task.payload["write_to"] = str((runs_dir / task.csv_name).resolve())
-                pool = LocalPool(min(workers or os.cpu_count() or 1, len(todo)), bundle)
-                results = pool.run(todo)
-            for task, result in results:
+    with tempfile.TemporaryDirectory(prefix="robofmu_sweep_fmus_") as fmu_root:
+        if todo and not scheduler:
+            # a local pool shares this file system: the workers read the FMUs from one folder of
+            # ours and write their result CSVs themselves, in parallel
+            for name, data in bundle.items():
+                (Path(fmu_root) / name).parent.mkdir(parents=True, exist_ok=True)
+                (Path(fmu_root) / name).write_bytes(data)
+            for task in todo:
+                task.payload["fmu_root"] = fmu_root
+                task.payload["write_to"] = str((runs_dir / task.csv_name).resolve())
+        try:
+            for task, outcome in map_unordered(execute, todo, workers=workers, scheduler=scheduler,
+                                               crashed=_crashed, shared=bundle if scheduler else None):
                 executed += 1
-                rows[task.key] = _finish(task, result, configs, theory_for, runs_dir, write_result, failed_path)
+                rows[task.key] = _finish(task, outcome, configs, theory_for, runs_dir)
                 write_metrics(ordered(), metrics_path)
                 row = rows[task.key]
                 if row["status"] != "ok":
@@ -557,48 +463,40 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
                               f"{_settings_text(task.varied)}: {row['reason']}".replace("  ", " "))
                 if bar is not None:
                     bar.update(1)
-    except BaseException:
-        if pool is not None:
-            pool.close(kill=True)
-            pool = None
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-        if pool is not None:
-            pool.close()
+        finally:
+            if bar is not None:
+                bar.close()
     write_metrics(ordered(), metrics_path)
     return SweepResult(ordered(), executed, reused, failed, time.perf_counter() - started, out)
 
 
-def _finish(task: Task, result: dict, configs, theory_for, runs_dir: Path, write_result, failed_path) -> dict:
-    """Write the run's CSV and row (atomically); return the row."""
+def _finish(task: Task, outcome: RunOutcome, configs, theory_for, runs_dir: Path) -> dict:
+    """Write the run's CSV (if the worker did not) and its row (atomically); return the row."""
+    from ..cosim.results import failed_path, write_result
+
     info = configs[task.config]["info"]
     csv_path = runs_dir / task.csv_name
-    frame = result.get("frame")
-    run_csv = f"{RUNS_DIR}/{Path(result['written']).name}" if result.get("written") else ""
-    if frame is not None and len(frame):
-        target = csv_path if result["status"] == "ok" else failed_path(csv_path)
-        write_result(frame, target)
+    run_csv = f"{RUNS_DIR}/{Path(outcome.written).name}" if outcome.written else ""
+    if outcome.frame is not None and len(outcome.frame):
+        target = csv_path if outcome.status == "ok" else failed_path(csv_path)
+        write_result(outcome.frame, target)
         run_csv = f"{RUNS_DIR}/{target.name}"
-    row = {"scenario": task.stem, "observer": info["observer"], "kind": info["kind"], "pole": info["pole"],
-           "integrator": info["integrator"], "ordering": task.ordering, "step": task.step,
+    row = {"scenario": task.stem, **info, "ordering": task.ordering, "step": task.step,
            "step_requested": task.step_requested, "stop": task.stop,
-           "settings": _settings_text(task.settings), "status": result["status"], "reason": result["reason"]}
+           "settings": _settings_text(task.settings), "status": outcome.status, "reason": outcome.reason}
     for k, v in task.varied.items():
         row[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
-    metrics = dict(result.get("metrics") or {})
-    row["diverged"] = bool(metrics.pop("diverged", result["status"] != "ok"))
+    metrics = dict(outcome.metrics)
+    row["diverged"] = bool(metrics.pop("diverged", outcome.status != "ok"))
     row["divergence_time"] = metrics.pop("divergence_time", math.nan)
     row.update(metrics)
-    if result["status"] != "error":
+    if outcome.status != "error":
         try:
-            row.update(theory_for(task.config).columns(task.step, task.ordering, metrics, result.get("n_steps")))
+            row.update(theory_for(task.config).columns(task.step, task.ordering, metrics, outcome.n_steps))
         except Exception as error:  # the theory must never cost a finished run
             row["theory_error"] = f"{type(error).__name__}: {error}"
-    row.update({"n_steps": result.get("n_steps"), "wall_time": result.get("wall_time"),
-                "host": result.get("host", ""), "run_csv": run_csv, "key": task.key,
-                "scenario_path": task.scenario_path})
+    row.update({"n_steps": outcome.n_steps, "wall_time": outcome.wall_time, "host": outcome.host,
+                "run_csv": run_csv, "key": task.key, "scenario_path": task.scenario_path})
     row = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
     write_text(runs_dir / f"{task.key}.json", json.dumps(row, default=_json_default))
     return row
