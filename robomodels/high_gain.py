@@ -14,6 +14,7 @@ import numpy as np
 
 from . import bn2dof
 from .errors import require
+from .integrate import check_hold
 
 A_JOINT = np.array([[0.0, 1.0], [0.0, 0.0]])
 H_JOINT = np.array([[1.0, 0.0]])
@@ -48,17 +49,6 @@ def state_rate(model: bn2dof.Coefficients, k: np.ndarray, x_hat: np.ndarray, q: 
 
 
 # ---------------------------------------------------------------- the hold bias
-HOLDS = ("start", "end")
-INTEGRATORS = ("rk4", "euler")
-
-
-def _check_hold(hold: str, integrator: str) -> None:
-    if hold not in HOLDS:
-        raise ValueError(f"hold {hold!r}: expected one of {', '.join(HOLDS)}")
-    if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator {integrator!r}: expected one of {', '.join(INTEGRATORS)}")
-
-
 def error_matrix(theta: float) -> np.ndarray:
     """Linear error dynamics per joint: F = A - K H_y = [[-2 theta, 1], [-theta^2, 0]], double pole -theta."""
     k = gain(theta)
@@ -98,7 +88,7 @@ def hold_bias(theta: float, H: float, hold: str, integrator: str = "rk4") -> flo
     (Evaluated exactly, with matrix exponentials.) Forward Euler: eps_{k+1} = (I + H F) eps_k +
     H K (y_bar - q_k), whose fixed point (y_bar - q_k)(1, 0)^T has no velocity bias at all.
     """
-    _check_hold(hold, integrator)
+    check_hold(hold, integrator)
     if integrator == "euler":
         return 0.0
     F, K = error_matrix(theta), gain(theta)
@@ -116,7 +106,7 @@ def hold_bias_coefficients(theta: float, H: float, hold: str, integrator: str = 
     delay (start) or an advance (end) of H/2: beta_a = -+ H/2, first order in H whenever the robot
     accelerates, although the steady-motion bias beta_v is second order.
     """
-    _check_hold(hold, integrator)
+    check_hold(hold, integrator)
     dv, da = (0.0, 0.0) if hold == "start" else (H, H * H / 2)
     F, K, n = error_matrix(theta), gain(theta), 2
     if integrator == "rk4":

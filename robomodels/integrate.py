@@ -21,6 +21,9 @@ from .errors import require
 Rhs = Callable[[float, np.ndarray], np.ndarray]
 
 METHODS = ("rk4", "euler")
+# Which measurement an observer holds over a communication step [t_k, t_k + H]: its value at
+# t_k ("start") or at t_k + H ("end"); the hold-bias theory of the observers is stated for both.
+HOLDS = ("start", "end")
 
 
 def substeps(step: float, h_max: float) -> int:
@@ -72,6 +75,12 @@ def integrate(method: str, rhs: Rhs, t: float, x: np.ndarray, step: float, h_max
 
 def check_method(method: str) -> None:
     require(method in METHODS, f"integrator = {method!r}: expected one of {', '.join(METHODS)}")
+
+
+def check_hold(hold: str, method: str) -> None:
+    """A hold of :data:`HOLDS` and an integrator of :data:`METHODS` (raises ModelError)."""
+    require(hold in HOLDS, f"hold = {hold!r}: expected one of {', '.join(HOLDS)}")
+    check_method(method)
 
 
 def check_step(h_int: float) -> None:

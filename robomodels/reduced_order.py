@@ -34,6 +34,7 @@ import numpy as np
 
 from . import bn2dof
 from .errors import require
+from .integrate import check_hold
 
 
 @dataclass(frozen=True)
@@ -106,17 +107,6 @@ def z_rate(d: Design, model: bn2dof.Coefficients, z: np.ndarray, q: np.ndarray,
 
 
 # ---------------------------------------------------------------- the hold bias
-HOLDS = ("start", "end")
-INTEGRATORS = ("rk4", "euler")
-
-
-def _check_hold(hold: str, integrator: str) -> None:
-    if hold not in HOLDS:
-        raise ValueError(f"hold {hold!r}: expected one of {', '.join(HOLDS)}")
-    if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator {integrator!r}: expected one of {', '.join(INTEGRATORS)}")
-
-
 def hold_bias(N: float, H: float, hold: str, integrator: str = "rk4") -> float:
     """b/v: the velocity-estimate bias at steady motion when the measurement is held over H.
 
@@ -142,7 +132,7 @@ def hold_bias(N: float, H: float, hold: str, integrator: str = "rk4") -> float:
     x/(e^x - 1) - 1 = -x/2 + x^2/12 + ...: first order in H, opposite signs, and their
     difference is x exactly. Forward Euler (c = 1 - x): start 0 exactly, end -x.
     """
-    _check_hold(hold, integrator)
+    check_hold(hold, integrator)
     x = -N * H
     c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H
     if integrator == "euler" and hold == "start":
@@ -166,7 +156,7 @@ def hold_bias_coefficients(N: float, H: float, hold: str, integrator: str = "rk4
     beta_v = g_v / (1 - c), beta_a = (g_a - H beta_v) / (1 - c). The hold acts like a delay
     (start) or an advance (end) of H/2 of the measurement: beta_a = -+ H/2 + O(H^2).
     """
-    _check_hold(hold, integrator)
+    check_hold(hold, integrator)
     dv, da = (0.0, 0.0) if hold == "start" else (H, H * H / 2)
     N = float(N)
     c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H

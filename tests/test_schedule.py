@@ -90,6 +90,9 @@ def test_gauss_seidel_sets_before_and_gets_after_each_step_then_the_feedthrough_
     assert {a.skip for a in GaussSeidel(skip_fresh_gets=False).plan(s).step[8:] if a.kind == Kind.GET_REAL} \
         == {Skip.NEVER}
     assert plan.notes["order"] == ["plant", "observer", "controller"]
+    text = plan.describe()
+    assert text.splitlines()[0] == "gauss-seidel (nominal time); instances: #0 plant, #1 observer, #2 controller"
+    assert "  DO_STEP #0" in text and "skip if unchanged_inputs" in text and "record:\n  (nothing)" in text
 
 
 def test_gauss_seidel_sets_the_plant_input_before_the_plant_steps():

@@ -135,7 +135,14 @@ def test_report_of_a_sweep(pooled, tmp_path):
     assert {"report.md", "summary.csv", "rate_vs_H.png", "floor_vs_H.png", "stability.png",
             "error_vs_time.png"} <= names
     text = (tmp_path / "report.md").read_text()
-    assert "Largest stable step" in text and "agrees" in text
+    assert "Largest stable step" in text
+    verdicts = {line.split(":")[0]: line.rsplit(": ", 1)[1] for line in text.splitlines() if line.startswith("- ")}
+    # the measured boundary of the Euler observer (stable at 10 ms, diverged at 50 ms) brackets
+    # the predicted 36 ms, and the floors agree with the hold-bias prediction
+    assert verdicts == {"- stability, roo N=-30, rk4, jacobi": "**agrees** (the prediction lies between them)",
+                        "- floor, roo N=-30, rk4, jacobi": "**agrees**",
+                        "- stability, roo N=-30, euler, jacobi": "**agrees** (the prediction lies between them)",
+                        "- floor, roo N=-30, euler, jacobi": "**agrees**"}
     summary = pd.read_csv(tmp_path / "summary.csv")
     euler = summary[summary["integrator"] == "euler"].iloc[0]
     assert euler["largest_stable_step"] == pytest.approx(1e-2) and euler["first_diverged_step"] == pytest.approx(5e-2)

@@ -34,13 +34,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robomodels.integrate import METHODS
+
 from ..cosim.coupling import for_ordering
 from ..cosim.scenario import ORDERINGS, Scenario
 from ..cosim.schedule import stepping_order
 from .model_loop import LinearLoop, ModelLoop
 from .models import StudyModel, study_models, with_role
 
-INTEGRATORS = ("rk4", "euler")
+INTEGRATORS = METHODS
 
 
 def _check(ordering: str, integrator: str) -> None:

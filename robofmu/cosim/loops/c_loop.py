@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plan import CallPlan, Kind
+from ..plan import CallPlan, Kind, Skip
 from . import LoopFailure
 
 RUN_OK, RUN_FMI_FAILED, RUN_DIVERGED, RUN_UNSUPPORTED = 0, 1, 2, 3
+TRACK_SENT, TRACK_GOT = 1, 2
 SOURCE = Path(__file__).with_name("loop.c")
 
 
@@ -40,7 +41,7 @@ class LoopStruct(ctypes.Structure):
                 ("n_instances", ctypes.c_int), ("seconds", ctypes.POINTER(ctypes.c_double)),
                 ("master_seconds", ctypes.POINTER(ctypes.c_double)), ("mark", ctypes.c_double),
                 ("generation", ctypes.POINTER(ctypes.c_long)), ("got", ctypes.POINTER(ctypes.c_long)),
-                ("sent", ctypes.POINTER(ctypes.c_double)),
+                ("sent", ctypes.POINTER(ctypes.c_double)), ("track", ctypes.c_int),
                 ("failed_instance", ctypes.c_int), ("failed_kind", ctypes.c_int),
                 ("failed_status", ctypes.c_int), ("failed_slot", ctypes.c_int), ("failed_time", ctypes.c_double)]
 
@@ -83,6 +84,12 @@ def c_layout() -> list[int]:
     out = (ctypes.c_long * 128)()
     n = library().robofmu_layout(out, 128)
     return list(out[:n])
+
+
+def _tracking(plan: CallPlan) -> int:
+    """TRACK_SENT | TRACK_GOT: the memories some skip rule of the plan reads."""
+    skips = {a.skip for actions in plan.phases.values() for a in actions}
+    return (TRACK_SENT if Skip.UNCHANGED_INPUTS in skips else 0) | (TRACK_GOT if Skip.FRESH_OUTPUTS in skips else 0)
 
 
 class CLoop:
@@ -135,7 +142,8 @@ class CLoop:
             master_seconds=ctypes.pointer(self._master_seconds) if profile else None,
             generation=array(ctypes.c_long, [0] * len(plan.instances)),
             got=array(ctypes.c_long, [-1] * plan.n_slots),
-            sent=array(ctypes.c_double, [float("nan")] * plan.n_inputs))
+            sent=array(ctypes.c_double, [float("nan")] * plan.n_inputs),
+            track=_tracking(plan))
         self.rows = 0
 
     @property

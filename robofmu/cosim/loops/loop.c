@@ -21,6 +21,7 @@
  *   - SKIP_FRESH_OUTPUTS (a get): skipped when every slot was got after the
  *     instance's last executed set or step (`generation` per instance, `got`
  *     per slot).
+ *   The memories are kept only when some action of the plan reads them (`track`).
  *   - after every step the whole bus must be finite; at every record_every-th
  *     step the record actions run, the bus is checked again and the record
  *     slots are copied into the next row of data.
@@ -41,6 +42,7 @@ typedef int (*DoStep)(void *, double, double, int);
 enum { KIND_GET_REAL = 0, KIND_SET_REAL = 1, KIND_DO_STEP = 2, KIND_COPY = 3 };
 enum { SKIP_NEVER = 0, SKIP_UNCHANGED_INPUTS = 1, SKIP_FRESH_OUTPUTS = 2 };
 enum { CLOCK_NOMINAL = 0, CLOCK_NANOSECONDS = 1 };
+enum { TRACK_SENT = 1, TRACK_GOT = 2 };  /* memories kept only when some action's skip rule reads them */
 enum { RUN_OK = 0, RUN_FMI_FAILED = 1, RUN_DIVERGED = 2, RUN_UNSUPPORTED = 3 };
 
 /* Keep in sync with the ctypes Structures in c_loop.py (tests/test_loops.py checks the layout). */
@@ -82,6 +84,7 @@ typedef struct {
     long *generation;        /* per instance */
     long *got;               /* per slot */
     double *sent;            /* per input */
+    int track;               /* TRACK_SENT | TRACK_GOT: what the plan's skip rules need kept */
     /* filled on failure */
     int failed_instance;
     int failed_kind;         /* the action's kind, or -1: the bus diverged */
@@ -157,12 +160,16 @@ static int act(Loop *loop, const Action *a, double t, double h)
     switch (a->kind) {
     case KIND_GET_REAL:
         status = ((GetReal)a->function)(a->component, a->vrs, a->n, a->values);
-        for (j = 0; j < a->n; ++j)
-            loop->got[a->slots[j]] = loop->generation[a->instance];
+        if (loop->track & TRACK_GOT)
+            for (j = 0; j < a->n; ++j)
+                loop->got[a->slots[j]] = loop->generation[a->instance];
         break;
     case KIND_SET_REAL:
         for (j = 0; j < a->n; ++j)
-            a->values[j] = loop->sent[a->inputs[j]] = loop->bus[a->slots[j]];
+            a->values[j] = loop->bus[a->slots[j]];
+        if (loop->track & TRACK_SENT)
+            for (j = 0; j < a->n; ++j)
+                loop->sent[a->inputs[j]] = a->values[j];
         status = ((SetReal)a->function)(a->component, a->vrs, a->n, a->values);
         ++loop->generation[a->instance];
         break;
@@ -274,7 +281,7 @@ int robofmu_layout(long *out, int capacity)
         (long)offsetof(Loop, start), (long)offsetof(Loop, step_size), (long)offsetof(Loop, clock),
         (long)offsetof(Loop, n_instances), (long)offsetof(Loop, seconds),
         (long)offsetof(Loop, master_seconds), (long)offsetof(Loop, mark), (long)offsetof(Loop, generation), (long)offsetof(Loop, got),
-        (long)offsetof(Loop, sent), (long)offsetof(Loop, failed_instance), (long)offsetof(Loop, failed_kind),
+        (long)offsetof(Loop, sent), (long)offsetof(Loop, track), (long)offsetof(Loop, failed_instance), (long)offsetof(Loop, failed_kind),
         (long)offsetof(Loop, failed_status), (long)offsetof(Loop, failed_slot),
         (long)offsetof(Loop, failed_time),
     };
