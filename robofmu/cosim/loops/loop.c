@@ -171,11 +171,13 @@ static int act(Loop *loop, const Action *a, double t, double h)
             for (j = 0; j < a->n; ++j)
                 loop->sent[a->inputs[j]] = a->values[j];
         status = ((SetReal)a->function)(a->component, a->vrs, a->n, a->values);
-        ++loop->generation[a->instance];
+        if (loop->track & TRACK_GOT)
+            ++loop->generation[a->instance];
         break;
     case KIND_DO_STEP:
         status = ((DoStep)a->function)(a->component, t, h, 1);
-        ++loop->generation[a->instance];
+        if (loop->track & TRACK_GOT)
+            ++loop->generation[a->instance];
         break;
     default:
         return fail(loop, a, -1, t);
