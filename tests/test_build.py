@@ -9,7 +9,7 @@ import zipfile
 import fmpy
 import pytest
 
-from robofmu.build import MANIFEST, model_names, model_sources, packed_package_name, stale_fmus
+from robofmu.build import MANIFEST, model_names, model_sources, packed_package_name, read_manifest, stale_fmus
 from robofmu.build.pack import BuildError, manifest, rewrite_imports
 from robofmu.build.shim import SHIM_SOURCE
 from robofmu.build.sources import ModelSource
@@ -113,3 +113,41 @@ def test_an_fmu_runs_its_packed_code_not_the_hosts(fmu_dir):
     # and a second FMU still loads after fmpy deleted the first one's extraction folder
     result = fmpy.simulate_fmu(str(fmu_dir / "TrajectoryTracking.fmu"), stop_time=0.01)
     assert len(result) > 1
+
+
+def test_the_guid_is_a_hash_of_the_contents_and_the_same_for_the_same_sources(fmu_dir, tmp_path):
+    from robofmu.build import build_fmu
+    from robofmu.build.pack import fmu_guid
+
+    source = next(s for s in model_sources() if s.name == "Reference")
+    record = read_manifest(fmu_dir / "Reference.fmu")
+    assert record["guid"] == fmu_guid(record["digest"]) == fmpy.read_model_description(
+        str(fmu_dir / "Reference.fmu")).guid
+    rebuilt = build_fmu(source, tmp_path, None)                 # another build (without the shim)
+    other = read_manifest(rebuilt)
+    assert other["digest"] != record["digest"] and other["guid"] != record["guid"]
+    again = build_fmu(source, tmp_path / "again", None)
+    assert fmpy.read_model_description(str(again)).guid == other["guid"]   # same contents, same GUID
+    guids = {fmpy.read_model_description(str(fmu)).guid for fmu in fmu_dir.glob("*.fmu")}
+    assert len(guids) == len(model_names())
+
+
+def test_a_changed_build_of_a_model_runs_its_own_code_beside_the_original(fmu_dir, tmp_path):
+    """Python caches modules by name: with one script name for every build of BN2DoF, a changed
+    copy loaded after the original in the same process ran the original's class."""
+    from fmpy import simulate_fmu
+
+    from robofmu.build import build_all
+
+    copy = tmp_path / "plant" / "bn2dof.py"
+    copy.parent.mkdir()
+    original = next(s for s in model_sources() if s.name == "BN2DoF")
+    copy.write_text(original.path.read_text().replace('self.parameter("q0", 0.5,', 'self.parameter("q0", 0.25,'))
+    changed = ModelSource("plant", copy)
+    assert changed.name == "BN2DoF"
+    (changed_fmu,) = build_all(tmp_path / "fmus", sources=[changed])
+    names = [read_manifest(f)["script"]["file"] for f in (fmu_dir / "BN2DoF.fmu", changed_fmu)]
+    assert names[0] != names[1] and all(n.startswith("robofmu_plant_bn2dof_") for n in names)
+    first = simulate_fmu(str(fmu_dir / "BN2DoF.fmu"), stop_time=0.01, output=["q[1]"])
+    second = simulate_fmu(str(changed_fmu), stop_time=0.01, output=["q[1]"])
+    assert first["q[1]"][0] == 0.5 and second["q[1]"][0] == 0.25

@@ -9,6 +9,7 @@ Log messages go through fmpy's default logger, which prints
 import gc
 import math
 import shutil
+import sys
 import zipfile
 from ctypes import byref
 from pathlib import Path
@@ -149,10 +150,15 @@ def test_install_layout(fmus):
     with zipfile.ZipFile(fmus["plain_fmu"]) as z:
         plain_names = set(z.namelist())
         original = z.read("binaries/linux64/ShimProbe.so")
-    assert names == plain_names | {"binaries/linux64/ShimProbe_pythonfmu.so"}
+    assert names == plain_names | {"binaries/linux64/ShimProbe_pythonfmu.so", "binaries/linux64/ShimProbe_shim.txt"}
     with zipfile.ZipFile(fmus["shimmed_fmu"]) as z:
         assert z.read("binaries/linux64/ShimProbe_pythonfmu.so") == original
         assert z.read("binaries/linux64/ShimProbe.so") != original
+        settings = dict(line.split("=", 1) for line in z.read("binaries/linux64/ShimProbe_shim.txt").decode()
+                        .splitlines() if not line.startswith("#"))
+    # the GUID the shim checks is the modelDescription's; the Python is this one
+    assert settings["guid"] == fmus["md"].guid
+    assert settings["python"] == sys.executable and Path(settings["libpython"]).is_file()
 
 
 def test_valid_parameter_initializes_and_steps(fmus):
@@ -312,3 +318,18 @@ def test_compile_shim_needs_a_compiler(monkeypatch, tmp_path):
     monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match="needs a C compiler"):
         compile_shim(tmp_path)
+
+
+def test_a_wrong_guid_is_refused_at_instantiation(fmus, capfd):
+    md = fmus["md"]
+    slave = FMU2Slave(guid="{not-this-fmu}", unzipDirectory=fmus["shimmed"],
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="stranger")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        slave.instantiate()
+    out = capfd.readouterr().out
+    assert f'[ERROR] fmi2Instantiate: GUID "{{not-this-fmu}}" does not match this FMU\'s binary, built for "{md.guid}"' in out
+    # pythonfmu's own binary accepts any GUID (what the standard asks the FMU to check)
+    plain = FMU2Slave(guid="{not-this-fmu}", unzipDirectory=fmus["plain"],
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="accepted")
+    plain.instantiate()
+    plain.freeInstance()

@@ -75,19 +75,68 @@
  * instead of a bare "%s".  If a future pythonfmu passes real format
  * arguments this must be revisited.
  *
+ * A C host (issue 12)
+ * --------------------
+ * pythonfmu's library embeds CPython but does not link libpython: its Py*
+ * symbols are undefined and resolved from the process's global scope when it
+ * is loaded, so a host without Python got "undefined symbol: _Py_NoneStruct"
+ * unless it was started with LD_PRELOAD=libpython.  Before loading pythonfmu's
+ * library the shim therefore looks for Py_IsInitialized in the global scope
+ * (a Python host - fmpy, libcosimpy, robofmu - has it) and, if it is absent,
+ * loads libpython itself with RTLD_GLOBAL (and RTLD_NODELETE: extension
+ * modules such as numpy's keep using it), from the path recorded at build
+ * time in <id>_shim.txt or from $ROBOFMU_LIBPYTHON.  If the interpreter is
+ * not running yet, the shim starts it (Py_InitializeEx(0): no signal handlers
+ * taken from the host), with the program name of the Python recorded at
+ * build time ($ROBOFMU_PYTHON overrides; it decides sys.prefix, so a virtual
+ * environment's numpy is found), and releases the GIL for pythonfmu's
+ * PyGILState_Ensure.  The shim never finalizes that interpreter: CPython is
+ * not made to be initialized twice in a process (numpy refuses to be imported
+ * again), and a host may unload and load an FMU again; the operating system
+ * reclaims it at exit.  A Python host's interpreter is never touched.
+ *
+ * Exit
+ * ----
+ * pythonfmu 0.7.0 (PySlaveInstance.cpp) keeps a global
+ * std::shared_ptr<PyState>, created by the first fmi2Instantiate, and resets it
+ * in finalizePythonInterpreter(), which it also runs as an
+ * __attribute__((destructor)).  Its library has STB_GNU_UNIQUE symbols (from
+ * libstdc++'s templates), which makes glibc keep it loaded whatever dlclose
+ * says (measured: after fmpy freed an FMU the shim is unmapped, pythonfmu's
+ * library is not).  So at process exit the shared_ptr's C++ destructor runs
+ * first (an exit handler registered when the library was loaded), and then
+ * _dl_fini runs the destructor, which resets the destroyed shared_ptr: a read
+ * and a decrement inside the freed control block (valgrind: "Invalid read of
+ * size 4 at finalizePythonInterpreter ... by _dl_fini").  Depending on what
+ * the heap allocator had put there, glibc aborts ("free(): corrupted unsorted
+ * chunks" in the FMU Compliance Checker, "corrupted double-linked list" in a
+ * Python host such as `python -m fmpy.cli simulate`) or nothing shows.
+ * The shim calls pythonfmu's finalizePythonInterpreter itself while that is
+ * still safe: when the host unloads the shim, and from an exit handler that
+ * it registers after pythonfmu's library is loaded (exit handlers run in
+ * reverse order of registration, so it runs before the C++ destructor).  The
+ * shared_ptr is then empty and both later resets do nothing.  Since the
+ * shim (or the Python host) started the interpreter before pythonfmu's
+ * PyState was made, that PyState found Python initialized and owns nothing:
+ * dropping it only joins its finished thread, in either kind of host.
+ *
+ * GUID
+ * ----
+ * FMI 2.0 expects fmi2Instantiate to check that the GUID the host passes is
+ * the one of the modelDescription.xml the binary belongs to; pythonfmu
+ * accepts any.  <id>_shim.txt records the FMU's GUID (robofmu makes it a hash
+ * of the FMU's contents); another GUID is logged with the reason and
+ * fmi2Instantiate returns NULL.
+ *
  * Lifetime notes
  * --------------
  * pythonfmu keeps the fmi2CallbackFunctions *pointer* it is given and
  * dereferences it on every log call, so the forwarded copy lives in the
  * wrapper, never on the stack.  The inner library is loaded once per shim
- * copy and closed when the host unloads the shim (the destructor below), as
- * the host would have closed pythonfmu's library without a shim.  Keeping it
- * loaded for the life of the process instead made every run of a long
- * co-simulation session leave a copy of pythonfmu behind (a host extracts
- * each FMU afresh: hundreds of copies in a test session), and glibc then
- * reported heap corruption at process exit, when thread stacks were freed.
- * A retired instance's leaked component stays allocated but is never called
- * again, so nothing reaches the unloaded code.
+ * copy; when the host unloads the shim, the shim releases pythonfmu's
+ * interpreter state (see "Exit") and dlcloses it, which glibc ignores for
+ * this library.  A retired instance's leaked component stays allocated but
+ * is never called again.
  *
  * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl
  * No FMI headers are needed; the types below follow FMI 2.0 fmi2TypesPlatform.h
@@ -240,22 +289,19 @@ static int resolve(void *handle, const char *name, void *slot, size_t size)
         goto fail_symbol;                                                      \
     }
 
-/* Runs once (pthread_once): hosts may instantiate from several threads. */
-static void load_inner(void)
+/* "<directory of this library>/<its stem><suffix>": the inner library and the
+ * settings file sit next to the shim.  0 (and g_load_error) on failure. */
+static int sibling_path(const char *suffix, char *path, size_t size)
 {
     Dl_info info;
     const char *self, *slash, *base;
     size_t dir_len, stem_len, base_len;
-    char path[SHIM_PATH_MAX];
-    void *handle;
-    InnerApi api;
-    const char *missing;
 
     /* Any object defined in this file identifies the shim's own file. */
     if (!dladdr(&g_load_once, &info) || info.dli_fname == NULL) {
         snprintf(g_load_error, sizeof g_load_error,
                  "FMI shim: cannot determine its own file name (dladdr)");
-        return;
+        return 0;
     }
     self = info.dli_fname;
     slash = strrchr(self, '/');
@@ -266,13 +312,188 @@ static void load_inner(void)
     stem_len = base_len;
     if (base_len > 3 && strcmp(base + base_len - 3, ".so") == 0)
         stem_len -= 3;
-    if (dir_len + 1 + stem_len + sizeof INNER_SUFFIX > sizeof path) {
+    if (dir_len + 1 + stem_len + strlen(suffix) + 1 > size) {
         snprintf(g_load_error, sizeof g_load_error,
                  "FMI shim: path too long: %s", self);
-        return;
+        return 0;
     }
-    snprintf(path, sizeof path, "%.*s/%.*s%s", (int)dir_len,
-             slash ? self : ".", (int)stem_len, base, INNER_SUFFIX);
+    snprintf(path, size, "%.*s/%.*s%s", (int)dir_len, slash ? self : ".",
+             (int)stem_len, base, suffix);
+    return 1;
+}
+
+/* ---- Settings, the host's Python, the exit (see "A C host" and "Exit") --- */
+
+#define SETTINGS_SUFFIX "_shim.txt"
+#define LIBPYTHON_VARIABLE "ROBOFMU_LIBPYTHON"
+#define PYTHON_VARIABLE "ROBOFMU_PYTHON"
+
+static char g_guid[256];                 /* the GUID this binary was built for */
+static char g_libpython[SHIM_PATH_MAX];  /* recorded at build time; may be empty */
+static char g_python[SHIM_PATH_MAX];     /* the Python executable of the build */
+static void (*g_finalize_inner)(void);   /* pythonfmu's finalizePythonInterpreter */
+static int g_inner_finalized;
+
+static void log_to_host(const fmi2CallbackFunctions *host, fmi2String instanceName,
+                        fmi2Status status, fmi2String category, const char *text);
+
+/* <id>_shim.txt: "key=value" lines written by robofmu/build/shim.py. */
+static int read_settings(void)
+{
+    char path[SHIM_PATH_MAX], line[SHIM_PATH_MAX + 64];
+    FILE *file;
+
+    if (!sibling_path(SETTINGS_SUFFIX, path, sizeof path))
+        return 0;
+    file = fopen(path, "r");
+    if (file == NULL) {
+        snprintf(g_load_error, sizeof g_load_error,
+                 "FMI shim: cannot read its settings %s", path);
+        return 0;
+    }
+    while (fgets(line, sizeof line, file) != NULL) {
+        char *value = strchr(line, '=');
+        if (value == NULL || line[0] == '#')
+            continue;
+        *value++ = '\0';
+        value[strcspn(value, "\r\n")] = '\0';
+        if (strcmp(line, "guid") == 0)
+            snprintf(g_guid, sizeof g_guid, "%s", value);
+        else if (strcmp(line, "libpython") == 0)
+            snprintf(g_libpython, sizeof g_libpython, "%s", value);
+        else if (strcmp(line, "python") == 0)
+            snprintf(g_python, sizeof g_python, "%s", value);
+    }
+    fclose(file);
+    if (g_guid[0] == '\0') {
+        snprintf(g_load_error, sizeof g_load_error,
+                 "FMI shim: %s names no guid", path);
+        return 0;
+    }
+    return 1;
+}
+
+static const char *setting(const char *variable, const char *recorded)
+{
+    const char *value = getenv(variable);
+    return value != NULL && value[0] != '\0' ? value : recorded;
+}
+
+/* The functions of libpython the shim needs, resolved from `scope`. */
+typedef struct {
+    int (*IsInitialized)(void);
+    void (*InitializeEx)(int);
+    void *(*SaveThread)(void);
+    void *(*DecodeLocale)(const char *, size_t *); /* wchar_t *; optional */
+    void (*SetProgramName)(const void *);           /* optional (gone in 3.13) */
+} PythonApi;
+
+static int resolve_python(void *scope, PythonApi *py)
+{
+    memset(py, 0, sizeof *py);
+    resolve(scope, "Py_DecodeLocale", &py->DecodeLocale, sizeof py->DecodeLocale);
+    resolve(scope, "Py_SetProgramName", &py->SetProgramName, sizeof py->SetProgramName);
+    return resolve(scope, "Py_IsInitialized", &py->IsInitialized, sizeof py->IsInitialized)
+           && resolve(scope, "Py_InitializeEx", &py->InitializeEx, sizeof py->InitializeEx)
+           && resolve(scope, "PyEval_SaveThread", &py->SaveThread, sizeof py->SaveThread);
+}
+
+/* Make sure the process has a running CPython before pythonfmu's library is
+ * loaded (its Py* symbols are undefined, resolved from the global scope).
+ * A Python host has one: nothing is done.  A C host gets libpython loaded
+ * RTLD_GLOBAL (and never unloaded), and an interpreter initialized without
+ * signal handlers, with the GIL released for pythonfmu's PyGILState_Ensure.
+ * The shim never finalizes it, so pythonfmu's own PyState never owns it. */
+static int ensure_python(void)
+{
+    PythonApi py;
+    const char *program;
+
+    if (!resolve_python(RTLD_DEFAULT, &py)) {
+        const char *library = setting(LIBPYTHON_VARIABLE, g_libpython);
+        void *handle;
+        if (library[0] == '\0') {
+            snprintf(g_load_error, sizeof g_load_error,
+                     "FMI shim: this host has no Python and the FMU records no "
+                     "shared libpython; set %s to one (with numpy installed)",
+                     LIBPYTHON_VARIABLE);
+            return 0;
+        }
+        handle = dlopen(library, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE);
+        if (handle == NULL || !resolve_python(handle, &py)) {
+            const char *err = handle == NULL ? dlerror() : "not a libpython";
+            snprintf(g_load_error, sizeof g_load_error,
+                     "FMI shim: this host has no Python and %s cannot be loaded "
+                     "(%s); set %s to a shared libpython 3 with numpy",
+                     library, err ? err : "unknown error", LIBPYTHON_VARIABLE);
+            return 0;
+        }
+    }
+    if (py.IsInitialized())
+        return 1;
+    program = setting(PYTHON_VARIABLE, g_python);
+    if (program[0] != '\0' && py.DecodeLocale != NULL && py.SetProgramName != NULL) {
+        /* Python keeps the pointer: deliberately never freed.  The program
+         * name decides sys.prefix, so a virtual environment's packages are found. */
+        void *wide = py.DecodeLocale(program, NULL);
+        if (wide != NULL)
+            py.SetProgramName(wide);
+    }
+    py.InitializeEx(0);
+    py.SaveThread();
+    return 1;
+}
+
+/* pythonfmu's finalizePythonInterpreter drops its global PyState; see "Exit".
+ * Once per loaded shim; harmless in a Python host (the PyState owns nothing). */
+static void finalize_inner(void)
+{
+    if (g_finalize_inner != NULL && !g_inner_finalized) {
+        g_inner_finalized = 1;
+        g_finalize_inner();
+    }
+}
+
+/* Registered after pythonfmu's library is loaded, so it runs before that
+ * library's own exit-time destructor of the PyState (exit handlers run in
+ * reverse order of registration); also run by dlclose of the shim. */
+static void finalize_at_exit(void) { finalize_inner(); }
+
+static void arm_exit_finalizer(void *handle)
+{
+    if (resolve(handle, "finalizePythonInterpreter", &g_finalize_inner,
+                sizeof g_finalize_inner))
+        atexit(finalize_at_exit);
+}
+
+/* FMI 2.0 (2.1.5 fmi2Instantiate): the GUID must match the one of the
+ * modelDescription.xml this binary was built with. */
+static int guid_matches(const fmi2CallbackFunctions *functions, const char *name,
+                        fmi2String fmuGUID)
+{
+    char text[sizeof g_guid * 2 + 256];
+    if (fmuGUID != NULL && strcmp(fmuGUID, g_guid) == 0)
+        return 1;
+    snprintf(text, sizeof text,
+             "fmi2Instantiate: GUID \"%s\" does not match this FMU's binary, built "
+             "for \"%s\": the host read the modelDescription.xml of another FMU or "
+             "of another build of it", fmuGUID ? fmuGUID : "(null)", g_guid);
+    log_to_host(functions, name, fmi2Error, "logStatusError", text);
+    return 0;
+}
+
+/* Runs once (pthread_once): hosts may instantiate from several threads. */
+static void load_inner(void)
+{
+    char path[SHIM_PATH_MAX];
+    void *handle;
+    InnerApi api;
+    const char *missing;
+
+    if (!read_settings() || !ensure_python())
+        return; /* g_load_error says why */
+    if (!sibling_path(INNER_SUFFIX, path, sizeof path))
+        return;
 
     handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (handle == NULL) {
@@ -319,6 +540,7 @@ static void load_inner(void)
 
     g_inner = api;
     g_inner_handle = handle;
+    arm_exit_finalizer(handle);
     return;
 
 fail_symbol:
@@ -329,10 +551,13 @@ fail_symbol:
 
 #undef RESOLVE
 
-/* Runs when the host dlcloses the shim (fmpy does after fmi2FreeInstance). */
+/* Runs when the host dlcloses the shim (fmpy does after fmi2FreeInstance).
+ * pythonfmu's library stays mapped whatever dlclose is told (see "Exit"),
+ * so its interpreter state is released first, while it is still safe. */
 __attribute__((destructor)) static void unload_inner(void)
 {
     if (g_inner_handle != NULL) {
+        finalize_inner();
         dlclose(g_inner_handle);
         g_inner_handle = NULL;
     }
@@ -533,6 +758,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
         log_to_host(functions, name, fmi2Fatal, "logStatusFatal", g_load_error);
         return NULL;
     }
+    if (!guid_matches(functions, name, fmuGUID))
+        return NULL;
 
     /* The wrapper must exist before the inner call: pythonfmu logs from
      * within fmi2Instantiate (e.g. a Python exception in the model's

@@ -2,21 +2,25 @@
 
 An FMU built by robofmu contains, besides pythonfmu's own files:
 
-* ``resources/<module_name>.py``: the model source (the script pythonfmu loads), with its
-  imports of :mod:`robomodels` and :mod:`robofmu.authoring` pointed at the packed copy;
+* ``resources/<module_name>_<hash>.py``: the model source (the script pythonfmu loads), with
+  its imports of :mod:`robomodels` and :mod:`robofmu.authoring` pointed at the packed copy,
+  named after a hash of its packed text (:func:`script_module`);
 * ``resources/<package>/``: the packed copy, a package named
   ``robofmu_<model>_<hash of the packed modules>`` holding ``robomodels/`` and ``authoring/``
   with exactly the modules of those two packages that the script imports, directly or through
   each other (the import closure, found in the modules' syntax trees, not by importing them);
 * ``resources/robofmu_manifest.json`` (:data:`MANIFEST`): what was packed and the sha256 of
   every file, the shim's source hash, pythonfmu's version and the build format; its
-  ``digest`` is what :func:`robofmu.build.stale_fmus` compares to decide a rebuild.
+  ``digest`` is what :func:`robofmu.build.stale_fmus` compares to decide a rebuild, and the
+  FMU's GUID is made from it (:func:`fmu_guid`: same contents, same GUID); the shim checks
+  the GUID a host passes to fmi2Instantiate against it.
 
-Why a package name per FMU and content: Python caches modules by name, process-wide, and
+Why a package and a script name per FMU and content: Python caches modules by name, process-wide, and
 pythonfmu imports an FMU's code from the folder the host extracted it to. Under a name of its
 own an FMU never picks up a copy the host process imported before: the master's own
 ``robomodels``, another robofmu version's, or another FMU's copy whose folder the host has
-deleted since (``fmpy.simulate_fmu`` removes its extraction folder after each run).
+deleted since (``fmpy.simulate_fmu`` removes its extraction folder after each run), and a
+changed build of the same model loaded beside the original runs its own code.
 """
 from __future__ import annotations
 
@@ -28,12 +32,15 @@ import json
 import re
 import sys
 import tempfile
+import uuid
+import zipfile
 from pathlib import Path
 
+from ..cosim.atomic import replacing
 from ..errors import RobofmuError
 from .sources import ModelSource
 
-FORMAT = 1                        # bump when what build_fmu writes changes
+FORMAT = 2                        # bump when what build_fmu writes changes (2: GUID, script name, shim settings)
 MANIFEST = "robofmu_manifest.json"
 AUTHORING = Path(__file__).resolve().parent.parent / "authoring"
 
@@ -161,6 +168,21 @@ def _pythonfmu_version() -> str:
     return __version__
 
 
+def script_module(source: ModelSource, script: str) -> str:
+    """The script's module name inside the FMU: the source's name and a hash of the packed
+    script (which names the packed package, itself hashed over the packed modules). pythonfmu
+    imports the script by this name into the host's interpreter, where a module is cached by
+    name: a changed build of the same model, loaded beside the original, must not find the
+    original's module there."""
+    return f"{source.module_name}_{_sha256(script.encode())[:12]}"
+
+
+def fmu_guid(digest: str) -> str:
+    """The FMU's GUID: the first 128 bits of its manifest digest as a UUID (same contents,
+    same GUID; the version bits say 5, name-based)."""
+    return "{" + str(uuid.UUID(hex=digest[:32], version=5)) + "}"
+
+
 def packed_files(source: ModelSource) -> tuple[str, str, dict[str, str]]:
     """(package name, script text, {path inside resources/: text}) as they go into the FMU."""
     package = packed_package_name(source)
@@ -181,7 +203,7 @@ def manifest(source: ModelSource, shim_source: Path | None) -> dict:
         "model": source.name,
         "source": f"{source.folder}/{source.path.name}",
         "variant": dict(source.attributes) if source.is_subclass else None,
-        "script": {"file": f"{source.module_name}.py", "sha256": _sha256(script.encode())},
+        "script": {"file": f"{script_module(source, script)}.py", "sha256": _sha256(script.encode())},
         "package": package,
         "packed": {name: _sha256(text.encode()) for name, text in files.items()},
         "shim": None if shim_source is None else {"source": shim_source.name,
@@ -189,13 +211,41 @@ def manifest(source: ModelSource, shim_source: Path | None) -> dict:
         "pythonfmu": _pythonfmu_version(),
     }
     digest = _sha256(json.dumps(content, sort_keys=True).encode())
-    return {**content, "digest": digest, "robofmu": __version__}
+    return {**content, "digest": digest, "guid": fmu_guid(digest), "robofmu": __version__}
+
+
+def rewrite_fmu(fmu_path: Path, edit) -> None:
+    """Rewrite the FMU's zip atomically (new zip next to it, then os.replace), so a failure
+    leaves the original intact. ``edit(info, data)`` returns the [(ZipInfo, bytes)] that
+    replace one member (``[(info, data)]`` keeps it)."""
+    fmu_path = Path(fmu_path)
+    with zipfile.ZipFile(fmu_path) as source, \
+            replacing(fmu_path, keep_mode_of=fmu_path) as tmp_name, \
+            zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as target:
+        target.comment = source.comment
+        for info in source.infolist():
+            for new_info, data in edit(info, source.read(info)):
+                target.writestr(new_info, data)
+
+
+def set_guid(fmu: Path, guid: str) -> None:
+    """Give the built FMU's modelDescription.xml the GUID ``guid`` (pythonfmu writes a new
+    random one on every build)."""
+    pattern = re.compile(rb'(<fmiModelDescription\b[^>]*?\sguid=")[^"]*(")')
+
+    def edit(info, data):
+        if info.filename != "modelDescription.xml":
+            return [(info, data)]
+        replaced, count = pattern.subn(lambda m: m.group(1) + guid.encode() + m.group(2), data, count=1)
+        if count != 1:
+            raise BuildError(f"{fmu}: modelDescription.xml has no guid attribute to set")
+        return [(info, replaced)]
+
+    rewrite_fmu(fmu, edit)
 
 
 def read_manifest(fmu: Path) -> dict | None:
     """The manifest of a built FMU, or None (not a robofmu FMU, unreadable, older format)."""
-    import zipfile
-
     try:
         with zipfile.ZipFile(fmu) as archive:
             return json.loads(archive.read(f"resources/{MANIFEST}"))
@@ -219,16 +269,17 @@ def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None,
             target = Path(tmp) / name
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_text(text)
-        script = Path(tmp) / f"{source.module_name}.py"
+        script = Path(tmp) / record["script"]["file"]
         script.write_text(script_text)
         (Path(tmp) / MANIFEST).write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
         # The builder imports the script (to read its variables) with the script's folder on
         # sys.path, where the packed copy sits too.
         fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[Path(tmp) / package, Path(tmp) / MANIFEST])
-        for name in [m for m in sys.modules if m == source.module_name or m.startswith(package)]:
+        for name in [m for m in sys.modules if m == script.stem or m.startswith(package)]:
             sys.modules.pop(name)
         if str(Path(tmp)) in sys.path:
             sys.path.remove(str(Path(tmp)))
+    set_guid(Path(fmu), record["guid"])
     if shim_so is not None:
         from .shim import install_error_shim
 

@@ -1,9 +1,12 @@
 """Install the FMI error shim (fmi_shim.c) into pythonfmu-built FMUs.
 
 pythonfmu 0.7.0 reports every Python exception raised in a slave method as
-fmi2Fatal.  The shim is a small C library that takes the place of the FMU's
-linux64 binary, loads pythonfmu's original from next to itself and reports
-those exceptions as fmi2Error instead (see the header comment of fmi_shim.c).
+fmi2Fatal, needs the host to have loaded libpython, crashes C hosts at exit and
+accepts any GUID.  The shim is a small C library that takes the place of the FMU's
+linux64 binary, loads pythonfmu's original from next to itself and fixes these
+(see the header comment of fmi_shim.c): it reports those exceptions as fmi2Error,
+loads the Python recorded here when the host has none, releases pythonfmu's
+interpreter state before exit and rejects a GUID other than the FMU's.
 
 Typical use after ``FmuBuilder.build_FMU``::
 
@@ -13,17 +16,20 @@ Typical use after ``FmuBuilder.build_FMU``::
 
 from __future__ import annotations
 
+import sys
+import sysconfig
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from ..cosim.atomic import replacing
+from .pack import rewrite_fmu
 
 SHIM_SOURCE = Path(__file__).with_name("fmi_shim.c")
 
 # fmi_shim.c derives the inner library's name from its own: <stem>.so loads
 # <stem>_pythonfmu.so from the same directory.  Keep the two in sync.
 INNER_SUFFIX = "_pythonfmu.so"
+SETTINGS_SUFFIX = "_shim.txt"     # fmi_shim.c's SETTINGS_SUFFIX
 BINARY_DIR = "binaries/linux64"
 
 
@@ -37,27 +43,52 @@ def compile_shim(build_dir: Path) -> Path:
     return compile_c(SHIM_SOURCE, Path(build_dir) / "fmi_shim.so", "the FMI error shim")
 
 
-def _model_identifier(fmu: zipfile.ZipFile) -> str:
+def _identity(fmu: zipfile.ZipFile) -> tuple[str, str]:
+    """The FMU's CoSimulation model identifier and its GUID."""
     try:
         root = ET.fromstring(fmu.read("modelDescription.xml"))
     except KeyError:
         raise ValueError(f"{fmu.filename}: no modelDescription.xml") from None
     cosim = root.find("CoSimulation")
     identifier = cosim.get("modelIdentifier") if cosim is not None else None
-    if not identifier:
+    if not identifier or not root.get("guid"):
         raise ValueError(
-            f"{fmu.filename}: modelDescription.xml has no CoSimulation/@modelIdentifier"
+            f"{fmu.filename}: modelDescription.xml has no CoSimulation/@modelIdentifier or no guid"
         )
-    return identifier
+    return identifier, root.get("guid")
 
 
-def install_error_shim(fmu_path: Path, shim_so: Path) -> None:
+def host_python() -> dict[str, str]:
+    """The Python a C host loads for these FMUs, recorded at build time: this interpreter's
+    shared libpython (empty if it has none) and its executable (whose sys.path, virtual
+    environment included, the embedded interpreter then gets)."""
+    library = ""
+    if sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
+        candidate = Path(sysconfig.get_config_var("LIBDIR") or "") / (name or "")
+        library = str(candidate) if name and candidate.is_file() else ""
+    return {"libpython": library, "python": sys.executable or ""}
+
+
+def shim_settings(guid: str, python: dict[str, str] | None = None) -> bytes:
+    """``binaries/linux64/<id>_shim.txt``, read by the shim when it is loaded (key=value lines)."""
+    python = host_python() if python is None else python
+    for key, value in (("guid", guid), *python.items()):
+        if "\n" in value or "\r" in value:
+            raise ValueError(f"shim setting {key} cannot hold a line break: {value!r}")
+    return (f"# robofmu FMI shim settings (see robofmu/build/fmi_shim.c)\n"
+            f"guid={guid}\n"
+            f"libpython={python['libpython']}\n"
+            f"python={python['python']}\n").encode()
+
+
+def install_error_shim(fmu_path: Path, shim_so: Path, python: dict[str, str] | None = None) -> None:
     """Put the shim in front of pythonfmu's linux64 binary inside ``fmu_path``.
 
-    ``binaries/linux64/<id>.so`` becomes the shim and pythonfmu's original is
-    kept as ``binaries/linux64/<id>_pythonfmu.so``; all other members are
-    copied unchanged.  The FMU is rewritten atomically (new zip next to it,
-    then os.replace), so a failure leaves the original intact.
+    ``binaries/linux64/<id>.so`` becomes the shim, pythonfmu's original is kept as
+    ``binaries/linux64/<id>_pythonfmu.so`` and ``binaries/linux64/<id>_shim.txt`` records
+    the modelDescription's GUID (checked at fmi2Instantiate) and the Python a C host loads
+    (``python``, default :func:`host_python`); all other members are copied unchanged.
 
     Raises ValueError if the FMU is already shimmed (shimming twice would
     make the shim load itself) or has no linux64 binary.
@@ -66,28 +97,25 @@ def install_error_shim(fmu_path: Path, shim_so: Path) -> None:
     shim_bytes = Path(shim_so).read_bytes()
 
     with zipfile.ZipFile(fmu_path) as source:
-        identifier = _model_identifier(source)
-        binary = f"{BINARY_DIR}/{identifier}.so"
-        inner = f"{BINARY_DIR}/{identifier}{INNER_SUFFIX}"
+        identifier, guid = _identity(source)
         names = set(source.namelist())
-        if inner in names:
-            raise ValueError(f"{fmu_path}: already shimmed ({inner} present)")
-        if binary not in names:
-            raise ValueError(f"{fmu_path}: no {binary} to shim")
+    binary = f"{BINARY_DIR}/{identifier}.so"
+    inner = f"{BINARY_DIR}/{identifier}{INNER_SUFFIX}"
+    if inner in names:
+        raise ValueError(f"{fmu_path}: already shimmed ({inner} present)")
+    if binary not in names:
+        raise ValueError(f"{fmu_path}: no {binary} to shim")
+    settings = shim_settings(guid, python)
 
-        # the FMU keeps its own mode
-        with replacing(fmu_path, keep_mode_of=fmu_path) as tmp_name, \
-                zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as target:
-            target.comment = source.comment
-            for info in source.infolist():
-                data = source.read(info)
-                if info.filename != binary:
-                    target.writestr(info, data)
-                    continue
-                # Both libraries keep the original entry's timestamp and
-                # permission bits; only names and contents move.
-                target.writestr(_renamed(info, inner), data)
-                target.writestr(_renamed(info, binary), shim_bytes)
+    def edit(info, data):
+        if info.filename != binary:
+            return [(info, data)]
+        # The libraries keep the original entry's timestamp and permission bits.
+        text = _renamed(info, f"{BINARY_DIR}/{identifier}{SETTINGS_SUFFIX}")
+        text.external_attr = 0o644 << 16
+        return [(_renamed(info, inner), data), (_renamed(info, binary), shim_bytes), (text, settings)]
+
+    rewrite_fmu(fmu_path, edit)
 
 
 def _renamed(info: zipfile.ZipInfo, name: str) -> zipfile.ZipInfo:
