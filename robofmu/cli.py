@@ -88,8 +88,10 @@ def _compare(args) -> int:
 def _export_ssp(args) -> int:
     scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, stop=args.stop, settings=_settings(args.set))
     path = api.export_ssp(scenario, args.out)
+    from .engines.ssp import export_scenario
+
     print(f"{scenario.label}: {len(scenario.instances)} components, {len(scenario.connections)} "
-          f"connections -> {path}")
+          f"connections, step {export_scenario(scenario).step:g} s -> {path}")
     return 0
 
 

@@ -7,6 +7,7 @@ every communication point. The 1e-9 comparison is therefore made against
 robofmu's master run with libcosim's exchange (``simulate_once_per_step``);
 the test also measures that the plain jacobi run differs by the delay.
 """
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from robofmu.engines.libcosim import run_ssp, simulate_libcosim, simulate_once_p
 from robofmu.cosim.master import RunFailed, simulate  # noqa: E402
 from robofmu.cosim.results import read_result  # noqa: E402
 from robofmu.cosim.scenario import load_scenario, with_overrides  # noqa: E402
-from robofmu.engines.ssp import export_ssp  # noqa: E402
+from robofmu.engines.ssp import export_scenario, export_ssp  # noqa: E402
 
 ROOT = Path(__file__).parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("khelfi_*.toml"))
@@ -119,3 +120,106 @@ def test_a_failing_fmu_in_libcosim_is_a_clear_error(fmu_dir, tmp_path):
     with pytest.raises((RunFailed, RobofmuError)) as raised:
         run_ssp(export_ssp(s, tmp_path / "bad.ssp"), s)
     assert "R2[1]" in str(raised.value)
+
+
+# ------------------------------------------------- every shipped scenario, as exported
+VDC = sorted((ROOT / "scenarios").glob("humaloja_vdc*.toml"))
+
+
+def tracking_error_after(frame, seconds: float) -> float:
+    t = frame["time"].to_numpy()
+    joints = [c.removeprefix("plant.") for c in frame.columns if c.startswith("plant.q[")]
+    error = np.column_stack([frame[f"plant.{j}"] - frame[f"reference.q_ref{j[1:]}"] for j in joints])
+    return float(np.abs(error[t >= seconds - 1e-12]).max())
+
+
+@pytest.mark.parametrize("path", VDC, ids=lambda p: p.stem)
+def test_the_vdc_exports_run_in_libcosim_from_the_ssp_alone_and_track_below_1e3_after_1s(path, fmu_dir, tmp_path):
+    """The VDC scenarios diverge in libcosim at their own step (2 ms: every feedthrough FMU is a
+    step late there); the export declares the step of their [export] table, which libcosim reads
+    from the SSP. Its run equals robofmu's emulation of the exchange at every recorded point (the
+    first 0.3 s compared) and tracks within section 7's 1e-3 rad after 1 s (measured: vdc2
+    4.6e-4, vdc4 2.2e-4)."""
+    scenario = with_overrides(load_scenario(path, fmu_dir), stop=1.2)
+    ssp = export_ssp(scenario, tmp_path / f"{path.stem}.ssp")
+    exported = export_scenario(scenario)
+    assert exported.step == scenario.export_step < scenario.step
+    assert declared_step(ssp) == exported.step
+    theirs = run_ssp(ssp, exported)           # libcosim's from_ssp_file(ssp): the step from the SSP
+    # the scenario's record grid (10 ms, 20 ms) is kept at the smaller step
+    assert exported.step * exported.record_every == pytest.approx(scenario.step * scenario.record_every)
+    assert len(theirs) == exported.n_steps // exported.record_every + 1
+    assert tracking_error_after(theirs, 1.0) < 1e-3
+    ours = simulate_once_per_step(with_overrides(exported, stop=0.3))
+    assert list(theirs.columns) == list(ours.columns)
+    columns = [c for c in ours.columns if c != "time"]
+    assert np.abs(theirs[columns].to_numpy()[:len(ours)] - ours[columns].to_numpy()).max() <= 1e-9
+
+
+def test_an_export_at_a_step_the_exchange_does_not_survive_is_refused(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "vdc2.ssp"
+    args = ["export-ssp", str(VDC[0]), "--out", str(out), "--fmus", str(fmu_dir)]
+    assert main([*args, "--step", "2e-3"]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1 and not out.exists()
+    assert "exchange values once per step" in message and "H = 0.002 s" in message
+    assert "x_hat" in message and "export at a smaller step (--step)" in message
+
+
+def declared_step(ssp) -> float:
+    import zipfile
+    from xml.etree import ElementTree as ET
+
+    from robofmu.engines.ssp import NS, SSD_NAME
+
+    with zipfile.ZipFile(ssp) as archive:
+        ssd = ET.fromstring(archive.read(SSD_NAME))
+    return float(ssd.find(f".//{{{NS['osp']}}}FixedStepAlgorithm").get("baseStepSize"))
+
+
+# ------------------------------------------------------------------------- ecos
+SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
+
+
+@pytest.fixture(scope="module")
+def ecos(tmp_path_factory):
+    pytest.importorskip("ecospy", reason="ecos comes with the ecospy package (pip install ecospy)")
+    from robofmu.engines.ecos import ecos_program
+
+    program = ecos_program()
+    probe = subprocess.run([str(program), "--version"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"ecos does not run here ({(probe.stderr.strip().splitlines() or ['?'])[-1]}); "
+                    "its binary needs Debian's libtbb12 (apt-get install libtbb12)")
+    return program
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_ecos_runs_every_exported_scenario_with_all_its_parameters(path, ecos, fmu_dir, tmp_path):
+    """ecos (a C++ host: the shim loads Python) at the declared step equals robofmu's emulation of
+    its exchange to its CSV's six decimals; one --parameterSet (the system's name) applies the
+    parameters of every component."""
+    from robofmu.engines.ecos import run_ecos
+
+    scenario = with_overrides(load_scenario(path, fmu_dir), stop=0.2)
+    exported = export_scenario(scenario)
+    theirs = run_ecos(export_ssp(scenario, tmp_path / f"{path.stem}.ssp"), exported)
+    ours = simulate_once_per_step(exported, nanosecond_time=False, inputs_before_record=True)
+    columns = [c for c in ours.columns if c != "time"]
+    # ecos counts its steps as int(stop / H) in doubles: its CSV ends at t_N or at t_N-1
+    n = len(theirs)
+    assert n in (len(ours), len(ours) - 1) and list(theirs.columns) == list(ours.columns)
+    np.testing.assert_allclose(theirs["time"], ours["time"][:n], rtol=0, atol=1e-9)
+    assert np.abs(theirs[columns].to_numpy() - ours[columns].to_numpy()[:n]).max() <= 1e-6
+    assert theirs["plant.q[1]"].iloc[0] == scenario.instances["plant"].real_parameters["q0[1]"]
+
+
+def test_ecos_applies_no_parameter_set_that_is_not_named(ecos, fmu_dir, tmp_path):
+    """Why every set of an export has one name: ecos applies only the set named on its command
+    line; here a name that no set has leaves the plant at the FMU's default q0 = 0.5."""
+    from robofmu.engines.ecos import run_ecos
+
+    scenario = export_scenario(with_overrides(load_scenario(SCENARIOS[0], fmu_dir), stop=0.01))
+    ssp = export_ssp(scenario, tmp_path / "p2p.ssp")
+    assert run_ecos(ssp, scenario)["plant.q[1]"].iloc[0] == 3.0
+    assert run_ecos(ssp, scenario, parameter_set="not-a-set")["plant.q[1]"].iloc[0] == 0.5

@@ -73,6 +73,9 @@ def test_not_toml(tmp_path, fmu_dir):
     (("stop = 0.01", 'stop = "ten"'), "experiment.stop: expected a number"),
     (("step = 1e-3", 'step = 1e-3\nordering = "random"'), "experiment.ordering = 'random'"),
     (("[fmus.plant]", "[fmus.plant]\nfnu = 1"), "fmus.plant: unknown field 'fnu'"),
+    (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstep = 3e-3'), "export.step: experiment.stop - start"),
+    (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstep = "fine"'), "export.step: expected a number"),
+    (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstride = 2'), "export.stride: unknown field"),
 ])
 def test_bad_scenario_one_line(tmp_path, fmu_dir, change, expected):
     old, new = change

@@ -72,6 +72,8 @@ def test_connections_are_expanded_to_scalar_connectors_and_parameters_are_exact(
         values = {p.get("name"): float(p.find(q("ssv", "Real")).get("value"))
                   for p in ssvs[f"resources/{name}.ssv"].iter(q("ssv", "Parameter"))}
         assert values == instance.real_parameters  # exact: repr round-trips every double
+        # one name for every set (the system's): ecos applies one named set, not per-instance variants
+        assert ssvs[f"resources/{name}.ssv"].get("name") == ssd.get("name") == "khelfi_p2p_roo"
     assert components["observer"].find(f"{q('ssd', 'ParameterBindings')}/{q('ssd', 'ParameterBinding')}"
                                        ).get("source") == "resources/observer.ssv"
     experiment = ssd.find(q("ssd", "DefaultExperiment"))
@@ -126,3 +128,18 @@ def test_cli_export_ssp(fmu_dir, tmp_path, capsys):
     values = {p.get("name"): p.find(f"{{{NS['ssv']}}}Real").get("value") for p in plant.iter(f"{{{NS['ssv']}}}Parameter")}
     assert values["q0[1]"] == "1.0" and values["q0[2]"] == "0.5"
     assert main(["export-ssp", str(SCENARIOS[0]), "--out", str(tmp_path / "x.zip"), "--fmus", str(fmu_dir)]) == 2
+
+
+def test_the_export_declares_the_scenarios_export_step_and_keeps_its_record_grid(fmu_dir):
+    from robofmu.engines.ssp import export_scenario, system_structure
+
+    vdc2 = scenario("humaloja_vdc2", fmu_dir)
+    assert (vdc2.step, vdc2.record_every, vdc2.export_step, vdc2.ordering) == (2e-3, 5, 5e-4, "gauss-seidel")
+    exported = export_scenario(vdc2)
+    assert (exported.step, exported.record_every, exported.ordering) == (5e-4, 20, "jacobi")
+    assert export_scenario(exported) == exported                       # applying it twice changes nothing
+    step = system_structure(exported).find(f".//{{{NS['osp']}}}FixedStepAlgorithm").get("baseStepSize")
+    assert float(step) == 5e-4
+    # --step is the step of every engine, the export's too; a scenario without [export] keeps its own
+    assert export_scenario(with_overrides(vdc2, step=1e-3)).step == 1e-3
+    assert export_scenario(scenario("khelfi_p2p_roo", fmu_dir)).step == 1e-3

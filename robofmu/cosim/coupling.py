@@ -125,6 +125,10 @@ class GaussSeidel:
 class OncePerStep:
     initial_exchange: bool = True
     nanosecond_time: bool | None = None
+    # ecos: right after the transfer every FMU's inputs are set (and its outputs read again,
+    # which is what ecos records); libcosim sets them at the start of the next step. The
+    # dynamics are the same, a recorded feedthrough output is computed from the new inputs.
+    inputs_before_record: bool = False
     name = "once-per-step"
 
     def plan(self, scenario: Scenario) -> CallPlan:
@@ -177,10 +181,15 @@ class OncePerStep:
         initialize = schedule.full if schedule else ()
         after_initialize = (schedule.full if schedule else ()) + tuple(gets) + (transfer if schedule else ())
         steps = tuple(Action(Kind.DO_STEP, i) for i in range(len(names)))
+        if self.inputs_before_record:
+            after_initialize += sets
+            step = steps + tuple(gets) + transfer + sets
+        else:
+            step = sets + steps + tuple(gets) + transfer
         nanoseconds = self.initial_exchange if self.nanosecond_time is None else self.nanosecond_time
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(scenario.connections),
                         initialize=initialize, after_initialize=after_initialize,
-                        step=sets + steps + tuple(gets) + transfer, record=tuple(record),
+                        step=step, record=tuple(record),
                         record_slots=tuple(record_slots),
                         clock=Clock.NANOSECONDS if nanoseconds else Clock.NOMINAL).check()
 

@@ -23,6 +23,9 @@ A scenario is TOML data (nothing in it is executed)::
     variables = ["plant.q", "observer.dq_hat"]   # default: every output
     every = 1                             # every m-th communication point
 
+    [export]                              # optional: what an SSP export declares
+    step = 5e-4                           # for tools that exchange once per step (default: step)
+
 Everything is checked against the FMUs' model descriptions when loaded;
 each problem is one :class:`~robofmu.errors.RobofmuError` line naming the
 file and the field.
@@ -149,6 +152,8 @@ class Scenario:
     order: list[str] | None
     record: list[tuple[str, str]]    # (instance, variable)
     record_every: int
+    # the step an SSP export declares (tools that exchange once per step); None: ``step``
+    export_step: float | None = None
 
     @property
     def label(self) -> str:
@@ -225,7 +230,7 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     label = str(path) if path else "scenario"
     scenario_dir = path.parent if path else Path.cwd()
     fmu_dir = Path(fmu_dir) if fmu_dir else default_fmu_dir()
-    known_keys = {"description", "connections", "experiment", "fmus", "record"}
+    known_keys = {"description", "connections", "experiment", "fmus", "record", "export"}
     for key in data:
         if key not in known_keys:
             raise RobofmuError(f"{label}: unknown field {key!r} (expected one of {', '.join(sorted(known_keys))})")
@@ -289,8 +294,19 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise RobofmuError(f"{label}: record.every = {every!r}: expected a whole number >= 1")
 
+    export = _table(data, "export", label)
+    for key in export:
+        if key != "step":
+            raise RobofmuError(f"{label}: export.{key}: unknown field (expected step)")
+    export_step = export.get("step")
+    if export_step is not None:
+        if isinstance(export_step, bool) or not isinstance(export_step, (int, float)):
+            raise RobofmuError(f"{label}: export.step: expected a number, got {export_step!r}")
+        export_step = float(export_step)
+        steps_between(start, stop, export_step, f"{label}: export.step")
+
     scenario = Scenario(path, str(data.get("description", "")), instances, connections, start, stop,
-                        step, ordering, order, record, every)
+                        step, ordering, order, record, every, export_step)
     scenario.n_steps  # checks step and stop now
     return scenario
 
@@ -370,7 +386,8 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
                    settings: dict[str, object] | None = None, every: int | None = None) -> Scenario:
     """A copy with the CLI's --step/--ordering/--stop/--set applied and checked.
 
-    ``settings`` maps ``"instance.name"`` to a value (number, list or string).
+    ``settings`` maps ``"instance.name"`` to a value (number, list or string). A ``step`` is
+    the step of every engine: it replaces the scenario's ``[export] step`` too.
     """
     label = scenario.label
     scenario = replace(scenario, instances={k: replace(v, real_parameters=dict(v.real_parameters),
@@ -378,6 +395,7 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
                                             for k, v in scenario.instances.items()})
     if step is not None:
         scenario.step = float(step)
+        scenario.export_step = None
     if stop is not None:
         scenario.stop = float(stop)
     if ordering is not None:
@@ -398,6 +416,8 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
         inst.real_parameters.update(reals)
         inst.string_parameters.update(strings)
     steps_between(scenario.start, scenario.stop, scenario.step, label)
+    if scenario.export_step is not None:
+        steps_between(scenario.start, scenario.stop, scenario.export_step, f"{label}: export.step")
     return scenario
 
 

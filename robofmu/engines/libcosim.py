@@ -99,14 +99,16 @@ def _real_samples(observer, slave: int, vr: int, count: int, wrap_function, libc
     return np.array(steps[:n]), np.array(times[:n]), np.array(values[:n])
 
 
-def _run_here(ssp_path: str, step_ns: int, stop_ns: int, n_steps: int,
+def _run_here(ssp_path: str, stop_ns: int, n_steps: int,
               record: list[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray, str]:
     """libcosim in this process: (times in ns, values [n_points x len(record)], error message or "")."""
     (CosimExecution, CosimObserver, CosimVariableType, CosimLogLevel, log_output_level,
      get_last_error_message, libcosimc, wrap_function) = _libcosimpy()
     log_output_level(CosimLogLevel.WARNING)
     try:
-        execution = CosimExecution.from_ssp_file(ssp_path, step_size=step_ns)
+        # the step as a libcosim user gets it: from the SSP's OSP annotation (the step the
+        # export declares); a different one would show as a wrong number of samples
+        execution = CosimExecution.from_ssp_file(ssp_path)
     except AssertionError:
         return np.zeros(0), np.zeros((0, len(record))), f"libcosim could not load {ssp_path}: " \
             f"{get_last_error_message()}"
@@ -148,7 +150,7 @@ def _worker(argv: list[str]) -> int:
 
     ssp, spec_path, out = argv
     spec = json.loads(Path(spec_path).read_text())
-    times, data, message = _run_here(ssp, spec["step_ns"], spec["stop_ns"], spec["n_steps"],
+    times, data, message = _run_here(ssp, spec["stop_ns"], spec["n_steps"],
                                      [tuple(r) for r in spec["record"]])
     np.savez(out, times=times, data=data, message=np.array(message))
     return 0
@@ -185,7 +187,7 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
     n_steps = scenario.n_steps
     with tempfile.TemporaryDirectory(prefix="robofmu_libcosim_") as tmp:
         spec, out = Path(tmp) / "spec.json", Path(tmp) / "result.npz"
-        spec.write_text(json.dumps({"step_ns": step_ns, "stop_ns": stop_ns, "n_steps": n_steps,
+        spec.write_text(json.dumps({"stop_ns": stop_ns, "n_steps": n_steps,
                                     "record": scenario.record}))
         child = subprocess.run([sys.executable, "-m", "robofmu.engines.libcosim", str(Path(ssp_path).resolve()),
                                 str(spec), str(out)], capture_output=True, text=True)
@@ -217,34 +219,43 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
 def simulate_libcosim(scenario: Scenario, keep_ssp=None) -> pd.DataFrame:
     """Run a scenario in libcosim through an SSP export; same frame as robofmu's master.
 
-    libcosim has one algorithm, fixed-step Jacobi with one exchange per step;
-    the scenario's ``ordering`` does not apply (a note goes to stderr for
-    gauss-seidel scenarios).
+    libcosim has one algorithm, fixed-step Jacobi with one exchange per step, and runs at the
+    step the export declares (:func:`robofmu.engines.ssp.export_scenario`: the scenario's
+    ``[export] step``, else its own); a note goes to stderr when that is not the scenario's
+    step or ordering.
     """
-    from .ssp import export_ssp
+    from .ssp import export_scenario, export_ssp
 
+    exported = export_scenario(scenario)
     if scenario.ordering != "jacobi":
         print(f"robofmu: note: libcosim steps all FMUs in parallel with one exchange per step "
               f"(Jacobi); the scenario's ordering {scenario.ordering!r} does not apply",
               file=sys.stderr)
+    if exported.step != scenario.step:
+        print(f"robofmu: note: libcosim runs at the step the export declares, H = {exported.step:g} s "
+              f"(the scenario's [export] step), not at its own {scenario.step:g} s", file=sys.stderr)
     with tempfile.TemporaryDirectory(prefix="robofmu_libcosim_") as tmp:
         ssp = Path(keep_ssp) if keep_ssp else Path(tmp) / f"{scenario.path.stem if scenario.path else 'run'}.ssp"
-        export_ssp(scenario, ssp)
-        return run_ssp(ssp, scenario)
+        export_ssp(exported, ssp)
+        return run_ssp(ssp, exported)
 
 
 # ------------------------------------------------ robofmu's master, libcosim's exchange
 def simulate_once_per_step(scenario: Scenario, initial_exchange: bool = True,
-                           nanosecond_time: bool | None = None, loop: str | None = None) -> pd.DataFrame:
+                           nanosecond_time: bool | None = None, loop: str | None = None,
+                           inputs_before_record: bool = False) -> pd.DataFrame:
     """robofmu's master in libcosim's semantics; ``initial_exchange=False``: fmpy.ssp's.
 
     The coupling algorithm :class:`robofmu.cosim.coupling.OncePerStep` on robofmu's loops;
     ``nanosecond_time`` (default: on for libcosim's semantics, off for fmpy's) passes the FMUs
     libcosim's times and step sizes instead of t_k = start + k H and H. (This matters: our
     FMUs split a step into ceil(H / h_int) substeps with a relative slack, and near t = 8 s an
-    ulp of t is 1.8e-12 of H = 1 ms.)
+    ulp of t is 1.8e-12 of H = 1 ms.) ``inputs_before_record=True`` gives ecos's (see
+    :mod:`robofmu.engines.ecos`): the same dynamics, recorded outputs read after the next inputs
+    are set.
     """
-    return simulate(scenario, coupling=OncePerStep(initial_exchange, nanosecond_time), loop=loop)
+    return simulate(scenario, coupling=OncePerStep(initial_exchange, nanosecond_time, inputs_before_record),
+                    loop=loop)
 
 
 if __name__ == "__main__":

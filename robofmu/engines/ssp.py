@@ -14,6 +14,18 @@ The archive holds
   as an SSV 1.0 parameter set, bound to its component by an ``ssd:ParameterBinding``.
   The names are the FMU's variable names, as SSP requires for FMU components.
   An instance without scenario parameters gets no binding (the FMU's defaults).
+  Every set carries the same name, the system's (the scenario's file name): ecos reads
+  differently named sets as alternative variants and applies none of them by default.
+
+The step the export declares (:func:`export_scenario`): the tools that read an SSP
+(libcosim, fmpy.ssp, ecos) exchange values once per step, Jacobi-style, so every
+direct-feedthrough FMU in a chain adds one step of delay that robofmu's master does not
+have. A scenario whose loop does not tolerate that delay at its own step names the step
+it does tolerate in ``[export] step`` (found by measurement, see the scenario file); the
+export declares that step and first runs robofmu's emulation of the once-per-step exchange
+(:func:`robofmu.engines.libcosim.simulate_once_per_step`) over the first
+:data:`CHECK_SECONDS`: an export whose run fails there is refused with one line that says
+why and what to do.
 
 What the importing tools make of it (measured; see docs/interoperability.md):
 libcosim reads all of it, parameter bindings and step included. fmpy's
@@ -33,7 +45,10 @@ from xml.etree import ElementTree as ET
 
 import pandas as pd
 
+from dataclasses import replace
+
 from ..cosim.atomic import replacing
+from ..cosim.master import RunFailed
 from ..errors import RobofmuError
 from ..cosim.scenario import Instance, Scenario
 
@@ -51,6 +66,7 @@ SSD_NAME = "SystemStructure.ssd"
 OSP_ANNOTATION = "com.opensimulationplatform"
 ROBOFMU_ANNOTATION = "org.robofmu.experiment"
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+CHECK_SECONDS = 0.2   # how much of an export robofmu runs in the once-per-step exchange first
 
 
 def _q(prefix: str, tag: str) -> str:
@@ -80,9 +96,10 @@ def _units_of(instance: Instance) -> dict[str, str | None]:
             for v in instance.fmu.model_description.modelVariables}
 
 
-def parameter_set(instance: Instance) -> ET.Element:
-    """The instance's scenario parameters as an ``ssv:ParameterSet`` (FMU variable names)."""
-    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": instance.name})
+def parameter_set(instance: Instance, name: str) -> ET.Element:
+    """The instance's scenario parameters as an ``ssv:ParameterSet`` called ``name`` (the
+    system's: one name for every set, see the module docstring), FMU variable names."""
+    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": name})
     parameters = ET.SubElement(root, _q("ssv", "Parameters"))
     units = _units_of(instance)
     for name, value in instance.real_parameters.items():
@@ -188,11 +205,48 @@ def _xml_bytes(root: ET.Element) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
 
-def export_ssp(scenario: Scenario, out) -> Path:
-    """Write ``scenario`` as an SSP archive at ``out`` (atomically); returns the path."""
+def export_scenario(scenario: Scenario) -> Scenario:
+    """The scenario as the SSP's tools run it: at the ``[export] step`` (else its own step),
+    Jacobi (their only ordering), the recorded points kept at the same times where the steps
+    allow. Applying it twice changes nothing."""
+    step = scenario.export_step or scenario.step
+    interval = scenario.step * scenario.record_every
+    every = round(interval / step)
+    every = every if every >= 1 and abs(every * step - interval) <= 1e-9 * interval else scenario.record_every
+    return replace(scenario, step=step, export_step=step, ordering="jacobi", record_every=every)
+
+
+def check_once_per_step(scenario: Scenario) -> None:
+    """Run the first :data:`CHECK_SECONDS` of ``scenario`` (as :func:`export_scenario` gives it)
+    in robofmu's emulation of the once-per-step exchange; a failed run is a one-line
+    RobofmuError saying why and what to do."""
+    from .libcosim import simulate_once_per_step
+
+    stop = min(scenario.stop, scenario.start + CHECK_SECONDS)
+    n = round((stop - scenario.start) / scenario.step)
+    short = replace(scenario, stop=scenario.start + n * scenario.step) if n >= 1 else scenario
+    try:
+        simulate_once_per_step(short)
+    except RunFailed as failure:
+        reason = str(failure).splitlines()[0]
+        raise RobofmuError(
+            f"{scenario.label}: not exported: tools that read an SSP (libcosim, fmpy.ssp, ecos) exchange "
+            f"values once per step, and at H = {scenario.step:g} s that run fails ({reason}); export at "
+            f"a smaller step (--step) or set [export] step in the scenario") from None
+
+
+def export_ssp(scenario: Scenario, out, check: bool = True) -> Path:
+    """Write ``scenario`` as an SSP archive at ``out`` (atomically); returns the path.
+
+    The archive declares the step of :func:`export_scenario`; with ``check`` the export is
+    first run briefly in the once-per-step exchange (:func:`check_once_per_step`).
+    """
     out = Path(out)
     if out.suffix != ".ssp":
         raise RobofmuError(f"--out {out}: an SSP archive must end in .ssp")
+    scenario = export_scenario(scenario)
+    if check:
+        check_once_per_step(scenario)
     # the archive is closed before replacing() moves it into place
     with replacing(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
         archive.writestr(SSD_NAME, _xml_bytes(system_structure(scenario)))
@@ -202,7 +256,8 @@ def export_ssp(scenario: Scenario, out) -> Path:
                 archive.write(instance.fmu.path, fmu_path(instance))
                 written.add(fmu_path(instance))
             if instance.real_parameters or instance.string_parameters:
-                archive.writestr(ssv_path(instance.name), _xml_bytes(parameter_set(instance)))
+                archive.writestr(ssv_path(instance.name),
+                                 _xml_bytes(parameter_set(instance, system_name(scenario))))
     return out
 
 
