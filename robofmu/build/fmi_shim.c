@@ -94,6 +94,9 @@
  * not made to be initialized twice in a process (numpy refuses to be imported
  * again), and a host may unload and load an FMU again; the operating system
  * reclaims it at exit.  A Python host's interpreter is never touched.
+ * (Two FMUs' shims instantiated for the very first time at the same moment
+ * from two threads of a C host could both try to start the interpreter: each
+ * shim copy has its own once-flag.  The hosts tried instantiate one at a time.)
  *
  * Exit
  * ----
@@ -432,6 +435,8 @@ static int ensure_python(void)
     if (py.IsInitialized())
         return 1;
     program = setting(PYTHON_VARIABLE, g_python);
+    /* (A program that does not exist here, say on another machine, is harmless:
+     * CPython then falls back to libpython's own prefix; measured.) */
     if (program[0] != '\0' && py.DecodeLocale != NULL && py.SetProgramName != NULL) {
         /* Python keeps the pointer: deliberately never freed.  The program
          * name decides sys.prefix, so a virtual environment's packages are found. */
