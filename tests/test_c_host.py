@@ -110,8 +110,8 @@ def test_a_c_host_under_valgrind_has_no_invalid_access(host, fmus):
 def test_a_python_host_under_valgrind_has_no_invalid_access_at_exit(fmu_dir):
     """fmpy's command line, as tests/test_fmpy_cli.py runs it. Before the shim released
     pythonfmu's PyState, every such process read and decremented freed memory at exit
-    (finalizePythonInterpreter from _dl_fini); in 15 of 300 parallel runs glibc then aborted
-    with "corrupted double-linked list"."""
+    (finalizePythonInterpreter from _dl_fini); in 15 and 17 of 300 parallel runs glibc then
+    aborted with "corrupted double-linked list", now in 0 of 1,300."""
     import sys
 
     under_valgrind([sys.executable, "-m", "fmpy.cli", "simulate", str(fmu_dir / "Reference.fmu"),
