@@ -416,9 +416,7 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
         inst.real_parameters.update(reals)
         inst.string_parameters.update(strings)
     steps_between(scenario.start, scenario.stop, scenario.step, label)
-    if scenario.export_step is not None:
-        steps_between(scenario.start, scenario.stop, scenario.export_step, f"{label}: export.step")
-    return scenario
+    return scenario   # (an export step that does not divide a new stop is an error of the export)
 
 
 def parse_setting(text: str) -> tuple[str, object]:

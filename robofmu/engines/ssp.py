@@ -14,8 +14,9 @@ The archive holds
   as an SSV 1.0 parameter set, bound to its component by an ``ssd:ParameterBinding``.
   The names are the FMU's variable names, as SSP requires for FMU components.
   An instance without scenario parameters gets no binding (the FMU's defaults).
-  Every set carries the same name, the system's (the scenario's file name): ecos reads
-  differently named sets as alternative variants and applies none of them by default.
+  Every set carries the same name, the system's (the scenario's file name): ecos applies
+  the one set named on its command line (``--parameterSet``) and took per-instance names
+  for alternatives, applying one instance's parameters only.
 
 The step the export declares (:func:`export_scenario`): the tools that read an SSP
 (libcosim, fmpy.ssp, ecos) exchange values once per step, Jacobi-style, so every
@@ -40,12 +41,11 @@ prefixes are written.
 from __future__ import annotations
 
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import pandas as pd
-
-from dataclasses import replace
 
 from ..cosim.atomic import replacing
 from ..cosim.master import RunFailed
@@ -96,10 +96,10 @@ def _units_of(instance: Instance) -> dict[str, str | None]:
             for v in instance.fmu.model_description.modelVariables}
 
 
-def parameter_set(instance: Instance, name: str) -> ET.Element:
-    """The instance's scenario parameters as an ``ssv:ParameterSet`` called ``name`` (the
+def parameter_set(instance: Instance, set_name: str) -> ET.Element:
+    """The instance's scenario parameters as an ``ssv:ParameterSet`` called ``set_name`` (the
     system's: one name for every set, see the module docstring), FMU variable names."""
-    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": name})
+    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": set_name})
     parameters = ET.SubElement(root, _q("ssv", "Parameters"))
     units = _units_of(instance)
     for name, value in instance.real_parameters.items():
