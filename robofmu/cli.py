@@ -61,6 +61,10 @@ def _run(args) -> int:
         print(f"robofmu: warning: {warning}", file=sys.stderr)
     write_result(frame, out)
     ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
+    if args.engine == "libcosim":
+        from .engines.ssp import export_scenario
+
+        scenario = export_scenario(scenario)   # the step libcosim ran at
     print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({ordering}) "
           f"to t = {scenario.stop:g} s in {elapsed:.2f} s -> {out} ({len(frame)} rows, "
           f"{len(frame.columns) - 1} signals)")
