@@ -143,3 +143,23 @@ def test_the_export_declares_the_scenarios_export_step_and_keeps_its_record_grid
     # --step is the step of every engine, the export's too; a scenario without [export] keeps its own
     assert export_scenario(with_overrides(vdc2, step=1e-3)).step == 1e-3
     assert export_scenario(scenario("khelfi_p2p_roo", fmu_dir)).step == 1e-3
+
+
+def test_fmpy_simulates_the_vdc2_export_at_its_declared_step(fmu_dir, tmp_path):
+    """fmpy's simulate_ssp cannot set Strings: the VDC observer's measurement_hold is bound at its
+    FMU default and left out; a String that is not the default stays an error."""
+    from robofmu.engines.ssp import export_scenario
+    from robofmu.errors import RobofmuError
+
+    s = export_scenario(scenario("humaloja_vdc2", fmu_dir, stop=0.1))
+    ssp = export_ssp(s, tmp_path / "vdc2.ssp")
+    theirs = simulate_with_fmpy(ssp, stop_time=0.1, step_size=s.step)
+    ours = simulate_once_per_step(s, initial_exchange=False)
+    columns = [c for c in ours.columns if c != "time"]
+    rows = theirs.iloc[s.record_every - 1::s.record_every]   # fmpy: every step, row k holds t_k+1
+    assert len(rows) == len(ours) - 1
+    assert np.abs(rows[columns].to_numpy() - ours[columns].to_numpy()[1:]).max() <= 1e-9
+    other = export_ssp(with_overrides(s, settings={"observer.measurement_hold": "extrapolate"}), tmp_path / "x.ssp",
+                       check=False)
+    with pytest.raises(RobofmuError, match="measurement_hold is a String parameter"):
+        fmpy_parameter_set(other)

@@ -296,7 +296,9 @@ def fmpy_parameter_set(ssp_path):
     ``fmpy.ssp.simulation.simulate_ssp`` does not apply the bindings in the SSD;
     it takes a ``ParameterSet`` whose names start with the component's path
     (``plant.q0[1]``). This reads the SSD with fmpy's reader (which validates it
-    and the SSVs) and renames each bound parameter accordingly.
+    and the SSVs) and renames each bound parameter accordingly. simulate_ssp cannot set
+    a String: one that binds the FMU's own start value is left out (the FMU has it
+    already), any other is a RobofmuError.
     """
     from fmpy.ssp.ssd import Parameter, ParameterSet, find_components, read_ssd
 
@@ -306,6 +308,8 @@ def fmpy_parameter_set(ssp_path):
         for binding in component.parameterBindings:
             for values in binding.parameterValues:
                 for p in values.parameters:
+                    if p.type == "String" and p.value == _start_values(ssp_path, component.source).get(p.name):
+                        continue
                     if p.type != "Real":
                         raise RobofmuError(f"{ssp_path}: {component.name}.{p.name} is a {p.type} "
                                            "parameter; fmpy's simulate_ssp sets Real, Integer and "
@@ -314,6 +318,17 @@ def fmpy_parameter_set(ssp_path):
                     parameter.type, parameter.value = p.type, p.value
                     merged.parameters.append(parameter)
     return merged
+
+
+def _start_values(ssp_path, fmu_member: str) -> dict[str, str | None]:
+    """The start values of an FMU inside the SSP archive, by variable name."""
+    import io
+
+    from fmpy import read_model_description
+
+    with zipfile.ZipFile(ssp_path) as archive:
+        md = read_model_description(io.BytesIO(archive.read(fmu_member)))
+    return {v.name: v.start for v in md.modelVariables}
 
 
 def simulate_with_fmpy(ssp_path, stop_time: float, step_size: float,
