@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import require
+from .errors import ModelError, require
 
 Rhs = Callable[[float, np.ndarray], np.ndarray]
 
@@ -26,14 +26,24 @@ METHODS = ("rk4", "euler")
 HOLDS = ("start", "end")
 
 
+# Internal steps per communication step: beyond this an h_int is a mistake (at some 10 us a
+# substep the run would crawl, looking hung), and the step fails with a message saying so.
+MAX_SUBSTEPS = 100_000
+
+
 def substeps(step: float, h_max: float) -> int:
-    """Number of equal substeps of at most ``h_max`` that cover ``step`` (ceil(H/h_int)).
+    """Number of equal substeps of at most ``h_max`` that cover ``step`` (ceil(H/h_int)), at
+    most :data:`MAX_SUBSTEPS` (raises ModelError naming h_int).
 
     The relative slack keeps 1e-3/1e-4 at 10 substeps instead of 11, also when a
     host passes H give or take an ulp of t (libcosim computes the step size as a
     difference of two times: 1.8e-12 H off at t = 8 s for H = 1 ms).
     """
-    return max(1, math.ceil(step / h_max * (1.0 - 1e-9)))
+    ratio = step / h_max * (1.0 - 1e-9)
+    if not ratio <= MAX_SUBSTEPS:   # (the message only when needed: this runs every step)
+        raise ModelError(f"h_int = {h_max:g} s: {ratio:.3g} internal steps per communication step of "
+                         f"{step:g} s, more than {MAX_SUBSTEPS}: choose h_int >= {step / MAX_SUBSTEPS:.3g} s")
+    return max(1, math.ceil(ratio))
 
 
 def _on_lists(rhs: Rhs) -> Rhs:

@@ -103,7 +103,7 @@ step = 0.008   # fmpy's default communication step for this FMU (stepSize 1e-3, 
 ordering = "jacobi"
 [fmus.plant]
 fmu = "{(Path(fmu_dir) / 'BN2DoF.fmu').as_posix()}"
-parameters = {{ q0 = [1.5, 0.5] }}
+parameters = {{ q0 = [1.5, 0.5], tau = [0.0, 0.0] }}   # no torque: the input is set, not left open
 ''')
     ours = simulate(load_scenario(scenario_file, fmu_dir))
     write_result(ours, tmp_path / "robofmu.csv")

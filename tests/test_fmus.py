@@ -407,7 +407,7 @@ def test_bad_parameter_via_simulate_fmu_prints_message(fmu_path, capfd):
                      stop_time=0.01)
     assert raised.value.status == FMI_ERROR
     out = capfd.readouterr().out
-    assert "[ERROR] ReducedOrderObserver: integrator = 'midpoint'" in out
+    assert "[ERROR] ReducedOrderObserver: invalid parameter: integrator = 'midpoint'" in out
 
 
 def test_good_parameters_initialize(instance):

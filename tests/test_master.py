@@ -118,10 +118,14 @@ def test_divergence_names_fmu_variable_and_time(fmu_dir):
 
 
 def test_bad_parameter_fails_initialization_with_its_name(fmu_dir):
+    """A parameter the FMU rejects is said to be one (issue 13), not an FMI call's failure."""
+    from robofmu.cosim.master import InvalidParameter
+
     s = with_overrides(load_scenario(SCENARIOS / "khelfi_p2p_roo.toml", fmu_dir),
                        settings={"observer.R2": [1.0, 0.0]})
-    with pytest.raises(RunFailed, match=r"observer: fmi2.* failed with status error at t = 0 s: .*R2\[2\]"):
+    with pytest.raises(InvalidParameter, match=r"^observer: invalid parameter: R2\[2\] = 0.0: must be nonzero") as info:
         simulate(s)
+    assert isinstance(info.value, RunFailed) and not info.value.diverged and "fmi2" not in str(info.value)
 
 
 def test_result_csv_is_fmpy_format_and_atomic(fmu_dir, tmp_path):

@@ -21,8 +21,9 @@ def run(fmu_dir, observer: str, parameters: dict, stop=0.5):
         "experiment": {"stop": stop, "step": 1e-4, "ordering": "gauss-seidel"},
         "fmus": {
             "plant": {"fmu": "BN2DoF", "parameters": {"q0": q0, "dq0": [1.0, -1.0], "Fv": [0.0, 0.0],
-                                                      "h_int": 1e-4}},
-            "observer": {"fmu": observer, "parameters": {"Fv": [0.0, 0.0], "h_int": 1e-4, **parameters}},
+                                                      "h_int": 1e-4, "tau": [0.0, 0.0]}},
+            "observer": {"fmu": observer, "parameters": {"Fv": [0.0, 0.0], "h_int": 1e-4, "tau": [0.0, 0.0],
+                                                         **parameters}},
         },
     }
     frame = simulate(parse_scenario(data, None, fmu_dir))

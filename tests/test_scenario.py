@@ -20,6 +20,7 @@ parameters = { q0 = [3.0, -2.0] }
 fmu = "ReducedOrderObserver"
 [fmus.controller]
 fmu = "PDGravity"
+parameters = { q_ref = [0.0, 0.0], dq_ref = [0.0, 0.0], ddq_ref = [0.0, 0.0] }   # a constant set-point
 """
 
 
@@ -70,7 +71,7 @@ def test_not_toml(tmp_path, fmu_dir):
     (("step = 1e-3", "step = 0.0"), "experiment.step = 0.0: must be a positive"),
     (("step = 1e-3", "step = -1e-3"), "experiment.step = -0.001: must be a positive"),
     (("stop = 0.01", "stop = 0.0105"), "is not a whole multiple of the step"),
-    (("stop = 0.01", 'stop = "ten"'), "experiment.stop: expected a number"),
+    (("stop = 0.01", 'stop = "ten"'), "experiment.stop: expected a finite number of seconds"),
     (("step = 1e-3", 'step = 1e-3\nordering = "random"'), "experiment.ordering = 'random'"),
     (("[fmus.plant]", "[fmus.plant]\nfnu = 1"), "fmus.plant: unknown field 'fnu'"),
     (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstep = 3e-3'), "export.step: experiment.stop - start"),

@@ -11,9 +11,11 @@ pythonfmu leaves out and what users importing the FMUs into other tools need:
   so a direct-feedthrough output is right after ``fmi2SetReal`` at a
   communication point, with no ``fmi2DoStep`` in between;
 * fail-loud initialisation and stepping: a bad parameter or a non-finite state
-  gives ``fmi2Error`` with a log message that names the variable. (pythonfmu
-  0.7's binary reports any Python exception as fmi2Fatal; ``robofmu build``
-  installs a small shim, ``robofmu/build/fmi_shim.c``, that reports it as fmi2Error.)
+  gives ``fmi2Error`` with a log message that names the variable; a parameter rejected by
+  ``setup()`` is logged as ``invalid parameter: ...`` (:data:`INVALID_PARAMETER`), which the
+  master reports as bad input, not as a failed run. (pythonfmu 0.7's binary reports any
+  Python exception as fmi2Fatal; ``robofmu build`` installs a small shim,
+  ``robofmu/build/fmi_shim.c``, that reports it as fmi2Error.)
 * what the study may ask the model (:mod:`robofmu.study.models`): a class names its
   ``role`` ("plant", "observer", "controller", "reference") and its ``study`` interface
   (``"module:Class"``, a class of the model math that is built from the FMU's parameter
@@ -40,6 +42,9 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from robomodels.errors import ModelError
+
+# The log message of a parameter rejected by setup() starts so (robofmu.cosim.master reads it).
+INVALID_PARAMETER = "invalid parameter: "
 
 # Unit name -> exponents of the SI base units (FMI 2.0 section 2.2.2).
 UNITS: dict[str, dict[str, int]] = {
@@ -195,8 +200,9 @@ class RobotFmu(Fmi2Slave):
         """Integrate the state over [t, t+h] with the inputs held."""
 
     # ------------------------------------------------------------ FMI calls
-    def _fail(self, error: Exception) -> None:
-        self.log(f"{self.instance_name}: {error}", Fmi2Status.error)
+    def _fail(self, error: Exception, in_setup: bool = False) -> None:
+        prefix = INVALID_PARAMETER if in_setup else ""
+        self.log(f"{self.instance_name}: {prefix}{error}", Fmi2Status.error)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = float(start_time)
@@ -208,6 +214,10 @@ class RobotFmu(Fmi2Slave):
     def exit_initialization_mode(self):
         try:
             self.setup()
+        except ModelError as error:
+            self._fail(error, in_setup=True)
+            raise
+        try:
             self.compute_outputs()
         except ModelError as error:
             self._fail(error)
@@ -235,9 +245,13 @@ class RobotFmu(Fmi2Slave):
         return True
 
     def _refresh_outputs(self) -> None:
-        try:
-            if self._in_initialization:
+        if self._in_initialization:
+            try:
                 self.setup()  # outputs in initialisation mode follow the parameters just set
+            except ModelError as error:
+                self._fail(error, in_setup=True)
+                raise
+        try:
             self.compute_outputs()
         except ModelError as error:
             self._fail(error)

@@ -10,39 +10,60 @@
 An FMU is rebuilt when it is missing or its manifest's digest differs from the one its
 sources would give now (sources, packed modules, shim source, pythonfmu version, build
 format): a content hash, not file times.
+
+A build works in a scratch folder ``.build_*`` inside the FMU folder (removed at the end, also
+on an interrupt; one left by a killed build is removed by the next) and moves each finished
+FMU into place on its own, so an interrupted build has replaced the FMUs it finished and left
+the others as they were. Concurrent builds of one folder take turns (an ``flock`` on the folder
+itself: no lock file is left behind).
 """
 from __future__ import annotations
 
 import fcntl
 import os
-import tempfile
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from typing import Callable
 
-from .pack import MANIFEST, build_fmu, manifest, packed_package_name, read_manifest
+from .pack import MANIFEST, build_fmu, content_hash, manifest, packed_package_name, read_manifest
 from .sources import ModelSource, model_names, model_sources
 from .shim import SHIM_SOURCE
 
-__all__ = ["ModelSource", "build_all", "build_fmu", "ensure_built", "model_names", "model_sources",
+__all__ = ["ModelSource", "build_all", "build_fmu", "content_hash", "ensure_built", "model_names", "model_sources",
            "packed_package_name", "read_manifest", "stale_fmus", "MANIFEST"]
 
 
-def build_all(out_dir: Path, shim: bool = True, sources: list[ModelSource] | None = None) -> list[Path]:
-    """Build every FMU (or ``sources``) into ``out_dir``. Each FMU is built in a scratch folder
-    and moved into place with ``os.replace``, so a reader never sees a half-written FMU."""
-    out_dir = Path(out_dir)
+SCRATCH = ".build_"
+
+
+def build_all(out_dir: Path, shim: bool = True, sources: list[ModelSource] | None = None,
+              on_built: Callable[[Path], None] | None = None, lock: bool = True) -> list[Path]:
+    """Build every FMU (or ``sources``) into ``out_dir``; ``on_built(path)`` after each. Each FMU
+    is built in a scratch folder and moved into place with ``os.replace``, so a reader never
+    sees a half-written FMU (see the module docstring)."""
+    from ..cosim.atomic import check_folder, check_output
+    from ..cosim.lifetime import reap, scratch_dir
+
+    out_dir = check_folder(out_dir, "--fmus")
+    sources = model_sources() if sources is None else sources
+    for source in sources:
+        check_output(out_dir / f"{source.name}.fmu")
     out_dir.mkdir(parents=True, exist_ok=True)
     built = []
-    with tempfile.TemporaryDirectory(prefix=".build_", dir=out_dir) as tmp:
+    with _locked(out_dir) if lock else nullcontext(), scratch_dir("", folder=out_dir, prefix=SCRATCH) as tmp:
+        reap(out_dir, prefix=SCRATCH)
         shim_so = None
         if shim:
             from .shim import compile_shim
 
-            shim_so = compile_shim(Path(tmp))
-        for source in (model_sources() if sources is None else sources):
-            fmu = build_fmu(source, Path(tmp), shim_so, SHIM_SOURCE)
-            final = out_dir / fmu.name
+            shim_so = compile_shim(tmp)
+        for source in sources:
+            fmu = build_fmu(source, tmp, shim_so, SHIM_SOURCE)
+            final = check_output(out_dir / fmu.name)
             os.replace(fmu, final)
             built.append(final)
+            if on_built is not None:
+                on_built(final)
     return built
 
 
@@ -62,15 +83,27 @@ def stale_fmus(out_dir: Path) -> list[str]:
 def ensure_built(out_dir: Path) -> list[str]:
     """Build the FMUs that are stale (:func:`stale_fmus`); returns their names.
 
-    An exclusive lock on ``out_dir/.build.lock`` keeps concurrent runs (a sweep's workers,
-    parallel test sessions) from building over each other.
+    An exclusive lock on the folder keeps concurrent runs (a sweep's workers, parallel test
+    sessions) from building over each other.
     """
-    out_dir = Path(out_dir)
+    from ..cosim.atomic import check_folder
+
+    out_dir = check_folder(out_dir, "--fmus")
     out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / ".build.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with _locked(out_dir):
         stale = stale_fmus(out_dir)
         if stale:
             wanted = set(stale)
-            build_all(out_dir, sources=[s for s in model_sources() if s.name in wanted])
+            build_all(out_dir, sources=[s for s in model_sources() if s.name in wanted], lock=False)
         return stale
+
+
+@contextmanager
+def _locked(folder: Path):
+    """An exclusive flock on the folder itself (released when the process ends, however)."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)

@@ -31,7 +31,6 @@ import importlib.util
 import json
 import re
 import sys
-import tempfile
 import uuid
 import zipfile
 from pathlib import Path
@@ -253,6 +252,15 @@ def read_manifest(fmu: Path) -> dict | None:
         return None
 
 
+def content_hash(fmu: Path) -> str:
+    """What an FMU computes, as a hash: its manifest's digest when robofmu built it (the same
+    sources give the same digest on every machine and build), else the sha256 of the file."""
+    built = read_manifest(fmu)
+    if built is not None and built.get("digest"):
+        return f"manifest:{built['digest']}"
+    return f"sha256:{_sha256(Path(fmu).read_bytes())}"
+
+
 def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None,
               shim_source: Path | None = None) -> Path:
     """Build one FMU into ``out_dir``; returns its path (named after the model).
@@ -264,7 +272,9 @@ def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None,
 
     record = manifest(source, shim_source if shim_so is not None else None)
     package, script_text, files = packed_files(source)
-    with tempfile.TemporaryDirectory(prefix="robofmu_build_") as tmp:
+    from ..cosim.lifetime import scratch_dir
+
+    with scratch_dir("build") as tmp:
         for name, text in files.items():
             target = Path(tmp) / name
             target.parent.mkdir(parents=True, exist_ok=True)

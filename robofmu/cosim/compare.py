@@ -10,6 +10,7 @@ followed by `` [<reference> <type> <causality>]``).
 """
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,51 +102,92 @@ def match_signals(result: pd.DataFrame, reference: pd.DataFrame) -> pd.DataFrame
     return result.rename(columns=renamed)
 
 
+def check_time(frame: pd.DataFrame, label: str) -> np.ndarray:
+    """A result's time column: at least one row, finite, never decreasing (one RobofmuError line)."""
+    t = frame["time"].to_numpy(dtype=float)
+    if not len(t):
+        raise RobofmuError(f"{label}: no rows")
+    bad = ~np.isfinite(t)
+    if bad.any():
+        raise RobofmuError(f"{label}: time = {t[bad][0]} at data row {int(np.flatnonzero(bad)[0]) + 1}")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if len(back):
+        k = int(back[0])
+        raise RobofmuError(f"{label}: time goes back at data row {k + 2} (t = {t[k + 1]:.9g} s after "
+                           f"{t[k]:.9g} s): the rows must be sorted by time")
+    return t
+
+
 @dataclass
 class Comparison:
-    table: pd.DataFrame   # one row per signal: max_abs, max_rel, at_time, within
+    """``table``: one row per signal of the reference (or of ``--signals``): max_abs, max_rel
+    (where |reference| > atol), at_time, within, problem ("" or why it fails outright).
+    ``reference_range`` and ``compared_range``: the times the reference covers and the part
+    of them that was compared (the result's range); ``complete`` says they are the same."""
+
+    table: pd.DataFrame
     rtol: float
     atol: float
+    reference_range: tuple[float, float] = (math.nan, math.nan)
+    compared_range: tuple[float, float] = (math.nan, math.nan)
+    complete: bool = True
+    allow_partial: bool = False
+
+    @property
+    def failing(self) -> list[str]:
+        return [name for name, ok in self.table["within"].items() if not ok]
 
     @property
     def within(self) -> bool:
-        return bool(self.table["within"].all())
+        return not self.failing and (self.complete or self.allow_partial)
 
 
 def compare(result: pd.DataFrame, reference: pd.DataFrame, signals: list[str] | None = None,
-            rtol: float = 1e-6, atol: float = 1e-9, labels: tuple[str, str] = ("result", "reference")
-            ) -> Comparison:
+            rtol: float = 1e-6, atol: float = 1e-9, labels: tuple[str, str] = ("result", "reference"),
+            allow_partial: bool = False) -> Comparison:
     """Compare ``result`` with ``reference`` signal by signal.
 
-    Names that differ only by an instance prefix are matched first
-    (:func:`match_signals`). The result is linearly interpolated onto the
-    reference's time grid (only
-    the part of the grid both cover); a point is within tolerance when
-    |result - reference| <= atol + rtol |reference|.
+    Names that differ only by an instance prefix are matched first (:func:`match_signals`).
+    Every signal of the reference (or of ``signals``) is checked; one the result lacks fails
+    by name. The result is linearly interpolated onto the reference's time grid; a point is
+    within tolerance when |result - reference| <= atol + rtol |reference|. The result must
+    cover the reference's time range: a comparison over less is not within tolerance unless
+    ``allow_partial`` (then the part covered is compared, and said).
     """
+    for bound, value in (("atol", atol), ("rtol", rtol)):
+        if not (math.isfinite(value) and value >= 0):
+            raise RobofmuError(f"--{bound} {value}: expected a finite number >= 0")
+    t_res = check_time(result, labels[0])
+    t_ref = check_time(reference, labels[1])
     result = match_signals(result, reference)
-    common = [c for c in reference.columns if c != "time" and c in result.columns]
+    wanted = [c for c in reference.columns if c != "time"]
     if signals:
-        missing = [s for s in signals if s not in common]
-        if missing:
-            raise RobofmuError(f"--signals: {', '.join(missing)} not in both {labels[0]} and {labels[1]}")
-        common = list(signals)
-    if not common:
+        unknown = [s for s in signals if s not in wanted]
+        if unknown:
+            raise RobofmuError(f"--signals: {', '.join(unknown)} not in {labels[1]}")
+        wanted = list(dict.fromkeys(signals))
+    if not any(name in result.columns for name in wanted):
         raise RobofmuError(f"{labels[0]} and {labels[1]} have no signal in common")
-    t_ref = reference["time"].to_numpy()
-    t_res = result["time"].to_numpy()
-    inside = (t_ref >= t_res[0] - 1e-12) & (t_ref <= t_res[-1] + 1e-12)
+    slack = 1e-9 * max(1.0, abs(t_ref[0]), abs(t_ref[-1]))
+    inside = (t_ref >= t_res[0] - slack) & (t_ref <= t_res[-1] + slack)
     if not inside.any():
-        raise RobofmuError(f"{labels[0]} and {labels[1]} do not overlap in time")
+        raise RobofmuError(f"{labels[0]} (t = {t_res[0]:g} to {t_res[-1]:g} s) and {labels[1]} "
+                           f"(t = {t_ref[0]:g} to {t_ref[-1]:g} s) do not overlap in time")
+    grid = t_ref[inside]
     rows = []
-    for name in common:
-        ref = reference[name].to_numpy()[inside]
-        res = np.interp(t_ref[inside], t_res, result[name].to_numpy())
+    for name in wanted:
+        if name not in result.columns:
+            rows.append({"signal": name, "max_abs": math.nan, "max_rel": math.nan, "at_time": math.nan,
+                         "within": False, "problem": f"missing from {labels[0]}"})
+            continue
+        ref = reference[name].to_numpy(dtype=float)[inside]
+        res = np.interp(grid, t_res, result[name].to_numpy(dtype=float))
         deviation = np.abs(res - ref)
-        k = int(np.argmax(deviation))
-        scale = np.maximum(np.abs(ref), np.finfo(float).tiny)
-        rows.append({"signal": name, "max_abs": float(deviation[k]),
-                     "max_rel": float(np.max(deviation / scale)),
-                     "at_time": float(t_ref[inside][k]),
-                     "within": bool(np.all(deviation <= atol + rtol * np.abs(ref)))})
-    return Comparison(pd.DataFrame(rows).set_index("signal"), rtol, atol)
+        k = int(np.argmax(np.where(np.isnan(deviation), np.inf, deviation)))
+        relevant = np.abs(ref) > atol           # relative deviation where the reference is not ~0
+        max_rel = float(np.max(deviation[relevant] / np.abs(ref[relevant]))) if relevant.any() else math.nan
+        rows.append({"signal": name, "max_abs": float(deviation[k]), "max_rel": max_rel,
+                     "at_time": float(grid[k]), "within": bool(np.all(deviation <= atol + rtol * np.abs(ref))),
+                     "problem": "" if np.all(np.isfinite(res)) else f"not finite in {labels[0]}"})
+    return Comparison(pd.DataFrame(rows).set_index("signal"), rtol, atol, (float(t_ref[0]), float(t_ref[-1])),
+                      (float(grid[0]), float(grid[-1])), bool(inside.all()), allow_partial)

@@ -5,17 +5,22 @@ A run of a scenario: the coupling algorithm states the exchange as a call plan
 the scenario's parameters, enters initialisation mode, runs the plan's ``initialize`` phase,
 exits, runs ``after_initialize``, records t0, then runs the plan's steps on a loop
 (:mod:`robofmu.cosim.loops`: C by default, or the Python reference) in chunks of about 1 % of
-the run (the progress bar moves and Ctrl-C is noticed between them), recording every m-th
-point, and terminates and frees every instance, also when the run fails.
+the run (the progress bar moves between them), recording every m-th point and the last one,
+and terminates and frees every instance, also when the run fails or is interrupted.
 
 A failed FMI call or a non-finite value on the bus is a :class:`RunFailed` naming the FMU,
-the variable or call, the time and the FMU's own message, with what was recorded until then.
+the variable or call, the time and the FMU's own message, with what was recorded until then;
+a parameter the FMU rejects is an :class:`InvalidParameter` (a RunFailed) saying so. A signal
+(Ctrl-C, SIGTERM) during the run is noted while the FMUs compute (an exception raised inside
+an FMU's code would come back as an FMU error) and raised between chunks of steps as
+:class:`RunInterrupted`, with the time reached and what was recorded
+(:mod:`robofmu.cosim.lifetime`).
 """
 from __future__ import annotations
 
-import shutil
-import tempfile
+import signal
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -26,22 +31,49 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from ..errors import RobofmuError
+from . import lifetime
 from .coupling import for_ordering
 from .loops import LoopFailure, make_loop
 from .plan import Kind
-from .scenario import Scenario
+from .scenario import Scenario, check_inputs
 
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 CALLS = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep"}
+# How an FMU's log message says that a parameter value was rejected (robofmu's FMUs write it,
+# robofmu.authoring.robot_fmu; any FMU may).
+INVALID_PARAMETER = "invalid parameter: "
 
 
 class RunFailed(RobofmuError):
-    """A run that diverged or whose FMU failed; ``partial`` holds what was recorded until then."""
+    """A run that diverged or whose FMU failed; ``partial`` holds what was recorded until then.
+    ``diverged``: a value or state left the finite range (the master's check, or an FMU that
+    says "diverged", as robofmu's do), rather than some other FMU error."""
 
     def __init__(self, message: str, time: float, partial: pd.DataFrame | None = None):
         super().__init__(message)
         self.time = time
         self.partial = partial
+
+    @property
+    def diverged(self) -> bool:
+        return "diverged" in str(self)
+
+
+class InvalidParameter(RunFailed):
+    """An FMU rejected a parameter value (at initialisation): bad input, not a failed run."""
+
+    diverged = False
+
+
+class RunInterrupted(lifetime.Interrupted):
+    """A run ended by a signal; ``time`` is the time reached, ``partial`` what was recorded."""
+
+    def __init__(self, signum: int, time: float, stop: float, partial: pd.DataFrame | None = None):
+        super().__init__(signum)
+        self.time, self.stop, self.partial = time, stop, partial
+
+    def __str__(self) -> str:
+        return f"interrupted ({signal.Signals(self.signum).name}) at t = {self.time:.6g} s of {self.stop:g} s"
 
 
 class _Log:
@@ -85,6 +117,7 @@ class CoSimulation:
 
     def __init__(self, scenario: Scenario, coupling=None, loop: str | None = None, progress: bool = False,
                  profile: bool = False):
+        check_inputs(scenario)
         self.scenario = scenario
         self.coupling = coupling or for_ordering(scenario.ordering)
         self.plan = self.coupling.plan(scenario)
@@ -104,7 +137,8 @@ class CoSimulation:
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.slaves: list[FMU2Slave] = []
         self._instantiated: list[FMU2Slave] = []
-        self._tmp = tempfile.mkdtemp(prefix="robofmu_run_")
+        self._scratch = ExitStack()      # the FMUs' unzip folder, for the duration of run()
+        self._tmp = None
 
     # ----------------------------------------------------------------- pieces
     def _call(self, i: int, what: str, time: float, function, *args):
@@ -119,6 +153,8 @@ class CoSimulation:
     def _failure(self, i: int, what: str, status: int, time: float, mark: int) -> RunFailed:
         name = self.names[i]
         reason = self.log.problem_since(name, mark) or "no message from the FMU"
+        if reason.startswith(INVALID_PARAMETER):
+            return InvalidParameter(f"{name}: {reason}", time)
         label = STATUS[status] if 0 <= status < len(STATUS) else f"{status} (illegal)"
         return RunFailed(f"{name}: {what} failed with status {label} at t = {time:.6g} s: {reason}", time)
 
@@ -184,10 +220,13 @@ class CoSimulation:
             self._call(i, "fmi2ExitInitializationMode", s.start, slave.exitInitializationMode)
         self._execute("after_initialize", s.start)
         self._execute("record", s.start)
+        self._check_bus(s.start)
+
+    def _check_bus(self, time: float) -> None:
         finite = np.isfinite(self.loop.bus[:self.plan.n_slots])
         if not finite.all():
             slot = int(np.flatnonzero(~finite)[0])
-            raise self._loop_failure(LoopFailure(s.start, None, slot=slot), self.log.count)
+            raise self._loop_failure(LoopFailure(time, None, slot=slot), self.log.count)
 
     # -------------------------------------------------------------------- run
     def run(self) -> pd.DataFrame:
@@ -197,41 +236,63 @@ class CoSimulation:
         s = self.scenario
         n_steps = s.n_steps
         every = s.record_every
-        n_rows = n_steps // every + 1
-        data = np.empty((n_rows, len(self.columns)))
-        times = s.start + s.step * np.arange(0, n_rows * every, every)
+        # every m-th point, and the last one when m does not divide the steps
+        points = np.arange(0, n_steps + 1, every)
+        if points[-1] != n_steps:
+            points = np.append(points, n_steps)
+        data = np.empty((len(points), len(self.columns)))
+        times = s.start + s.step * points
         rows = 0
+        reached = s.start
         bar = None
         if self.progress:
             from tqdm import tqdm
 
             bar = tqdm(total=n_steps, unit="step", desc=s.label, leave=False, mininterval=0.5)
-        try:
-            self._instantiate()
-            self._initialize()
-            data[0] = self.loop.bus[list(self.plan.record_slots)]
-            rows = 1
-            chunk = max(1, n_steps // 100)
-            self.loop.reset_profile()
-            started = time.perf_counter()
-            for begin in range(0, n_steps, chunk):
-                end = min(n_steps, begin + chunk)
-                mark = self.log.count
-                try:
-                    rows = self.loop.run_steps(begin, end, data, rows)
-                except LoopFailure as failure:
-                    rows = self.loop.rows
-                    raise self._loop_failure(failure, mark) from None
+        # every FMU call, also terminating and freeing them, in one deferred section: a signal
+        # is raised between chunks of steps (or when the section ends), never inside an FMU
+        with lifetime.deferred():
+            try:
+                self._tmp = self._scratch.enter_context(lifetime.scratch_dir("run"))
+                self._instantiate()
+                self._initialize()
+                data[0] = self.loop.bus[list(self.plan.record_slots)]
+                rows = 1
+                chunk = max(1, n_steps // 100)
+                self.loop.reset_profile()
+                started = time.perf_counter()
+                for begin in range(0, n_steps, chunk):
+                    end = min(n_steps, begin + chunk)
+                    mark = self.log.count
+                    try:
+                        rows = self.loop.run_steps(begin, end, data, rows)
+                    except LoopFailure as failure:
+                        rows = self.loop.rows
+                        raise self._loop_failure(failure, mark) from None
+                    reached = s.start + s.step * end
+                    lifetime.check()
+                    if bar is not None:
+                        bar.update(end - begin)
+                if rows < len(points):       # the last point, not a multiple of m
+                    self._execute("record", reached)
+                    self._check_bus(reached)
+                    data[rows] = self.loop.bus[list(self.plan.record_slots)]
+                    rows += 1
+                self.seconds_in_loop = time.perf_counter() - started
+            except RunFailed as failure:
+                signum = lifetime.take()
+                if signum is not None:        # the FMU failed because of the interrupt
+                    raise RunInterrupted(signum, reached, s.stop, self._frame(times[:rows], data[:rows])) from None
+                failure.partial = self._frame(times[:rows], data[:rows])
+                raise
+            except KeyboardInterrupt as interrupt:
+                lifetime.take()
+                raise RunInterrupted(getattr(interrupt, "signum", signal.SIGINT), reached, s.stop,
+                                     self._frame(times[:rows], data[:rows])) from None
+            finally:
                 if bar is not None:
-                    bar.update(end - begin)
-            self.seconds_in_loop = time.perf_counter() - started
-        except RunFailed as failure:
-            failure.partial = self._frame(times[:rows], data[:rows])
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-            self.close()
+                    bar.close()
+                self.close()
         frame = self._frame(times, data)
         frame.attrs["warnings"] = self.log.warnings()
         frame.attrs["loop"] = self.loop_name
@@ -266,7 +327,7 @@ class CoSimulation:
             except Exception:
                 pass
         self._instantiated = []
-        shutil.rmtree(self._tmp, ignore_errors=True)
+        self._scratch.close()
 
 
 def simulate(scenario: Scenario, coupling=None, loop: str | None = None, progress: bool = False,

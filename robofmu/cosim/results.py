@@ -1,8 +1,12 @@
 """Result CSVs in fmpy's format: quoted header, first column ``time``, then ``instance.variable``.
 
-Files are written atomically (a temporary file in the same folder, then
-``os.replace``), so an interrupted or failed write never leaves a truncated
-result behind.
+Files are written through :func:`robofmu.cosim.atomic.replacing` (a temporary file in the
+same folder, then ``os.replace``; only over a regular file or nothing), so an interrupted or
+failed write never leaves a truncated result behind; ``-`` writes to standard output.
+
+Next to a result ``run.csv``: ``run.FAILED.csv`` holds what a failed run recorded,
+``run.INTERRUPTED.csv`` what an interrupted one did (only when asked for, ``--keep-partial``);
+a run that succeeds removes both, so they never describe an older run than ``run.csv``.
 """
 from __future__ import annotations
 
@@ -12,26 +16,44 @@ import numpy as np
 import pandas as pd
 from fmpy.util import read_csv, write_csv
 
-from .atomic import replacing
+from .atomic import STDOUT, writing
 from ..errors import RobofmuError
 
 
-def failed_path(path: Path) -> Path:
-    """Where a failed run's partial result goes: ``run.csv`` -> ``run.FAILED.csv``."""
-    path = Path(path)
-    return path.with_name(f"{path.stem}.FAILED{path.suffix or '.csv'}")
+def partial_path(path, kind: str) -> Path:
+    """Where a failed (``kind`` "FAILED") or interrupted ("INTERRUPTED") run's partial result
+    goes: ``run.csv`` -> ``run.FAILED.csv``."""
+    path = Path("result.csv" if str(path) == STDOUT else path)
+    return path.with_name(f"{path.stem}.{kind}{path.suffix or '.csv'}")
 
 
-def write_result(frame: pd.DataFrame, path) -> Path:
-    """Write a result DataFrame as an fmpy CSV, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def failed_path(path) -> Path:
+    """``run.csv`` -> ``run.FAILED.csv`` (see :func:`partial_path`)."""
+    return partial_path(path, "FAILED")
+
+
+def remove_partials(path) -> list[Path]:
+    """After a run that wrote ``path``: the ``.FAILED.csv`` and ``.INTERRUPTED.csv`` of an
+    earlier run of the same output, removed (regular files only); returns them."""
+    removed = []
+    if str(path) == STDOUT:
+        return removed
+    for kind in ("FAILED", "INTERRUPTED"):
+        old = partial_path(path, kind)
+        if old.is_file() and not old.is_symlink():
+            old.unlink()
+            removed.append(old)
+    return removed
+
+
+def write_result(frame: pd.DataFrame, path, inputs=()) -> Path:
+    """Write a result DataFrame as an fmpy CSV, atomically (``-``: to standard output)."""
     records = frame.to_records(index=False)
     structured = np.rec.fromarrays([records[n] for n in records.dtype.names],
                                    names=list(frame.columns))
-    with replacing(path) as tmp:
+    with writing(path, inputs=inputs) as tmp:
         write_csv(tmp, structured)
-    return path
+    return Path(path)
 
 
 def read_result(path) -> pd.DataFrame:
@@ -41,8 +63,8 @@ def read_result(path) -> pd.DataFrame:
         raise RobofmuError(f"{path}: result file not found")
     try:
         traj = read_csv(str(path))
-    except (ValueError, IndexError) as error:
+    except (ValueError, IndexError, UnicodeDecodeError) as error:
         raise RobofmuError(f"{path}: not a result CSV with a header and numeric rows ({error})") from None
-    if "time" not in traj.dtype.names:
+    if traj.dtype.names is None or "time" not in traj.dtype.names:
         raise RobofmuError(f"{path}: no 'time' column")
     return pd.DataFrame({name: traj[name] for name in traj.dtype.names})

@@ -28,10 +28,16 @@ A scenario is TOML data (nothing in it is executed)::
 
 Everything is checked against the FMUs' model descriptions when loaded;
 each problem is one :class:`~robofmu.errors.RobofmuError` line naming the
-file and the field.
+file and the field. Instance names are identifiers (ASCII letters, digits and ``_``, not
+starting with a digit: they become file names, e.g. in SSP archives). Every input of every
+instance is either connected or given a value in ``parameters`` (or by ``--set``): an input
+left to its start value silently is an error (:func:`check_inputs`), and so is a value for a
+connected input (the connection would override it). A run takes at most :data:`MAX_STEPS`
+steps and records at most :data:`MAX_RECORDED_VALUES` values.
 """
 from __future__ import annotations
 
+import difflib
 import math
 import re
 import tomllib
@@ -44,7 +50,11 @@ from ..errors import RobofmuError
 from ..locations import default_fmu_dir
 
 ORDERINGS = ("jacobi", "gauss-seidel")
-_CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
+MAX_STEPS = 2**31 - 1                  # communication steps of one run
+MAX_RECORDED_VALUES = 2**27            # recorded points x (signals + time): 1 GiB of float64
+IDENTIFIER_RULE = "ASCII letters, digits and _, not starting with a digit"
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_CONNECTION = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\.(\S+)\s*->\s*([A-Za-z_][A-Za-z0-9_]*)\.(\S+)\s*$")
 _VECTOR_ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
 
 
@@ -76,6 +86,17 @@ class FmuInfo:
     def outputs(self) -> list[str]:
         return [n for n, v in self.variables.items() if v.causality == "output"]
 
+    def base_names(self, causalities=("parameter", "input")) -> list[str]:
+        """Variable names without the vector index (``q`` for ``q[1]``, ``q[2]``), in order."""
+        names = []
+        for variable in self.variables.values():
+            if variable.causality in causalities:
+                match = _VECTOR_ELEMENT.match(variable.name)
+                base = match.group(1) if match else variable.name
+                if base not in names:
+                    names.append(base)
+        return names
+
     def expand(self, name: str) -> list[str]:
         """``q`` -> ``[q[1], q[2]]`` (vector shorthand), ``q[1]`` -> ``[q[1]]``; [] if unknown."""
         if name in self.variables:
@@ -92,11 +113,21 @@ _fmu_cache: dict[tuple[Path, float], FmuInfo] = {}
 
 
 def read_fmu(path: Path) -> FmuInfo:
-    """Model description of an FMU (cached by path and modification time)."""
+    """Model description of an FMU (cached by path and modification time); an FMU that cannot
+    be read, or is not an FMI 2.0 co-simulation FMU, is one RobofmuError line naming it."""
     path = Path(path).resolve()
     key = (path, path.stat().st_mtime)
     if key not in _fmu_cache:
-        md = read_model_description(str(path))
+        try:
+            md = read_model_description(str(path))
+            annotations = _tool_annotations(path)
+        except Exception as error:   # BadZipFile, KeyError (no modelDescription.xml), XMLSyntaxError, ...
+            reason = " ".join(str(error).split()) or type(error).__name__
+            raise RobofmuError(f"{path}: not a readable FMU ({type(error).__name__}: {reason})") from None
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            kind = "co-simulation" if md.coSimulation is not None else "model-exchange"
+            raise RobofmuError(f"{path}: an FMI {md.fmiVersion} {kind} FMU; robofmu runs FMI 2.0 "
+                               "co-simulation FMUs")
         variables = {v.name: Variable(v.name, v.valueReference, v.causality, v.type)
                      for v in md.modelVariables}
         inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
@@ -105,7 +136,7 @@ def read_fmu(path: Path) -> FmuInfo:
             deps = unknown.dependencies
             dependencies[unknown.variable.name] = (inputs if deps is None
                                                    else tuple(d.name for d in deps))
-        _fmu_cache[key] = FmuInfo(path, md, variables, dependencies, _tool_annotations(path))
+        _fmu_cache[key] = FmuInfo(path, md, variables, dependencies, annotations)
     return _fmu_cache[key]
 
 
@@ -160,21 +191,65 @@ class Scenario:
         return str(self.path) if self.path else "scenario"
 
     @property
+    def input_files(self) -> list[Path]:
+        """The files a run of this scenario reads (an output must never replace one)."""
+        return ([self.path] if self.path else []) + sorted({inst.fmu.path for inst in self.instances.values()})
+
+    @property
     def n_steps(self) -> int:
         return steps_between(self.start, self.stop, self.step, self.label)
 
 
 def steps_between(start: float, stop: float, step: float, where: str) -> int:
-    """Number of communication steps; stop - start must be a whole multiple of the step."""
+    """Number of communication steps; stop - start must be a whole multiple of the step, and
+    at most :data:`MAX_STEPS`."""
     if not (step > 0 and math.isfinite(step)):
         raise RobofmuError(f"{where}: experiment.step = {step}: must be a positive number of seconds")
+    for name, value in (("start", start), ("stop", stop)):
+        if not math.isfinite(value):
+            raise RobofmuError(f"{where}: experiment.{name} = {value}: must be a finite number of seconds")
     if not stop > start:
         raise RobofmuError(f"{where}: experiment.stop = {stop} must be after experiment.start = {start}")
-    n = round((stop - start) / step)
+    ratio = (stop - start) / step
+    if not ratio <= MAX_STEPS + 0.5:
+        raise RobofmuError(f"{where}: {stop - start:g} s in steps of {step:g} s is {ratio:.3g} steps, more than "
+                           f"one run takes ({MAX_STEPS}): choose a larger step or a shorter run")
+    n = round(ratio)
     if abs(n * step - (stop - start)) > 1e-9 * max(1.0, abs(stop)):
         raise RobofmuError(f"{where}: experiment.stop - start = {stop - start:g} s is not a whole "
                            f"multiple of the step {step:g} s (would silently shorten the run)")
     return n
+
+
+def check_size(scenario: "Scenario") -> None:
+    """The recorded points must fit in memory: at most :data:`MAX_RECORDED_VALUES` values."""
+    rows = scenario.n_steps // scenario.record_every + 2
+    values = rows * (len(scenario.record) + 1)
+    if values > MAX_RECORDED_VALUES:
+        raise RobofmuError(f"{scenario.label}: {rows - 1} recorded points of {len(scenario.record)} signals "
+                           f"({values * 8 / 2**30:.3g} GiB) is more than a run records "
+                           f"({MAX_RECORDED_VALUES * 8 / 2**30:g} GiB): record every m-th point "
+                           "(record.every, --every), fewer variables (record.variables) or use a larger step")
+
+
+def _finite(value) -> float | None:
+    """``value`` as a finite float, or None (not a number, a bool, infinite, NaN, too large)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _unknown_variable(fmu: FmuInfo, name: str, where: str) -> RobofmuError:
+    """No variable ``name``: name the nearest and the ones that can be set."""
+    settable = fmu.base_names()
+    near = difflib.get_close_matches(name, settable, n=3, cutoff=0.5)
+    hint = f"did you mean {' or '.join(near)}? " if near else ""
+    return RobofmuError(f"{where}: {fmu.path.stem} has no variable {name!r} ({hint}parameters and inputs: "
+                        f"{', '.join(settable)}; `robofmu info {fmu.path.stem}` describes them)")
 
 
 def _fmu_path(value, where: str, scenario_dir: Path, fmu_dir: Path) -> Path:
@@ -196,7 +271,7 @@ def _parameter_values(fmu: FmuInfo, name: str, value, where: str) -> tuple[dict,
     """Scenario parameter -> ({real name: value}, {string name: value}), checked."""
     names = fmu.expand(name)
     if not names:
-        raise RobofmuError(f"{where}: {fmu.path.stem} has no variable {name!r}")
+        raise _unknown_variable(fmu, name, where)
     variables = [fmu.variables[n] for n in names]
     if any(v.causality not in ("parameter", "input") for v in variables):
         raise RobofmuError(f"{where}: {name!r} is an {variables[0].causality} of {fmu.path.stem}, "
@@ -211,11 +286,12 @@ def _parameter_values(fmu: FmuInfo, name: str, value, where: str) -> tuple[dict,
     if len(values) != len(names):
         raise RobofmuError(f"{where}: expected {len(names)} values for {name} "
                            f"({', '.join(names)}), got {len(values)}")
-    for v in values:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise RobofmuError(f"{where}: expected a finite number or a list of {len(names)} numbers, "
-                               f"got {value!r}")
-    return {n: float(v) for n, v in zip(names, values)}, {}
+    numbers = [_finite(v) for v in values]
+    if None in numbers:
+        shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+        raise RobofmuError(f"{where}: expected a finite number (within the range of a double) or a list of "
+                           f"{len(names)} numbers, got {shown}")
+    return dict(zip(names, numbers)), {}
 
 
 def _table(data: dict, key: str, where: str) -> dict:
@@ -241,6 +317,9 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     instances: dict[str, Instance] = {}
     for name, spec in fmus.items():
         where = f"{label}: fmus.{name}"
+        if not _IDENTIFIER.match(name):
+            raise RobofmuError(f"{label}: fmus.{name!r}: an instance name must be an identifier "
+                               f"({IDENTIFIER_RULE}); it names files, e.g. in SSP archives")
         if not isinstance(spec, dict):
             raise RobofmuError(f"{where}: must be a table with fields fmu and parameters")
         for key in spec:
@@ -248,7 +327,11 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
                 raise RobofmuError(f"{where}: unknown field {key!r} (expected fmu, parameters)")
         if "fmu" not in spec:
             raise RobofmuError(f"{where}.fmu: missing (which FMU this instance is)")
-        info = read_fmu(_fmu_path(spec["fmu"], f"{where}.fmu", scenario_dir, fmu_dir))
+        try:
+            info = read_fmu(_fmu_path(spec["fmu"], f"{where}.fmu", scenario_dir, fmu_dir))
+        except RobofmuError as error:
+            message = str(error)
+            raise RobofmuError(message if message.startswith(where) else f"{where}.fmu: {message}") from None
         instance = Instance(name, info)
         parameters = spec.get("parameters", {})
         if not isinstance(parameters, dict):
@@ -260,6 +343,8 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         instances[name] = instance
 
     connections = _parse_connections(data.get("connections", []), instances, label)
+    for name, instance in instances.items():
+        _check_not_connected(instance, connections, f"{label}: fmus.{name}.parameters")
 
     experiment = _table(data, "experiment", label)
     for key in experiment:
@@ -271,9 +356,10 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         value = experiment.get(key, default)
         if value is None:
             raise RobofmuError(f"{label}: experiment.{key}: missing")
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise RobofmuError(f"{label}: experiment.{key}: expected a number, got {value!r}")
-        return float(value)
+        number = _finite(value)
+        if number is None:
+            raise RobofmuError(f"{label}: experiment.{key}: expected a finite number of seconds, got {value!r}")
+        return number
 
     start, stop, step = number("start", 0.0), number("stop"), number("step")
     ordering = experiment.get("ordering", "gauss-seidel")
@@ -281,7 +367,8 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         raise RobofmuError(f"{label}: experiment.ordering = {ordering!r}: expected one of {', '.join(ORDERINGS)}")
     order = experiment.get("order")
     if order is not None:
-        if (not isinstance(order, list) or sorted(order) != sorted(instances)):
+        if (not isinstance(order, list) or not all(isinstance(o, str) for o in order)
+                or sorted(order) != sorted(instances)):
             raise RobofmuError(f"{label}: experiment.order: expected every instance exactly once "
                                f"({', '.join(instances)}), got {order!r}")
 
@@ -300,14 +387,15 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
             raise RobofmuError(f"{label}: export.{key}: unknown field (expected step)")
     export_step = export.get("step")
     if export_step is not None:
-        if isinstance(export_step, bool) or not isinstance(export_step, (int, float)):
-            raise RobofmuError(f"{label}: export.step: expected a number, got {export_step!r}")
-        export_step = float(export_step)
+        if _finite(export_step) is None:
+            raise RobofmuError(f"{label}: export.step: expected a finite number of seconds, got {export_step!r}")
+        export_step = _finite(export_step)
         steps_between(start, stop, export_step, f"{label}: export.step")
 
     scenario = Scenario(path, str(data.get("description", "")), instances, connections, start, stop,
                         step, ordering, order, record, every, export_step)
     scenario.n_steps  # checks step and stop now
+    check_size(scenario)
     return scenario
 
 
@@ -371,12 +459,64 @@ def _parse_record(items, instances: dict[str, Instance], where: str) -> list[tup
     return record
 
 
-def load_scenario(path, fmu_dir: Path | None = None) -> Scenario:
+def unset_inputs(scenario: Scenario) -> list[str]:
+    """Inputs that are neither connected nor given a value, as ``instance.input``."""
+    fed = {(c.target, c.input) for c in scenario.connections}
+    return [f"{name}.{input_}" for name, inst in scenario.instances.items() for input_ in inst.fmu.inputs
+            if (name, input_) not in fed and input_ not in inst.real_parameters
+            and input_ not in inst.string_parameters]
+
+
+def check_inputs(scenario: Scenario) -> None:
+    """Every input connected or set (see the module docstring); one line naming those that are not."""
+    unset = unset_inputs(scenario)
+    if not unset:
+        return
+    instance = unset[0].split(".")[0]
+    fmu = scenario.instances[instance].fmu
+    bases = [b for b in fmu.base_names(("input",)) if any(f"{instance}.{n}" in unset for n in fmu.expand(b))]
+    example = ", ".join(f"{b} = {_start_text(fmu, b)}" for b in bases[:2])
+    several = len(unset) > 1
+    raise RobofmuError(f"{scenario.label}: input{'s' if several else ''} {', '.join(unset)} "
+                       f"{'are' if several else 'is'} not connected: connect {'them' if several else 'it'} or "
+                       f"give {'them' if several else 'it'} a constant value (fmus.{instance}.parameters = "
+                       f"{{ {example} }}, or --set)")
+
+
+def _start_text(fmu: FmuInfo, base: str) -> str:
+    """An input's start value(s) as TOML text (``0.0`` or ``[0.0, 0.0]``)."""
+    starts = {v.name: v.start for v in fmu.model_description.modelVariables}
+    values = [repr(float(starts.get(n) or 0.0)) for n in fmu.expand(base)]
+    return values[0] if base in fmu.variables else f"[{', '.join(values)}]"
+
+
+def _check_not_connected(instance: Instance, connections: list[Connection], where: str) -> None:
+    """A value for a connected input would be overridden by the connection: an error."""
+    feeding = {c.input: c for c in connections if c.target == instance.name}
+    for name in list(instance.real_parameters) + list(instance.string_parameters):
+        if name in feeding:
+            raise RobofmuError(f"{where}: {instance.name}.{name} is a connected input ({feeding[name]}): "
+                               "the connection sets it at every step; drop the value or the connection")
+
+
+def read_scenario_text(path) -> str:
+    """A scenario file's text (one RobofmuError line when it is missing or not UTF-8)."""
     path = Path(path)
     if not path.is_file():
         raise RobofmuError(f"{path}: scenario file not found")
+    data = path.read_bytes()
     try:
-        data = tomllib.loads(path.read_text())
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise RobofmuError(f"{path}: not a UTF-8 text file (byte 0x{data[error.start]:02x} at offset "
+                           f"{error.start}); a scenario is TOML text") from None
+
+
+def load_scenario(path, fmu_dir: Path | None = None) -> Scenario:
+    path = Path(path)
+    text = read_scenario_text(path)
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise RobofmuError(f"{path}: not valid TOML: {error}") from None
     return parse_scenario(data, path, fmu_dir)
@@ -398,12 +538,14 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
         scenario.export_step = None
     if stop is not None:
         scenario.stop = float(stop)
+        if not math.isfinite(scenario.stop):
+            raise RobofmuError(f"--stop {stop}: expected a finite number of seconds")
     if ordering is not None:
         if ordering not in ORDERINGS:
             raise RobofmuError(f"--ordering {ordering!r}: expected one of {', '.join(ORDERINGS)}")
         scenario.ordering = ordering
     if every is not None:
-        if every < 1:
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise RobofmuError(f"--every {every}: expected a whole number >= 1")
         scenario.record_every = int(every)
     for key, value in (settings or {}).items():
@@ -415,7 +557,10 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
         reals, strings = _parameter_values(inst.fmu, name, value, f"--set {key}")
         inst.real_parameters.update(reals)
         inst.string_parameters.update(strings)
+        _check_not_connected(inst, scenario.connections, f"--set {key}")
     steps_between(scenario.start, scenario.stop, scenario.step, label)
+    check_size(scenario)
+    check_inputs(scenario)
     return scenario   # (an export step that does not divide a new stop is an error of the export)
 
 

@@ -41,8 +41,8 @@ the full 10 s of the Khelfi scenarios). ``initial_exchange=False`` gives fmpy.ss
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +50,7 @@ import pandas as pd
 
 from ..errors import RobofmuError
 from ..cosim.coupling import OncePerStep
+from ..cosim.lifetime import scratch_dir
 from ..cosim.master import RunFailed, simulate
 from ..cosim.scenario import Scenario
 
@@ -148,6 +149,9 @@ def _worker(argv: list[str]) -> int:
     """``python -m robofmu.engines.libcosim SSP SPEC.json OUT.npz``: one libcosim run in a child process."""
     import json
 
+    from ..cosim.lifetime import die_with_parent
+
+    die_with_parent(int(os.environ.get("ROBOFMU_PARENT", os.getppid())))
     ssp, spec_path, out = argv
     spec = json.loads(Path(spec_path).read_text())
     times, data, message = _run_here(ssp, spec["stop_ns"], spec["n_steps"],
@@ -185,12 +189,14 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
     start_ns = _nanoseconds(scenario.start, "experiment.start")
     stop_ns = _nanoseconds(scenario.stop, "experiment.stop")
     n_steps = scenario.n_steps
-    with tempfile.TemporaryDirectory(prefix="robofmu_libcosim_") as tmp:
-        spec, out = Path(tmp) / "spec.json", Path(tmp) / "result.npz"
+    with scratch_dir("libcosim") as tmp:
+        spec, out = tmp / "spec.json", tmp / "result.npz"
         spec.write_text(json.dumps({"stop_ns": stop_ns, "n_steps": n_steps,
                                     "record": scenario.record}))
+        # the child dies with us, and whatever libcosim unpacks goes into our scratch folder
+        environment = {**os.environ, "TMPDIR": str(tmp), "ROBOFMU_PARENT": str(os.getpid())}
         child = subprocess.run([sys.executable, "-m", "robofmu.engines.libcosim", str(Path(ssp_path).resolve()),
-                                str(spec), str(out)], capture_output=True, text=True)
+                                str(spec), str(out)], capture_output=True, text=True, env=environment)
         if not out.is_file():
             log = child.stdout + child.stderr  # libcosim logs to stdout, std::terminate to stderr
             reason = _fmu_messages(log) or (log.strip().splitlines() or ["no output"])[-1]
@@ -234,8 +240,8 @@ def simulate_libcosim(scenario: Scenario, keep_ssp=None) -> pd.DataFrame:
     if exported.step != scenario.step:
         print(f"robofmu: note: libcosim runs at the step the export declares, H = {exported.step:g} s "
               f"(the scenario's [export] step), not at its own {scenario.step:g} s", file=sys.stderr)
-    with tempfile.TemporaryDirectory(prefix="robofmu_libcosim_") as tmp:
-        ssp = Path(keep_ssp) if keep_ssp else Path(tmp) / f"{scenario.path.stem if scenario.path else 'run'}.ssp"
+    with scratch_dir("libcosim") as tmp:
+        ssp = Path(keep_ssp) if keep_ssp else tmp / f"{scenario.path.stem if scenario.path else 'run'}.ssp"
         export_ssp(exported, ssp)
         return run_ssp(ssp, exported)
 

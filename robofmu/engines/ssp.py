@@ -40,6 +40,7 @@ prefixes are written.
 """
 from __future__ import annotations
 
+import re
 import zipfile
 from dataclasses import replace
 from pathlib import Path
@@ -47,10 +48,10 @@ from xml.etree import ElementTree as ET
 
 import pandas as pd
 
-from ..cosim.atomic import replacing
+from ..cosim.atomic import check_output, replacing
 from ..cosim.master import RunFailed
 from ..errors import RobofmuError
-from ..cosim.scenario import Instance, Scenario
+from ..cosim.scenario import IDENTIFIER_RULE, Instance, Scenario
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -83,7 +84,11 @@ def system_name(scenario: Scenario) -> str:
 
 
 def ssv_path(instance: str) -> str:
-    """Where an instance's parameter set lives inside the archive."""
+    """Where an instance's parameter set lives inside the archive (an instance name is an
+    identifier, checked when the scenario is read; checked again here, as it names a file)."""
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", instance):
+        raise RobofmuError(f"instance {instance!r}: not an identifier ({IDENTIFIER_RULE}); it cannot name "
+                           "a file in the archive")
     return f"resources/{instance}.ssv"
 
 
@@ -205,6 +210,16 @@ def _xml_bytes(root: ET.Element) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
 
+def check_ssp_output(scenario: Scenario, out, what: str = "--out") -> Path:
+    """``out`` may take the SSP archive of ``scenario`` (ends in .ssp, a regular file or
+    nothing, not one of the scenario's files); raises a one-line RobofmuError."""
+    out = Path(out)
+    if out.suffix != ".ssp":
+        raise RobofmuError(f"{what} {out}: an SSP archive must end in .ssp")
+    check_output(out, what, scenario.input_files)
+    return out
+
+
 def export_scenario(scenario: Scenario) -> Scenario:
     """The scenario as the SSP's tools run it: at the ``[export] step`` (else its own step),
     Jacobi (their only ordering), the recorded points kept at the same times where the steps
@@ -241,14 +256,12 @@ def export_ssp(scenario: Scenario, out, check: bool = True) -> Path:
     The archive declares the step of :func:`export_scenario`; with ``check`` the export is
     first run briefly in the once-per-step exchange (:func:`check_once_per_step`).
     """
-    out = Path(out)
-    if out.suffix != ".ssp":
-        raise RobofmuError(f"--out {out}: an SSP archive must end in .ssp")
+    out = check_ssp_output(scenario, out)
     scenario = export_scenario(scenario)
     if check:
         check_once_per_step(scenario)
     # the archive is closed before replacing() moves it into place
-    with replacing(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
+    with replacing(out, inputs=scenario.input_files) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
         archive.writestr(SSD_NAME, _xml_bytes(system_structure(scenario)))
         written = set()
         for instance in scenario.instances.values():
