@@ -51,7 +51,14 @@ def test_a_diverging_run_is_a_row_with_its_reason(pooled):
     assert (row["integrator"], row["step"], row["status"], bool(row["diverged"])) == ("euler", 0.05, "failed", True)
     assert "diverged" in row["reason"] and 0.3 < row["divergence_time"] < 1.0
     assert row["theory_rho"] > 1                       # the sampled loop predicts it
-    assert len(lines) == 1 and "FAILED" in lines[0] and "H=0.05" in lines[0]
+    # a divergence is stability data: counted in the summary, not logged as a failure
+    assert lines == []
+    assert result.counts() == {"converged": 5, "diverged": 1, "failed": 0, "error": 0}
+    assert result.summary().startswith("6 runs: 5 converged, 1 diverged (expected beyond the stability "
+                                       "boundary), 0 failed, 0 errors (6 executed, 0 reused")
+    assert "wall_time" not in m.columns and "host" not in m.columns     # the machine's: in runs/timings.csv
+    timings = pd.read_csv(out / "runs" / "timings.csv")
+    assert timings["key"].tolist() == m["key"].tolist() and (timings["wall_time"] > 0).all()
     partial = read_result(out / row["run_csv"])
     assert row["run_csv"].endswith(".FAILED.csv") and partial["time"].iloc[-1] <= row["divergence_time"] + 1e-9
     ok = m[m["status"] == "ok"]
@@ -87,11 +94,11 @@ def test_rerun_reuses_finished_runs_and_resumes(pooled, fmu_dir, tmp_path):
 
 
 def test_interrupt_leaves_nothing_half_written(fmu_dir, tmp_path):
-    def interrupt(line):
+    def interrupt(row):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        sweep([ROO], out=tmp_path, workers=1, fmu_dir=fmu_dir, log=interrupt,
+        sweep([ROO], out=tmp_path, workers=1, fmu_dir=fmu_dir, on_run=interrupt,
               **{**ARGS, "vary": {"observer.integrator": ["euler"]}, "steps": [5e-2, 2e-3, 1e-2]})
     leftovers = [p.name for p in tmp_path.rglob("*") if p.name.endswith((".tmp", ".part"))]
     assert leftovers == []
@@ -99,7 +106,7 @@ def test_interrupt_leaves_nothing_half_written(fmu_dir, tmp_path):
     assert len(m) == 1 and m["status"].iloc[0] == "failed"      # the run that finished, complete
     for path in (tmp_path / "runs").glob("*.json"):
         json.loads(path.read_text())
-    for path in (tmp_path / "runs").glob("*.csv"):
+    for path in (tmp_path / "runs").glob("*-*.csv"):       # the run CSVs (not timings.csv)
         read_result(path)
     resumed = sweep([ROO], out=tmp_path, workers=1, fmu_dir=fmu_dir, log=lambda line: None,
                     **{**ARGS, "vary": {"observer.integrator": ["euler"]}, "steps": [5e-2, 2e-3, 1e-2]})
@@ -118,8 +125,9 @@ def test_dask_cluster_gives_the_same_metrics_as_the_pool(pooled, fmu_dir, tmp_pa
     assert pool["key"].tolist() == dask["key"].tolist()
     assert pool["status"].tolist() == dask["status"].tolist()
     pd.testing.assert_frame_equal(pool[METRICS], dask[METRICS], rtol=1e-12)
-    hosts = {h.split(":")[-1] for h in dask["host"].dropna()}
-    assert len(hosts) >= 1 and not (hosts & {h.split(":")[-1] for h in pool["host"].dropna()})
+    pool_hosts, dask_hosts = (pd.read_csv(o / "runs" / "timings.csv")["host"].dropna() for o in (out, tmp_path))
+    hosts = {h.split(":")[-1] for h in dask_hosts}
+    assert len(hosts) >= 1 and not (hosts & {h.split(":")[-1] for h in pool_hosts})
     for (_, a), (_, b) in zip(pool.iterrows(), dask.iterrows()):
         if a["status"] == "ok":
             fa, fb = read_result(out / a["run_csv"]), read_result(tmp_path / b["run_csv"])
@@ -159,7 +167,8 @@ def test_report_of_a_vdc_sweep_without_a_theory_overlay(fmu_dir, tmp_path):
                    vary={"observer.integrator": ["rk4", "euler"]}, stop=0.5, out=tmp_path / "vdc",
                    workers=2, fmu_dir=fmu_dir, log=lines.append)
     assert (result.executed, result.failed) == (4, 1)  # euler at 50 ms diverges
-    assert "euler" in lines[0] and "diverged" in lines[0]
+    # rk4 at 50 ms does not fail but its error grows: a divergence too (metrics.divergence)
+    assert lines == [] and result.counts() == {"converged": 2, "diverged": 2, "failed": 0, "error": 0}
     write_report(tmp_path / "vdc", tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
     assert "| VDCObserver2 | euler | gauss-seidel | 0.002 | 0.05 |" in text

@@ -11,11 +11,12 @@ and the ratios between them. A benchmark, not a test: it asserts nothing.
 """
 from __future__ import annotations
 
-import tempfile
 import time
 from pathlib import Path
 
+from ..cosim.lifetime import scratch_dir
 from ..locations import shipped
+from ..progress import nothing
 
 
 
@@ -97,13 +98,13 @@ def trivial_scenario(fmu: Path, n_steps: int, step: float):
     return parse_scenario(data, None)
 
 
-def plain_fmpy_loop(fmu: Path, n_steps: int, step: float) -> float:
+def plain_fmpy_loop(fmu: Path, n_steps: int, step: float, unzip_dir: Path) -> float:
     """Seconds for ``n_steps`` of the ring with fmpy's FMU2Slave wrappers and nothing else."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
     md = read_model_description(str(fmu))
-    unzipped = extract(str(fmu))
+    unzipped = extract(str(fmu), unzipdir=str(unzip_dir))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     slaves = []
     for name in "abc":
@@ -136,8 +137,12 @@ def timed(function, *args):
     return time.perf_counter() - started, value
 
 
-def bench(fmu_dir=None, stop: float = 10.0, out=print) -> None:
-    """Run the benchmark and ``out`` its report lines (``robofmu bench``)."""
+STAGES = 8          # the measurements bench() reports progress of (with libcosimpy installed)
+
+
+def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None:
+    """Run the benchmark and ``out`` its report lines (``robofmu bench``); ``progress(label)``
+    after each measurement."""
     import importlib.util
 
     from ..api import ensure_fmus
@@ -151,23 +156,31 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print) -> None:
     scenario = with_overrides(load_scenario(shipped("scenarios") / "khelfi_p2p_roo.toml", fmu_dir), stop=stop)
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
+    progress("khelfi_p2p_roo, robofmu master")
     libcosim = ours_jacobi = None
     if importlib.util.find_spec("libcosimpy") is not None:     # libcosimpy is an optional extra
         from ..engines.libcosim import simulate_libcosim
 
         libcosim, _ = timed(simulate_libcosim, with_overrides(scenario, ordering="jacobi"))
+        progress("khelfi_p2p_roo jacobi, libcosim")
         ours_jacobi, _ = timed(simulate, with_overrides(scenario, ordering="jacobi"))
+        progress("khelfi_p2p_roo jacobi, robofmu")
     mono, _ = timed(solve, scenario)
-    with tempfile.TemporaryDirectory() as tmp:
-        trivial = build_trivial(Path(tmp))
+    progress("khelfi_p2p_roo, monolithic solve_ivp")
+    with scratch_dir("bench") as tmp:
+        trivial = build_trivial(tmp)
         floor_master, _ = timed(simulate, trivial_scenario(trivial, n, scenario.step))
-        floor_fmpy = plain_fmpy_loop(trivial, n, scenario.step)
-        container = build_container(trivial, Path(tmp), scenario.step)
+        progress("3 trivial FMUs, robofmu master")
+        floor_fmpy = plain_fmpy_loop(trivial, n, scenario.step, tmp / "plain")
+        progress("3 trivial FMUs, plain fmpy loop")
+        container = build_container(trivial, tmp, scenario.step)
         floor_container = container_run(container, n, scenario.step)
+        progress("3 trivial FMUs, fmpy container FMU")
     # numerics: the internal steps behind these numbers, and the shipped reference
     finer = simulate(with_overrides(scenario, settings={"plant.h_int": 1e-4, "observer.h_int": 1e-4}))
     angles = [c for c in result.columns if c.startswith("plant.q[")]
     finer_deviation = float((result[angles] - finer[angles]).abs().to_numpy().max())
+    progress("khelfi_p2p_roo, h_int = 1e-4")
     reference = read_result(shipped("scenarios") / "reference" / "khelfi_p2p_roo.csv")
     reference_check = compare(result, reference[reference["time"] <= scenario.stop + 1e-12],
                               rtol=1e-7, atol=1e-9)

@@ -12,6 +12,7 @@ import pandas as pd
 from ..locations import shipped
 from ..cosim.parallel import map_ordered
 from ..cosim.plotting import overlay
+from ..progress import nothing
 
 OBSERVERS = {"roo": "reduced-order, N = -30", "hgo30": "high-gain, theta = 30",
              "hgo60": "high-gain, theta = 60"}
@@ -44,21 +45,25 @@ def _run(task: tuple[str, str]) -> pd.DataFrame:
     return run(path, fmu_dir=fmu_dir, build=False)
 
 
-def khelfi_runs(fmu_dir: Path | None = None, workers: int | None = None) -> dict[str, pd.DataFrame]:
-    """The six shipped Khelfi scenarios, run in parallel; keys like ``p2p_roo``."""
+RUNS = [f"{family}_{obs}" for family in ("p2p", "traj") for obs in OBSERVERS]
+
+
+def khelfi_runs(fmu_dir: Path | None = None, workers: int | None = None, progress=nothing) -> dict[str, pd.DataFrame]:
+    """The six shipped Khelfi scenarios, run in parallel; keys like ``p2p_roo``;
+    ``progress(label)`` as each run finishes."""
     from ..api import ensure_fmus
 
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
-    names = [f"{family}_{obs}" for family in ("p2p", "traj") for obs in OBSERVERS]
-    frames = map_ordered(_run, [(str(shipped("scenarios") / f"khelfi_{n}.toml"), str(fmu_dir)) for n in names],
-                         workers)
-    return dict(zip(names, frames))
+    frames = map_ordered(_run, [(str(shipped("scenarios") / f"khelfi_{n}.toml"), str(fmu_dir)) for n in RUNS],
+                         workers, done=lambda task: progress(f"ran {Path(task[0]).stem}"))
+    return dict(zip(RUNS, frames))
 
 
 def khelfi_figures(out_dir: Path, fmu_dir: Path | None = None,
-                   runs: dict[str, pd.DataFrame] | None = None) -> list[Path]:
-    """Figs 1-8 of Khelfi (1996) as PNGs in ``out_dir``."""
-    runs = runs or khelfi_runs(fmu_dir)
+                   runs: dict[str, pd.DataFrame] | None = None, progress=nothing) -> list[Path]:
+    """Figs 1-8 of Khelfi (1996) as PNGs in ``out_dir``; ``progress(label)`` after each run
+    and figure."""
+    runs = runs or khelfi_runs(fmu_dir, progress=progress)
     paths = []
     for number, family, (name, a, b), unit, xlim, title in KHELFI_FIGURES:
         frames = {}
@@ -67,5 +72,6 @@ def khelfi_figures(out_dir: Path, fmu_dir: Path | None = None,
             value = frame[a] - frame[b] if b else frame[a]
             frames[label] = pd.DataFrame({"time": frame["time"], name: value})
         paths.append(overlay(frames, [name], Path(out_dir) / f"khelfi_fig{number}.png",
-                             title=f"Fig. {number}. {title}", ylabel=unit, xlim=xlim))
+                             title=f"Fig. {number}. {title}", ylabel=f"{name} ({unit})", xlim=xlim))
+        progress(f"drew {paths[-1].name}")
     return paths

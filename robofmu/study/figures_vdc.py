@@ -21,6 +21,7 @@ import pandas as pd
 
 from ..cosim.parallel import map_ordered
 from ..locations import shipped
+from ..progress import nothing
 
 SCENARIOS = {"humaloja": "humaloja_vdc2.toml", "humaloja4": "humaloja_vdc4.toml"}
 DETAIL_FROM = 1.0   # s, the red detail axes of Figs 3 and 4
@@ -33,14 +34,20 @@ def _run(task: tuple[str, str]) -> pd.DataFrame:
     return run(path, fmu_dir=fmu_dir, every=1, build=False)
 
 
-def vdc_runs(fmu_dir: Path | None = None) -> dict[str, pd.DataFrame]:
-    """Both shipped VDC scenarios, run in parallel, every communication point recorded."""
+def vdc_runs(fmu_dir: Path | None = None, progress=nothing) -> dict[str, pd.DataFrame]:
+    """Both shipped VDC scenarios, run in parallel, every communication point recorded;
+    ``progress(label)`` as each run finishes."""
     from ..api import ensure_fmus
 
     fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = list(SCENARIOS)
-    frames = map_ordered(_run, [(str(shipped("scenarios") / SCENARIOS[n]), str(fmu_dir)) for n in names])
+    frames = map_ordered(_run, [(str(shipped("scenarios") / SCENARIOS[n]), str(fmu_dir)) for n in names],
+                         done=lambda task: progress(f"ran {Path(task[0]).stem}"))
     return dict(zip(names, frames))
+
+
+# the files vdc_figures draws
+FIGURES = [f"{key}_fig{n}.png" for key in SCENARIOS for n in (2, 3, 4)] + ["humaloja_lyapunov.png"]
 
 
 def joints(frame: pd.DataFrame) -> int:
@@ -91,7 +98,7 @@ STYLES = ["C0-", "C1-", "C2-", "C3-", "C4-", "C5-"]
 
 
 def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
-                runs: dict[str, pd.DataFrame] | None = None) -> list[Path]:
+                runs: dict[str, pd.DataFrame] | None = None, progress=nothing) -> list[Path]:
     """Figs 2-4 of Humaloja et al. for the 2-link (``humaloja_fig*.png``) and 4-link
     (``humaloja4_fig*.png``) scenarios, and ``humaloja_lyapunov.png``; returns the paths."""
     import matplotlib
@@ -102,17 +109,16 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
     from ..api import ensure_fmus
     from ..cosim.scenario import load_scenario
 
-    runs = runs or vdc_runs(fmu_dir)
+    from ..cosim.plotting import TIME_LABEL, save_figure
+
+    runs = runs or vdc_runs(fmu_dir, progress)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
 
     def save(fig, name):
-        path = out_dir / name
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, out_dir / name))
+        progress(f"drew {name}")
 
     for key, frame in runs.items():
         n = joints(frame)
@@ -126,7 +132,7 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
         for i in range(n):
             ax.plot(t, q[:, i], STYLES[i], lw=1.2, label=f"q_{i + 1}")
             ax.plot(t, q_d[:, i], STYLES[i][:2] + "--", lw=1.0, label=f"q_{i + 1}d")
-        ax.set(xlabel="t [s]", ylabel="rad", xlim=(t[0], t[-1]),
+        ax.set(xlabel=TIME_LABEL, ylabel="q, q_d (rad)", xlim=(t[0], t[-1]),
                title=f"Fig. 2. Joint angle trajectories and their desired values ({where})")
         ax.legend(fontsize=8, ncol=2)
         ax.grid(alpha=0.3)
@@ -137,7 +143,7 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
         for i in range(n):
             ax.plot(t, e[:, i], STYLES[i], lw=1.2, label=f"e_{i + 1} = q_{i + 1} - q_{i + 1}d")
         _detail(ax, t, [e[:, i] for i in range(n)], [(f"e_{i + 1}", STYLES[i]) for i in range(n)])
-        ax.set(xlabel="t [s]", ylabel="rad", xlim=(t[0], t[-1]),
+        ax.set(xlabel=TIME_LABEL, ylabel="e = q - q_d (rad)", xlim=(t[0], t[-1]),
                title=f"Fig. 3. Tracking errors ({where})")
         ax.legend(fontsize=8, loc="lower left")
         ax.grid(alpha=0.3)
@@ -152,7 +158,7 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
             curves += [dq_hat[:, i] - dq_d[:, i], dq_hat[:, i] - dq[:, i]]
             styles += [(None, STYLES[i]), (None, STYLES[i][:2] + "--")]
         _detail(ax, t, curves, styles)
-        ax.set(xlabel="t [s]", ylabel="rad/s", xlim=(t[0], t[-1]),
+        ax.set(xlabel=TIME_LABEL, ylabel="velocity error (rad/s)", xlim=(t[0], t[-1]),
                title=f"Fig. 4. Observed velocities: errors to desired and true ({where})")
         ax.legend(fontsize=7, loc="lower left")
         ax.grid(alpha=0.3)
@@ -162,7 +168,7 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
     for key, frame in runs.items():
         scenario = load_scenario(shipped("scenarios") / SCENARIOS[key], ensure_fmus(fmu_dir, quiet=True))
         ax.semilogy(frame["time"], lyapunov_of(frame, scenario), lw=1.2, label=f"{joints(frame)} links")
-    ax.set(xlabel="t [s]", ylabel="v", title="Lyapunov function v of (42) along the runs")
+    ax.set(xlabel=TIME_LABEL, ylabel="v of (42)", title="Lyapunov function v of (42) along the runs")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     save(fig, "humaloja_lyapunov.png")

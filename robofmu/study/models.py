@@ -24,7 +24,9 @@ What the study may ask (every item optional; the study leaves out what a model d
 * an observer: ``label``, ``kind``, ``pole`` (for the report; else the model identifier and NaN),
   ``integrator``, ``design_poles()``, ``error_matrix()`` (joint 1's linear velocity-error
   dynamics), ``bias_coefficients(H, hold, integrator)`` (the quasi-steady hold bias; ``hold``
-  "start" or "end", see :func:`robofmu.study.theory.measurement_hold`);
+  "start" or "end", see :func:`robofmu.study.theory.measurement_hold`), ``hold_note(given)``
+  (why its own input hold does not fit a coupling that gives it the measurement at the step's
+  ``given`` end, or None; ``robofmu run`` prints it as a warning);
 * a reference: ``set_point()`` (the constant q_d, or None when it moves).
 """
 from __future__ import annotations

@@ -23,8 +23,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..cosim.plotting import TIME_LABEL
 from ..errors import RobofmuError
 
+REQUIRED_COLUMNS = ("scenario", "observer", "integrator", "ordering", "step", "stop", "status", "diverged")
+FIGURES = ("error_vs_time.png", "rate_vs_H.png", "floor_vs_H.png", "stability.png")
 FLOOR_FIT_MAX_STEP = 1e-2      # the asymptotic range for the fitted orders
 FLOOR_RATIO_TOL = 0.3          # |measured/predicted - 1| within which the floor "agrees"
 ORDER_TOL = 0.25
@@ -101,9 +104,9 @@ def _panels(m: pd.DataFrame, height: float = 3.8):
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=110)
-    _plt().close(fig)
-    return path
+    from ..cosim.plotting import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int = 4) -> Path | None:
@@ -145,7 +148,7 @@ def figure_error_vs_time(m: pd.DataFrame, root: Path, out: Path, per_axis: int =
             if c == 0:
                 ax.set_ylabel("||dq_hat - dq|| (rad/s)")
     for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
+        ax.set_xlabel(TIME_LABEL)
     fig.tight_layout()
     if not drew:
         plt.close(fig)
@@ -255,14 +258,26 @@ def write_report(directory, out: Path | None = None) -> list[Path]:
     """Figures and report.md for the sweep in ``directory``; returns the written paths."""
     from .sweep import read_metrics
 
+    from ..cosim.atomic import check_folder, check_output
+
     directory = Path(directory)
     m = read_metrics(directory)
-    if "observer" not in m.columns or m["observer"].isna().all():
+    missing = [c for c in REQUIRED_COLUMNS if c not in m.columns]
+    if missing:
+        raise RobofmuError(f"{directory / 'metrics.csv'}: no column {', '.join(missing)} "
+                           "(not the metrics.csv of a robofmu sweep)")
+    if m["observer"].isna().all():
         raise RobofmuError(f"{directory}: metrics.csv has no observer runs to report on")
     m["diverged"] = m["diverged"].astype(str).str.lower().isin(("true", "1"))
     out = Path(out) if out else directory
     figures = out / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
+    inputs = [directory / "metrics.csv"]
+    check_folder(out, "--out")
+    check_folder(figures)
+    for name in ("report.md", "summary.csv"):
+        check_output(out / name, inputs=inputs)
+    for name in FIGURES:
+        check_output(figures / name, inputs=inputs)
     table = summary(m)
     paths = []
     error_fig = figure_error_vs_time(m, directory, figures)
@@ -346,6 +361,6 @@ def write_report(directory, out: Path | None = None) -> list[Path]:
     report = out / "report.md"
     from ..cosim.atomic import write_text
 
-    write_text(report, "\n".join(lines) + "\n")
-    write_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"))
+    write_text(report, "\n".join(lines) + "\n", inputs=inputs)
+    write_text(out / "summary.csv", table.to_csv(index=False, float_format="%.6g"), inputs=inputs)
     return [report, out / "summary.csv"] + paths

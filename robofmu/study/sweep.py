@@ -23,16 +23,25 @@ Output in ``--out DIR``:
 * ``metrics.csv``: one row per run of this sweep (identification, status and reason,
   the metrics of :mod:`robofmu.study.metrics`, the predictions of :mod:`robofmu.study.theory`),
   rewritten atomically after every finished run and at the end, so an interrupt
-  keeps what finished and nothing is ever half-written.
+  keeps what finished and nothing is ever half-written. It holds only what the runs
+  compute: the same sweep on another machine writes the same bytes. What depends on the
+  machine (each run's ``wall_time`` and ``host``) goes to ``runs/timings.csv``.
 
-A run's key is a hash of the scenario file's content, the overrides (``--set`` and
-the varied values), the stop time, the step and the ordering. A run whose
+A run's key is a hash of the scenario file's content, the content hash of each of its FMUs
+(:func:`robofmu.build.content_hash`: a rebuild from changed models is a different run),
+the overrides (``--set`` and the varied values), the stop time, the step and the ordering.
+A run whose
 ``runs/<key>.json`` says it finished (``ok`` or ``failed``) is reused, so re-running
 the same command resumes an interrupted sweep; rows of status ``error`` (a worker
 process that died, a lost Dask worker) are run again. A run that diverges or whose
 FMU fails is a row with its reason, never the end of the sweep; so is a worker
 process that crashes (a native crash in an FMU: the pool is replaced, the runs that were
-pending go on, see :mod:`robofmu.cosim.parallel`).
+pending go on, see :mod:`robofmu.cosim.parallel`). Divergences are the stability data of a
+sweep: they are counted in the closing summary (:meth:`SweepResult.summary`), not reported one
+by one; other failures and errors get one line each.
+
+Everything is checked before anything is written (the scenarios, overrides and steps, the
+output folder, the scheduler address), so a sweep with bad input creates nothing.
 """
 from __future__ import annotations
 
@@ -48,13 +57,16 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..cosim.atomic import write_text
-from ..cosim.parallel import map_unordered
+from ..cosim import lifetime
+from ..cosim.atomic import check_folder, check_output, write_text
+from ..cosim.parallel import check_scheduler, map_unordered
 from ..errors import RobofmuError
 
-KEY_VERSION = 1
+KEY_VERSION = 2                  # 2: the FMUs' content hashes are part of the key
 METRICS_FILE = "metrics.csv"
 RUNS_DIR = "runs"
+TIMINGS_FILE = "timings.csv"     # in runs/: what depends on the machine
+MACHINE_COLUMNS = ("wall_time", "host")
 FINISHED = ("ok", "failed")
 
 
@@ -133,8 +145,11 @@ class Task:
         return f"{self.stem}-{self.ordering}-H{self.step:.4e}-{self.key}.csv"
 
 
-def run_key(scenario_text: str, settings: dict, stop: float, step: float, ordering: str) -> str:
+def run_key(scenario_text: str, settings: dict, stop: float, step: float, ordering: str,
+            fmus: dict[str, str] | None = None) -> str:
+    """The run's identity (see the module docstring); ``fmus``: instance -> content hash."""
     canonical = json.dumps({"version": KEY_VERSION, "scenario": scenario_text,
+                            "fmus": sorted((fmus or {}).items()),
                             "settings": sorted((k, v) for k, v in settings.items()),
                             "stop": repr(float(stop)), "step": repr(float(step)), "ordering": ordering},
                            sort_keys=True, default=str)
@@ -169,7 +184,11 @@ def _materialize(bundle: dict[str, bytes]) -> Path:
     """Write the FMU files of a bundle into this process's own folder (once per content)."""
     root = _MATERIALIZED.get("root")
     if root is None:
+        import atexit
+        import shutil
+
         root = Path(tempfile.mkdtemp(prefix="robofmu_sweep_fmus_"))
+        atexit.register(shutil.rmtree, root, True)       # when the Dask worker process ends
         _MATERIALIZED["root"] = root
     for name, data in bundle.items():
         path = root / name
@@ -211,8 +230,10 @@ def execute(task: "Task", bundle: dict[str, bytes] | None = None) -> RunOutcome:
             try:
                 frame = simulate(scenario)
             except RunFailed as failure:
-                frame, outcome.status, outcome.reason, outcome.failed_time = (failure.partial, "failed", str(failure),
-                                                                              failure.time)
+                # a divergence is stability data (its time is the divergence time); another
+                # failure (an FMU error, a rejected parameter) is only a failed run
+                frame, outcome.status, outcome.reason = failure.partial, "failed", str(failure)
+                outcome.failed_time = failure.time if failure.diverged else None
         except RobofmuError as error:
             outcome.status, outcome.reason = "failed", str(error)
         except Exception as error:  # a bug or an environment problem: a row, not the end of the sweep
@@ -237,16 +258,20 @@ def execute(task: "Task", bundle: dict[str, bytes] | None = None) -> RunOutcome:
 
 
 # --------------------------------------------------------------------- parent
-def write_metrics(rows: list[dict], path: Path) -> None:
-    """metrics.csv, atomically; identification and status columns first."""
+def write_metrics(rows: list[dict], path: Path, inputs=()) -> None:
+    """metrics.csv, atomically, identification and status columns first, without the machine's
+    columns; those go to runs/timings.csv next to the runs."""
     import pandas as pd
 
     frame = pd.DataFrame(rows)
     first = [c for c in ("scenario", "observer", "kind", "pole", "integrator", "ordering", "step",
                          "step_requested", "stop", "settings", "status", "reason", "diverged",
                          "divergence_time") if c in frame.columns]
-    frame = frame[first + [c for c in frame.columns if c not in first]]
-    write_text(path, frame.to_csv(index=False, float_format="%.10g"))
+    frame = frame[first + [c for c in frame.columns if c not in first and c not in MACHINE_COLUMNS]]
+    write_text(path, frame.to_csv(index=False, float_format="%.10g"), inputs=inputs)
+    timings = pd.DataFrame(rows, columns=["key", "scenario", "ordering", "step", *MACHINE_COLUMNS])
+    write_text(path.parent / RUNS_DIR / TIMINGS_FILE, timings.to_csv(index=False, float_format="%.6g"),
+               inputs=inputs)
 
 
 def read_metrics(out_dir):
@@ -255,7 +280,10 @@ def read_metrics(out_dir):
     path = Path(out_dir) / METRICS_FILE
     if not path.is_file():
         raise RobofmuError(f"{path}: no metrics.csv (run `robofmu sweep ... --out {out_dir}` first)")
-    return pd.read_csv(path)
+    try:
+        return pd.read_csv(path)
+    except (ValueError, UnicodeDecodeError) as error:   # EmptyDataError, ParserError are ValueErrors
+        raise RobofmuError(f"{path}: not a metrics table ({' '.join(str(error).split())})") from None
 
 
 @dataclass
@@ -263,7 +291,7 @@ class SweepResult:
     rows: list[dict]
     executed: int
     reused: int
-    failed: int
+    failed: int              # runs executed now that did not end ok
     wall_time: float
     out: Path
 
@@ -272,6 +300,27 @@ class SweepResult:
         import pandas as pd
 
         return pd.DataFrame(self.rows)
+
+    def counts(self) -> dict[str, int]:
+        """Every run of the sweep (executed or reused): converged, diverged (the stability data:
+        failed by divergence, or the error grew), failed otherwise (an FMU error, a rejected
+        parameter), error (a worker that crashed, a bug)."""
+        counts = {"converged": 0, "diverged": 0, "failed": 0, "error": 0}
+        for row in self.rows:
+            if row["status"] == "error":
+                counts["error"] += 1
+            elif row.get("diverged"):
+                counts["diverged"] += 1
+            else:
+                counts["converged" if row["status"] == "ok" else "failed"] += 1
+        return counts
+
+    def summary(self) -> str:
+        """``264 runs: 225 converged, 39 diverged (...), 0 failed, 0 errors``."""
+        c = self.counts()
+        return (f"{len(self.rows)} runs: {c['converged']} converged, {c['diverged']} diverged (expected beyond "
+                f"the stability boundary), {c['failed']} failed, {c['error']} errors "
+                f"({self.executed} executed, {self.reused} reused, in {self.wall_time:.1f} s)")
 
 
 class _Theory:
@@ -354,17 +403,21 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
     configs: list[dict] = []
     seen = set()
     combos = list(itertools.product(*vary.values())) if vary else [()]
+    from ..build import content_hash
+    from ..cosim.scenario import read_scenario_text
+
     for path in scenarios:
         path = Path(path)
         base = load_scenario(path, fmu_dir)
-        text = path.read_text()
-        fmu_files = {}
+        text = read_scenario_text(path)
+        fmu_files, contents = {}, {}
         for name, inst in base.instances.items():
             data = inst.fmu.path.read_bytes()
             digest = hashlib.sha256(data).hexdigest()[:16]
             ref = f"{digest}/{inst.fmu.path.name}"
             bundle.setdefault(ref, data)
             fmu_files[name] = ref
+            contents[name] = content_hash(inst.fmu.path)
         run_stop = base.stop if stop is None else float(stop)
         span = run_stop - base.start
         for combo in combos:
@@ -378,7 +431,7 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
                 for requested in steps:
                     step = rounded_step(requested, span)
                     with_overrides(scenario, step=step, ordering=ordering)   # checks now, not in a worker
-                    key = run_key(text, overrides, run_stop, step, ordering)
+                    key = run_key(text, overrides, run_stop, step, ordering, contents)
                     if key in seen:
                         continue
                     seen.add(key)
@@ -396,14 +449,22 @@ def _settings_text(settings: dict) -> str:
 
 def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep",
           workers: int | None = None, scheduler=None, fmu_dir=None, progress: bool = False,
-          options: dict | None = None, log=None) -> SweepResult:
+          options: dict | None = None, log=None, on_run=None) -> SweepResult:
     """Run (or resume) a sweep; see the module docstring. ``scheduler`` is a Dask address or a
-    ``distributed.Client``; ``log`` receives one line per failed run (default: stderr)."""
+    ``distributed.Client``; ``log`` receives one line per run that failed other than by
+    diverging (default: stderr); ``on_run(row)`` is called after each run's row is written."""
     started = time.perf_counter()
-    out = Path(out)
-    runs_dir = out / RUNS_DIR
-    runs_dir.mkdir(parents=True, exist_ok=True)
+    out = check_folder(out, "--out")
+    runs_dir = check_folder(out / RUNS_DIR)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise RobofmuError(f"--workers {workers}: expected a whole number >= 1")
+    if scheduler is not None:
+        check_scheduler(scheduler)
     tasks, bundle, configs = plan(scenarios, steps, orderings, settings, vary, stop, fmu_dir, options)
+    inputs = sorted({p for c in configs for p in c["scenario"].input_files})
+    for name in (METRICS_FILE, f"{RUNS_DIR}/{TIMINGS_FILE}"):
+        check_output(out / name, inputs=inputs)
+    runs_dir.mkdir(parents=True, exist_ok=True)
     theories: dict[int, _Theory] = {}
 
     def theory_for(config: int) -> _Theory:
@@ -427,7 +488,7 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
     reused = len(rows)
     metrics_path = out / METRICS_FILE
     ordered = lambda: [rows[t.key] for t in tasks if t.key in rows]  # noqa: E731
-    write_metrics(ordered(), metrics_path) if rows else None
+    write_metrics(ordered(), metrics_path, inputs) if rows else None
 
     emit = log or (lambda line: print(line, file=sys.stderr))
     bar = None
@@ -440,33 +501,36 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
         emit_line = emit
 
     executed = failed = 0
-    with tempfile.TemporaryDirectory(prefix="robofmu_sweep_fmus_") as fmu_root:
+    with lifetime.scratch_dir("sweep_fmus") as fmu_root:
         if todo and not scheduler:
             # a local pool shares this file system: the workers read the FMUs from one folder of
             # ours and write their result CSVs themselves, in parallel
             for name, data in bundle.items():
-                (Path(fmu_root) / name).parent.mkdir(parents=True, exist_ok=True)
-                (Path(fmu_root) / name).write_bytes(data)
+                (fmu_root / name).parent.mkdir(parents=True, exist_ok=True)
+                (fmu_root / name).write_bytes(data)
             for task in todo:
-                task.payload["fmu_root"] = fmu_root
+                task.payload["fmu_root"] = str(fmu_root)
                 task.payload["write_to"] = str((runs_dir / task.csv_name).resolve())
         try:
             for task, outcome in map_unordered(execute, todo, workers=workers, scheduler=scheduler,
                                                crashed=_crashed, shared=bundle if scheduler else None):
                 executed += 1
                 rows[task.key] = _finish(task, outcome, configs, theory_for, runs_dir)
-                write_metrics(ordered(), metrics_path)
+                write_metrics(ordered(), metrics_path, inputs)
                 row = rows[task.key]
                 if row["status"] != "ok":
                     failed += 1
-                    emit_line(f"{row['status'].upper()} {task.stem} {task.ordering} H={task.step:.4g} "
-                              f"{_settings_text(task.varied)}: {row['reason']}".replace("  ", " "))
+                    if row["status"] == "error" or not row["diverged"]:   # divergences go to the summary
+                        emit_line(f"robofmu sweep: {task.stem} {task.ordering} H={task.step:.4g} "
+                                  f"{_settings_text(task.varied)}: {row['status']}: {row['reason']}".replace("  ", " "))
                 if bar is not None:
                     bar.update(1)
+                if on_run is not None:
+                    on_run(row)
         finally:
             if bar is not None:
                 bar.close()
-    write_metrics(ordered(), metrics_path)
+    write_metrics(ordered(), metrics_path, inputs)
     return SweepResult(ordered(), executed, reused, failed, time.perf_counter() - started, out)
 
 

@@ -38,6 +38,7 @@ from robomodels.integrate import METHODS
 
 from ..cosim.coupling import for_ordering
 from ..cosim.scenario import ORDERINGS, Scenario
+from ..errors import RobofmuError
 from ..cosim.schedule import stepping_order
 from .model_loop import LinearLoop, ModelLoop
 from .models import StudyModel, study_models, with_role
@@ -60,6 +61,17 @@ def measurement_hold(scenario: Scenario, ordering: str) -> str:
     order = stepping_order(scenario)
     plant, observer = (with_role(scenario, role).instance for role in ("plant", "observer"))
     return "end" if order.index(plant) < order.index(observer) else "start"
+
+
+def hold_notes(scenario: Scenario, ordering: str) -> list[str]:
+    """Warnings for an observer whose own input hold assumes another coupling than ``ordering``
+    gives it (it says so through ``hold_note(given)``, given "start" or "end")."""
+    try:
+        observer = with_role(scenario, "observer")
+        note = observer.study.hold_note(measurement_hold(scenario, ordering)) if observer.offers("hold_note") else None
+    except (ValueError, RobofmuError):      # no single observer, or its parameters are bad: nothing to say
+        return []
+    return [f"{observer.instance}: {note}"] if note else []
 
 
 # --------------------------------------------------------------------------- 1. bias
