@@ -12,8 +12,10 @@ CLI (:mod:`robofmu.cli`). From Python::
 """
 __version__ = "0.1.0"
 
-from .api import (RobofmuError, RunFailed, build, compare, ensure_fmus, export_ssp,  # noqa: E402
-                  load_scenario, run, scenario_path, scenarios, sweep)
+from .api import (InvalidParameter, RobofmuError, RunFailed, RunInterrupted, build, compare,  # noqa: E402
+                  ensure_fmus, export_ssp, load_scenario, model_info, models, run, scenario_path, scenarios,
+                  sweep)
 
-__all__ = ["__version__", "build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "run",
-           "scenario_path", "scenarios", "sweep", "RobofmuError", "RunFailed"]
+__all__ = ["__version__", "build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "model_info", "models",
+           "run", "scenario_path", "scenarios", "sweep", "InvalidParameter", "RobofmuError", "RunFailed",
+           "RunInterrupted"]

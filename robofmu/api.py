@@ -7,6 +7,9 @@ user cache; FMUs are built there when missing or out of date unless ``build=Fals
 """
 from __future__ import annotations
 
+import difflib
+import hashlib
+import re
 import sys
 import tomllib
 from pathlib import Path
@@ -15,24 +18,47 @@ import pandas as pd
 
 from .cosim.compare import Comparison, load_result
 from .cosim.compare import compare as compare_frames
-from .cosim.master import RunFailed, simulate
-from .cosim.scenario import Scenario
+from .cosim.master import InvalidParameter, RunFailed, RunInterrupted, simulate
+from .cosim.scenario import FmuInfo, Scenario, read_fmu
 from .cosim.scenario import load_scenario as load_scenario_file
 from .cosim.scenario import with_overrides
 from .errors import RobofmuError
 from .locations import fmu_dir as resolve_fmu_dir
 from .locations import shipped
 
-__all__ = ["build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "run", "scenario_path",
-           "scenarios", "sweep", "RunFailed", "RobofmuError"]
+__all__ = ["build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "model_info", "models", "run",
+           "scenario_path", "scenarios", "sweep", "InvalidParameter", "RunFailed", "RunInterrupted", "RobofmuError"]
 
 
 # ------------------------------------------------------------------- FMUs
-def build(fmu_dir=None, shim: bool = True) -> list[Path]:
-    """Build every FMU into ``fmu_dir``; returns their paths."""
+def build(fmu_dir=None, shim: bool = True, on_built=None) -> list[Path]:
+    """Build every FMU into ``fmu_dir``; returns their paths (``on_built(path)`` after each)."""
     from .build import build_all
 
-    return build_all(resolve_fmu_dir(fmu_dir), shim=shim)
+    return build_all(resolve_fmu_dir(fmu_dir), shim=shim, on_built=on_built)
+
+
+def models(fmu_dir=None) -> list[tuple[str, str]]:
+    """The FMUs in the FMU folder (built first when missing or out of date): (name, description)."""
+    folder = ensure_fmus(fmu_dir, quiet=True)
+    return [(path.stem, " ".join((read_fmu(path).model_description.description or "").split()))
+            for path in sorted(folder.glob("*.fmu"))]
+
+
+def model_info(model, fmu_dir=None) -> FmuInfo:
+    """An FMU's model description by model name (in the FMU folder) or path to a ``.fmu``."""
+    path = Path(model)
+    if path.suffix != ".fmu":
+        folder = ensure_fmus(fmu_dir, quiet=True)
+        path = folder / f"{model}.fmu"
+        if not path.is_file():
+            names = sorted(p.stem for p in folder.glob("*.fmu"))
+            near = difflib.get_close_matches(str(model), names, n=3, cutoff=0.5)
+            hint = f"did you mean {' or '.join(near)}? " if near else ""
+            raise RobofmuError(f"{model}: no such model in {folder} ({hint}models: {', '.join(names) or 'none'})")
+    elif not path.is_file():
+        raise RobofmuError(f"{path}: FMU file not found")
+    return read_fmu(path)
 
 
 def ensure_fmus(fmu_dir=None, quiet: bool = False) -> Path:
@@ -87,6 +113,43 @@ def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None
 
 
 # -------------------------------------------------------------------- runs
+def coupling_warnings(scenario: Scenario, engine: str = "robofmu") -> list[str]:
+    """What the models say about the coupling they are run in (e.g. an observer whose own input
+    hold is meant for another ordering; libcosim exchanges Jacobi style)."""
+    from .study.theory import hold_notes
+
+    return hold_notes(scenario, "jacobi" if engine == "libcosim" else scenario.ordering)
+
+
+def default_result_path(scenario, step=None, ordering=None, stop=None, settings: list[str] | None = None,
+                        every=None, engine: str = "robofmu") -> Path:
+    """``results/<scenario>.csv``, with what the command line changes in the name, so that runs
+    of different configurations never overwrite each other: ``results/khelfi_p2p_roo-jacobi-
+    H0.002-observer.N=-60,-60.csv`` (a hash instead when that would be longer than 120
+    characters)."""
+    from .cosim.scenario import parse_setting
+
+    parts = [scenario_path(scenario).stem if not isinstance(scenario, Scenario) else
+             (scenario.path.stem if scenario.path else "scenario")]
+    parts += ["libcosim"] if engine == "libcosim" else []
+    parts += [ordering] if ordering else []
+    parts += [f"H{step:g}"] if step is not None else []
+    parts += [f"stop{stop:g}"] if stop is not None else []
+    parts += [f"every{every}"] if every is not None else []
+    for text in settings or []:
+        key, value = parse_setting(text)
+        shown = ",".join(map(_short, value)) if isinstance(value, list) else _short(value)
+        parts.append(f"{key.replace('[', '_').replace(']', '')}={shown}")
+    name = re.sub(r"[^A-Za-z0-9._=,+-]", "_", "-".join(parts))
+    if len(name) > 120:
+        name = f"{parts[0]}-{hashlib.sha256(name.encode()).hexdigest()[:12]}"
+    return Path("results") / f"{name}.csv"
+
+
+def _short(value) -> str:
+    return format(value, "g") if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+
+
 def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,
         settings: dict | None = None, every: int | None = None, fmu_dir=None, loop: str | None = None,
         engine: str = "robofmu", profile: bool = False, progress: bool = False, build: bool = True) -> pd.DataFrame:
@@ -113,14 +176,16 @@ def run(scenario, step: float | None = None, ordering: str | None = None, stop: 
     return simulate(scenario, loop=loop, progress=progress, profile=profile)
 
 
-def compare(result, reference, signals: list[str] | None = None, rtol: float = 1e-6, atol: float = 1e-9) -> Comparison:
+def compare(result, reference, signals: list[str] | None = None, rtol: float = 1e-6, atol: float = 1e-9,
+            allow_partial: bool = False) -> Comparison:
     """Per-signal maximum deviation of ``result`` from ``reference`` (DataFrames or result CSV paths
-    of robofmu, fmpy or libcosim); ``.within`` says whether every signal is within
-    ``atol + rtol |reference|``."""
+    of robofmu, fmpy or libcosim); ``.within`` says whether every signal of the reference (or
+    of ``signals``) is in the result and within ``atol + rtol |reference|`` over the
+    reference's whole time range (or the part the result covers, with ``allow_partial``)."""
     labels = (str(result) if not isinstance(result, pd.DataFrame) else "result",
               str(reference) if not isinstance(reference, pd.DataFrame) else "reference")
     frames = [x if isinstance(x, pd.DataFrame) else load_result(x) for x in (result, reference)]
-    return compare_frames(*frames, signals, rtol=rtol, atol=atol, labels=labels)
+    return compare_frames(*frames, signals, rtol=rtol, atol=atol, labels=labels, allow_partial=allow_partial)
 
 
 def export_ssp(scenario, out, step: float | None = None, stop: float | None = None, settings: dict | None = None,
@@ -128,15 +193,16 @@ def export_ssp(scenario, out, step: float | None = None, stop: float | None = No
     """Write a scenario as an SSP 1.0 archive (for libcosim, fmpy.ssp and other tools)."""
     from .engines.ssp import export_ssp as write_ssp
 
-    return write_ssp(load_scenario(scenario, fmu_dir, step=step, stop=stop, settings=settings), Path(out))
+    return write_ssp(load_scenario(scenario, fmu_dir, step=step, stop=stop, settings=settings), out)
 
 
 def sweep(scenarios_, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep", workers=None,
-          scheduler=None, fmu_dir=None, progress: bool = False, options: dict | None = None, log=None):
+          scheduler=None, fmu_dir=None, progress: bool = False, options: dict | None = None, log=None,
+          on_run=None):
     """A communication-step sweep (see :mod:`robofmu.study.sweep`); scenarios by name or path."""
     from .study.sweep import sweep as run_sweep
 
     folder = ensure_fmus(fmu_dir, quiet=not progress)
     return run_sweep([scenario_path(s) for s in scenarios_], steps, orderings, settings, vary, stop, out,
                      workers=workers, scheduler=scheduler, fmu_dir=folder, progress=progress, options=options,
-                     log=log)
+                     log=log, on_run=on_run)

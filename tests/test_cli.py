@@ -34,8 +34,8 @@ def test_compare_exit_codes(two_runs):
     a, b = two_runs
     code, stdout, _ = robofmu("compare", a, a)
     assert code == 0 and "within tolerance" in stdout and "plant.q[1]" in stdout
-    code, stdout, _ = robofmu("compare", b, a, "--signals", "plant.q[1]", "plant.q[2]")
-    assert code == 1 and "NOT within" in stdout and "for 0 of 2 signals" in stdout
+    code, stdout, _ = robofmu("compare", b, a, "--signals", "plant.q[1],plant.q[2]")
+    assert code == 1 and "NOT within" in stdout and "2 of 2 signals fail: plant.q[1], plant.q[2]" in stdout
     code, stdout, _ = robofmu("compare", b, a, "--signals", "reference.q_ref[1]", "--atol", "1e-12")
     assert code == 0  # the set-point is identical on both grids (b is interpolated onto a's)
 
@@ -73,7 +73,7 @@ def test_failed_run_writes_a_failed_file(fmu_dir, tmp_path):
 
 def test_plot_writes_png(two_runs, tmp_path):
     out = tmp_path / "fig.png"
-    code, _, stderr = robofmu("plot", *two_runs, "--signals", "observer.dq_hat[1]", "plant.q[2]",
+    code, _, stderr = robofmu("plot", *two_runs, "--signals", "observer.dq_hat[1],plant.q[2]",
                               "--out", out)
     assert code == 0, stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
