@@ -24,7 +24,7 @@ FMUS_HELP = ("folder of the FMUs (default: ./fmus if that folder exists, else th
              "$XDG_CACHE_HOME/robofmu/fmus); built or rebuilt there when missing or out of date")
 SCENARIO_HELP = "a shipped scenario's name (see robofmu scenarios) or a scenario TOML file"
 SET_HELP = ("set a parameter, or give an unconnected input a constant value, e.g. --set observer.N=[-60,-60] "
-            "or --set observer.integrator=euler (repeatable; a connected input cannot be set)")
+            "or --set observer.integrator=euler (repeatable; a connected input cannot be set; default: none)")
 SIGNALS_HELP = "comma-separated signals, e.g. 'plant.q[1],observer.dq_hat[1]' (repeatable)"
 
 
@@ -416,9 +416,10 @@ def make_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--ordering", metavar="LIST",
                        help="comma-separated orderings, e.g. jacobi,gauss-seidel (default: each scenario's own)")
     sweep.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                       help="fixed parameter override, as for robofmu run (repeatable)")
+                       help="fixed parameter override, as for robofmu run (repeatable; default: none)")
     sweep.add_argument("--vary", action="append", default=[], metavar="INSTANCE.NAME=V1,V2,...",
-                       help="sweep a parameter over values too, e.g. observer.integrator=rk4,euler (repeatable)")
+                       help="sweep a parameter over values too, e.g. observer.integrator=rk4,euler (repeatable; "
+                            "default: none)")
     sweep.add_argument("--stop", type=float, metavar="T", help="stop time in s (default: each scenario's)")
     sweep.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: the number of cores)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",

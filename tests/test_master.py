@@ -169,3 +169,22 @@ def test_string_parameters_reach_the_fmu(fmu_dir):
     assert 1e-4 < difference < 1.0  # a different integrator, the same observer
     with pytest.raises(RunFailed, match="integrator = 'midpoint'"):
         simulate(with_overrides(s, settings={"observer.integrator": "midpoint"}))
+
+
+def test_an_h_int_that_would_take_forever_fails_at_once(fmu_dir):
+    """h_int = 1e-12 s meant 1e9 RK4 substeps a step: a run that seemed to hang (issue 13)."""
+    import time
+
+    from robomodels.errors import ModelError
+    from robomodels.integrate import MAX_SUBSTEPS, substeps
+
+    assert substeps(1e-3, 1e-3 / MAX_SUBSTEPS) == MAX_SUBSTEPS
+    with pytest.raises(ModelError, match=r"h_int = 1e-12 s: 1e\+09 internal steps per communication step of "
+                                         r"0.001 s, more than 100000: choose h_int >= 1e-08 s"):
+        substeps(1e-3, 1e-12)
+    started = time.perf_counter()
+    s = with_overrides(load_scenario(SCENARIOS / "khelfi_p2p_roo.toml", fmu_dir), stop=0.01,
+                       settings={"observer.h_int": 1e-12})
+    with pytest.raises(RunFailed, match=r"^observer: fmi2DoStep failed with status error at t = 0 s: h_int = 1e-12 s"):
+        simulate(s)
+    assert time.perf_counter() - started < 10

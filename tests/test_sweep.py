@@ -172,3 +172,46 @@ def test_report_of_a_vdc_sweep_without_a_theory_overlay(fmu_dir, tmp_path):
     write_report(tmp_path / "vdc", tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
     assert "| VDCObserver2 | euler | gauss-seidel | 0.002 | 0.05 |" in text
+
+
+def test_a_run_is_reused_only_while_its_fmus_compute_the_same(fmu_dir, tmp_path):
+    """The key holds each FMU's content hash (its manifest digest): rebuilding the same sources
+    gives other bytes (GUID, zip times) but the same runs; a changed model is a new run (issue 13)."""
+    import shutil
+
+    from robofmu.build import build_all, build_fmu, model_sources
+    from robofmu.build.sources import ModelSource
+
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    args = dict(steps=[5e-2], orderings=["jacobi"], stop=0.2, out=tmp_path / "sweep", workers=1, fmu_dir=fmus,
+                log=lambda line: None)
+    assert sweep([ROO], **args).executed == 1
+    observer = next(s for s in model_sources() if s.name == "ReducedOrderObserver")
+    before = (fmus / "ReducedOrderObserver.fmu").read_bytes()
+    build_all(fmus, sources=[observer])                                   # the same sources, rebuilt
+    assert (fmus / "ReducedOrderObserver.fmu").read_bytes() != before
+    again = sweep([ROO], **args)
+    assert (again.executed, again.reused) == (0, 1)
+    changed = tmp_path / "src" / "observer" / "reduced_order.py"         # the same model, one line more
+    changed.parent.mkdir(parents=True)
+    changed.write_text(observer.path.read_text() + "\n# a changed model\n")
+    built = build_fmu(ModelSource("observer", changed), tmp_path / "src", shim_so=None)
+    shutil.move(built, fmus / "ReducedOrderObserver.fmu")
+    rerun = sweep([ROO], **args)
+    assert (rerun.executed, rerun.reused) == (1, 0)
+    assert rerun.rows[0]["key"] != again.rows[0]["key"]
+
+
+def test_the_same_sweep_writes_the_same_bytes(pooled, fmu_dir, tmp_path):
+    """metrics.csv and the report depend on what the runs compute only, not on the machine or the
+    time (issue 13: a rerun of a committed study reproduces it byte for byte)."""
+    from robofmu.study.report import write_report
+
+    out, _, _ = pooled
+    again = tmp_path / "again"
+    sweep([ROO], out=again, workers=1, fmu_dir=fmu_dir, log=lambda line: None, **ARGS)
+    assert (again / "metrics.csv").read_bytes() == (out / "metrics.csv").read_bytes()
+    reports = [write_report(folder, tmp_path / f"report_{k}") for k, folder in enumerate((out, again))]
+    for a, b in zip(*reports):
+        assert a.name == b.name and a.read_bytes() == b.read_bytes(), a.name

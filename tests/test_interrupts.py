@@ -1,0 +1,145 @@
+"""Interrupts (issue 13): SIGINT, SIGTERM and SIGKILL of `robofmu run` and of a `robofmu sweep`
+with two workers leave no process behind, no partial or temporary file, and the same command
+afterwards gives the result an uninterrupted one gives (a sweep resumes: it reuses the runs that
+finished). Real processes and real signals: the only way to test what a signal does."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from robofmu.cosim.results import read_result
+from robofmu.study.sweep import read_metrics
+
+REPO = Path(__file__).resolve().parent.parent
+ROO = REPO / "scenarios" / "khelfi_p2p_roo.toml"
+# a sweep of 4 runs of 1 s: one long (H = 0.1 ms, 10000 steps), three short; the signal comes
+# when the first short one has finished, while the long one runs
+SWEEP = ["--steps", "1e-4,1e-2,2e-2,5e-2", "--stop", "1", "--workers", "2"]
+METRICS = ["key", "status", "rate", "floor", "iae", "theory_rho"]
+
+
+def start(args, cwd, tmp, mark):
+    """``python -m robofmu ARGS`` in a process group of its own, with a private temporary folder
+    and an environment mark that every process it starts inherits."""
+    env = {**os.environ, "TMPDIR": str(tmp), "ROBOFMU_TEST_MARK": mark}
+    return subprocess.Popen([sys.executable, "-m", "robofmu", *map(str, args)], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def marked(mark: str) -> list[int]:
+    """Live processes carrying the mark (zombies and our own excluded)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if f"ROBOFMU_TEST_MARK={mark}".encode() in (entry / "environ").read_bytes().split(b"\0") \
+                    and "State:\tZ" not in (entry / "status").read_text():
+                found.append(int(entry.name))
+        except OSError:
+            pass
+    return found
+
+
+def wait_for(condition, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def leftovers(*folders: Path) -> list[str]:
+    """Temporary and partial files: robofmu's scratch folders, .tmp files, partial results."""
+    found = []
+    for folder in folders:
+        for path in folder.rglob("*"):
+            name = path.name
+            if (name.startswith("robofmu_") or name.endswith((".tmp", ".part")) or ".INTERRUPTED." in name
+                    or (name.endswith(".FAILED.csv") and "runs" not in path.parts)):
+                found.append(str(path.relative_to(folder)))
+    return found
+
+
+@pytest.fixture(scope="module")
+def reference_run(fmu_dir, tmp_path_factory):
+    """The run's result without an interrupt (bytes)."""
+    out = tmp_path_factory.mktemp("uninterrupted") / "r.csv"
+    assert subprocess.run([sys.executable, "-m", "robofmu", "run", ROO, "--stop", "0.5", "--out", out,
+                           "--fmus", fmu_dir], capture_output=True).returncode == 0
+    return out.read_bytes()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_an_interrupted_run_leaves_nothing_and_runs_again(fmu_dir, tmp_path, reference_run, signum):
+    tmp, mark = tmp_path / "tmp", uuid.uuid4().hex
+    tmp.mkdir()
+    run = start(["run", ROO, "--stop", "300", "--out", "r.csv", "--fmus", fmu_dir], tmp_path, tmp, mark)
+    # stepping: the run's scratch folder exists, and a moment later the FMUs are instantiated
+    wait_for(lambda: any(tmp.glob("robofmu_run_*")), 30, "the run to start")
+    time.sleep(1.0)
+    os.kill(run.pid, signum)
+    stdout, stderr = run.communicate(timeout=30)
+    assert run.returncode == (-9 if signum == signal.SIGKILL else 128 + signum), stderr
+    if signum != signal.SIGKILL:
+        name = signal.Signals(signum).name
+        line = stderr.strip()
+        assert "\n" not in line and "Traceback" not in stderr
+        assert line.startswith(f"robofmu run: interrupted ({name}) at t = ") and line.endswith(
+            " s of 300 s; no result written"), line
+        assert leftovers(tmp_path) == []
+    assert marked(mark) == []                                    # no process left behind
+    assert not (tmp_path / "r.csv").exists() and not (tmp_path / "r.FAILED.csv").exists()
+    # the same command afterwards: it removes what a SIGKILL left and writes the right result
+    again = subprocess.run([sys.executable, "-m", "robofmu", "run", ROO, "--stop", "0.5", "--out", "r.csv",
+                            "--fmus", fmu_dir], cwd=tmp_path, capture_output=True, text=True,
+                           env={**os.environ, "TMPDIR": str(tmp)})
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "r.csv").read_bytes() == reference_run
+    assert leftovers(tmp_path) == []
+
+
+@pytest.fixture(scope="module")
+def reference_sweep(fmu_dir, tmp_path_factory):
+    from robofmu.cli import main
+
+    out = tmp_path_factory.mktemp("sweep_reference")
+    assert main(["sweep", str(ROO), *SWEEP, "--out", str(out), "--fmus", str(fmu_dir)]) == 0
+    return read_metrics(out)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_an_interrupted_sweep_leaves_no_worker_and_resumes(fmu_dir, tmp_path, reference_sweep, signum):
+    """The signal goes to the parent only (kill PID, as `kill -TERM $!` does): the workers must
+    not outlive it, nor keep its stdout open (a `| tee` would hang)."""
+    tmp, mark, out = tmp_path / "tmp", uuid.uuid4().hex, tmp_path / "sweep"
+    tmp.mkdir()
+    sweep = start(["sweep", ROO, *SWEEP, "--out", out, "--fmus", fmu_dir], tmp_path, tmp, mark)
+    wait_for(lambda: len(marked(mark)) >= 3, 30, "the workers to start")
+    wait_for(lambda: len(list((out / "runs").glob("*.json"))) >= 1, 60, "a first finished run")
+    os.kill(sweep.pid, signum)
+    stdout, stderr = sweep.communicate(timeout=30)        # returns only when no worker holds the pipes
+    assert sweep.returncode == (-9 if signum == signal.SIGKILL else 128 + signum), stderr
+    if signum != signal.SIGKILL:
+        assert "Traceback" not in stderr and stderr.strip().splitlines()[-1].startswith(
+            "robofmu sweep: interrupted; the finished runs are kept in")
+    wait_for(lambda: marked(mark) == [], 15, "the workers to end")
+    assert leftovers(tmp_path) == [], leftovers(tmp_path)   # also after SIGKILL: the workers clean up
+    finished = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
+    for row in finished:                                   # whatever finished is complete
+        assert read_result(out / row["run_csv"])["time"].iloc[-1] == pytest.approx(1.0)
+    assert len(finished) < 4 and not any(row["step"] == 1e-4 for row in finished)
+    resumed = subprocess.run([sys.executable, "-m", "robofmu", "sweep", ROO, *SWEEP, "--out", out, "--fmus", fmu_dir],
+                             capture_output=True, text=True, env={**os.environ, "TMPDIR": str(tmp)})
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"({4 - len(finished)} executed, {len(finished)} reused" in resumed.stdout
+    metrics = read_metrics(out)
+    assert metrics[METRICS].equals(reference_sweep[METRICS])
+    assert leftovers(tmp_path) == []
