@@ -203,9 +203,9 @@ def _compare(args) -> int:
 
 
 def _export_ssp(args) -> int:
-    scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, stop=args.stop, settings=_settings(args.set))
     from .engines.ssp import check_ssp_output, export_scenario
 
+    scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, stop=args.stop, settings=_settings(args.set))
     check_ssp_output(scenario, args.out)
     path = api.export_ssp(scenario, args.out)
     print(f"{scenario.label}: {len(scenario.instances)} components, {len(scenario.connections)} "

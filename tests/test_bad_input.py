@@ -123,7 +123,7 @@ CASES = [
     ("--out a dangling link", [*RUN, "--out", "dangling.csv"], 2, "--out dangling.csv: a symbolic link to"),
     ("--out a link to a folder", [*RUN, "--out", "link_to_folder"], 2, "is a directory (through the link to"),
     ("--out a folder", [*RUN, "--out", "empty"], 2, "--out empty: is a directory, not a regular file"),
-    ("--out /dev/null", [*RUN, "--out", "/dev/null"], 2, "--out /dev/null: is a character device, not a regular file"),
+    ("--out a device", [*RUN, "--out", "{null}"], 2, ": is a character device, not a regular file; left untouched"),
     ("--out the scenario", [*RUN, "--out", "s.toml"], 2, "--out s.toml: is one of this run's inputs (s.toml)"),
     ("--out a hard link to the scenario", [*RUN, "--out", "hardlink.toml"], 2, "is one of this run's inputs (s.toml)"),
     ("--out an FMU", [*RUN, "--out", "{fmus}/BN2DoF.fmu"], 2, "BN2DoF.fmu: is one of this run's inputs"),
@@ -222,7 +222,7 @@ def folder(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("argv, status, expected", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_input(folder, fmu_dir, capsys, argv, status, expected):
-    argv = [a.replace("{fmus}", str(fmu_dir)) for a in argv]
+    argv = [a.replace("{fmus}", str(fmu_dir)).replace("{null}", null_device(folder)) for a in argv]
     if argv[0] in ("run", "sweep", "export-ssp"):
         argv += ["--fmus", str(fmu_dir)]
     before, fmus_before = snapshot(folder), snapshot(fmu_dir)
@@ -238,7 +238,19 @@ def test_bad_input(folder, fmu_dir, capsys, argv, status, expected):
         assert expected in lines[0], lines[0]
     assert snapshot(folder) == before               # nothing created, changed or left behind
     assert snapshot(fmu_dir) == fmus_before
-    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+    assert stat.S_ISCHR(os.stat(null_device(folder)).st_mode)
+
+
+def null_device(folder: Path) -> str:
+    """A character device to write to: as root a private node of the null device in the test's
+    folder (code that replaced its output would destroy the system's /dev/null, as the issue saw
+    happen), else /dev/null (which a non-root process cannot replace)."""
+    if os.geteuid() != 0:
+        return "/dev/null"
+    node = folder / "null"
+    if not node.exists():
+        os.mknod(node, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    return str(node)
 
 
 def test_the_table_walks_every_command():

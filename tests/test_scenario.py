@@ -19,8 +19,8 @@ parameters = { q0 = [3.0, -2.0] }
 [fmus.observer]
 fmu = "ReducedOrderObserver"
 [fmus.controller]
-fmu = "PDGravity"
 parameters = { q_ref = [0.0, 0.0], dq_ref = [0.0, 0.0], ddq_ref = [0.0, 0.0] }   # a constant set-point
+fmu = "PDGravity"
 """
 
 
@@ -75,7 +75,7 @@ def test_not_toml(tmp_path, fmu_dir):
     (("step = 1e-3", 'step = 1e-3\nordering = "random"'), "experiment.ordering = 'random'"),
     (("[fmus.plant]", "[fmus.plant]\nfnu = 1"), "fmus.plant: unknown field 'fnu'"),
     (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstep = 3e-3'), "export.step: experiment.stop - start"),
-    (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstep = "fine"'), "export.step: expected a number"),
+    (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstep = "fine"'), "export.step: expected a finite number of seconds"),
     (('fmu = "PDGravity"', 'fmu = "PDGravity"\n[export]\nstride = 2'), "export.stride: unknown field"),
 ])
 def test_bad_scenario_one_line(tmp_path, fmu_dir, change, expected):
