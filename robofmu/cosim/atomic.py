@@ -25,11 +25,11 @@ import os
 import stat
 import sys
 import tempfile
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import RobofmuError
+from .lifetime import reap
 
 STDOUT = "-"
 STALE_SECONDS = 5.0    # a temporary file this old and unlocked was left by a killed process
@@ -71,13 +71,7 @@ def check_output(path, what: str = "", inputs=()) -> Path:
         via = f" (through the link to {target})" if target != path else ""
         raise RobofmuError(f"{label}: is a {_kind(mode)}{via}, not a regular file; left untouched")
     if mode is None:
-        folder = target.parent
-        while not folder.exists() and folder != folder.parent:
-            folder = folder.parent
-        if not folder.is_dir():
-            raise RobofmuError(f"{label}: {folder} is not a folder")
-        if not os.access(folder, os.W_OK | os.X_OK):
-            raise RobofmuError(f"{label}: cannot write into {folder} (permission denied)")
+        _creatable(target, label)
     else:
         for source in inputs:
             try:
@@ -103,36 +97,20 @@ def check_folder(path, what: str = "") -> Path:
         return path
     if path.is_symlink():
         raise RobofmuError(f"{label}: a symbolic link to {os.path.realpath(path)}, which does not exist")
+    _creatable(path, label)
+    return path
+
+
+def _creatable(path: Path, label: str) -> None:
+    """``path`` (which does not exist) can be made: its nearest existing ancestor is a folder
+    we may write into."""
     folder = path.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     if not folder.is_dir():
         raise RobofmuError(f"{label}: {folder} is not a folder")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise RobofmuError(f"{label}: cannot create a folder in {folder} (permission denied)")
-    return path
-
-
-def _remove_stale(folder: Path, prefix: str) -> None:
-    """Temporary files ``prefix*.tmp`` in ``folder`` that no live process holds locked."""
-    try:
-        candidates = [p for p in folder.iterdir() if p.name.startswith(prefix) and p.name.endswith(".tmp")]
-    except OSError:
-        return
-    for candidate in candidates:
-        try:
-            if time.time() - candidate.lstat().st_mtime < STALE_SECONDS or not candidate.is_file():
-                continue
-            fd = os.open(candidate, os.O_RDONLY)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            candidate.unlink(missing_ok=True)
-        except OSError:
-            pass
-        finally:
-            os.close(fd)
+        raise RobofmuError(f"{label}: cannot write into {folder} (permission denied)")
 
 
 def _unnamed(folder: Path) -> int | None:
@@ -155,14 +133,14 @@ def replacing(path, keep_mode_of: Path | None = None, inputs=()):
     The temporary file is unnamed where Linux allows (``O_TMPFILE``; the path yielded is
     ``/proc/self/fd/N``) and gets a name next to the target only for the ``os.replace`` that
     moves it into place, so that even a process killed with SIGKILL leaves nothing; elsewhere
-    it is a named ``.<name>.*.tmp`` file, locked while written (see :func:`_remove_stale`).
+    it is a named ``.<name>.*.tmp`` file, locked while written (:func:`robofmu.cosim.lifetime.reap`).
     The file gets the usual permissions for new files (0666 less the umask; mkstemp's 0600
     would make results unreadable to others), or those of ``keep_mode_of``.
     """
     target = check_output(path, inputs=inputs)
     target.parent.mkdir(parents=True, exist_ok=True)
     prefix = f".{target.name}."
-    _remove_stale(target.parent, prefix)
+    reap(target.parent, prefix, files=True, suffix=".tmp", min_age=STALE_SECONDS)   # left by a killed writer
     fd = _unnamed(target.parent)
     if fd is not None:
         try:
@@ -187,7 +165,7 @@ def replacing(path, keep_mode_of: Path | None = None, inputs=()):
         return
     fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=target.parent)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)        # alive: see _remove_stale
+        fcntl.flock(fd, fcntl.LOCK_EX)        # alive (robofmu.cosim.lifetime.reap)
         yield Path(tmp)
         if keep_mode_of is not None:
             os.chmod(tmp, os.stat(keep_mode_of).st_mode & 0o7777)

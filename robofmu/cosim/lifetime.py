@@ -17,9 +17,10 @@
   process, so a folder left by a process that was killed with SIGKILL is found unlocked and
   removed by the next robofmu command (:func:`reap`, called by the CLI), and a worker whose
   parent was killed removes the parent's folders before it exits (:func:`remove_scratch`).
-* **Child processes** (:func:`die_with_parent`): a worker or helper process asks the kernel
-  for a signal when its parent dies (Linux ``PR_SET_PDEATHSIG``; elsewhere a watcher thread),
-  so no process outlives the command that started it.
+* **Child processes** (:func:`die_with_parent`, :func:`tied_to_us` for programs started by
+  :mod:`subprocess`): a worker or helper process asks the kernel for a signal when its parent
+  dies (Linux ``PR_SET_PDEATHSIG``; elsewhere a watcher thread), so no process outlives the
+  command that started it.
 """
 from __future__ import annotations
 
@@ -150,20 +151,26 @@ def scratch_dir(what: str, folder=None, prefix: str = SCRATCH_PREFIX):
         os.close(fd)
 
 
-def reap(folder=None, prefix: str = SCRATCH_PREFIX) -> list[Path]:
-    """Remove the scratch folders ``prefix*`` in ``folder`` (default: the temporary folder)
-    that no live process holds (their owner was killed); returns them."""
+def reap(folder=None, prefix: str = SCRATCH_PREFIX, files: bool = False, suffix: str = "",
+         min_age: float = 0.0) -> list[Path]:
+    """Remove the scratch folders ``prefix*`` in ``folder`` (default: the temporary folder) that
+    no live process holds locked (their owner was killed); with ``files``, the temporary files
+    ``prefix*suffix`` at least ``min_age`` seconds old instead (robofmu.cosim.atomic's). Returns
+    what was removed."""
     folder = Path(folder or tempfile.gettempdir())
     removed = []
     try:
-        candidates = [p for p in folder.iterdir() if p.name.startswith(prefix)]
+        candidates = [p for p in folder.iterdir() if p.name.startswith(prefix) and p.name.endswith(suffix)]
     except OSError:
         return removed
     for path in candidates:
         try:
-            # the mark is made after the owner's lock is taken: a folder without one is being made
-            if (path.is_symlink() or not path.is_dir() or not (path / _MARK).is_file()
-                    or path.stat().st_uid != os.getuid()):
+            info = path.lstat()
+            if files:
+                wanted = path.is_file() and time.time() - info.st_mtime >= min_age
+            else:   # the mark is made after the owner's lock is taken: one without it is being made
+                wanted = path.is_dir() and not path.is_symlink() and (path / _MARK).is_file()
+            if not wanted or info.st_uid != os.getuid():
                 continue
             fd = os.open(path, os.O_RDONLY)
         except OSError:
@@ -173,7 +180,10 @@ def reap(folder=None, prefix: str = SCRATCH_PREFIX) -> list[Path]:
         except OSError:
             os.close(fd)
             continue
-        shutil.rmtree(path, ignore_errors=True)
+        if files:
+            path.unlink(missing_ok=True)
+        else:
+            shutil.rmtree(path, ignore_errors=True)
         os.close(fd)
         removed.append(path)
     return removed
@@ -209,3 +219,10 @@ def die_with_parent(parent: int | None = None, signum: int = signal.SIGTERM) -> 
         threading.Thread(target=watch, name="robofmu-parent-watch", daemon=True).start()
     if os.getppid() != parent:      # the parent died before the request took effect
         os.kill(os.getpid(), signum)
+
+
+def tied_to_us():
+    """A ``preexec_fn`` for :mod:`subprocess`: the child (any program) is killed when this
+    process dies, however it dies."""
+    parent = os.getpid()
+    return lambda: die_with_parent(parent, signal.SIGKILL)

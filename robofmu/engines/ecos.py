@@ -32,6 +32,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..cosim.lifetime import scratch_dir, tied_to_us
 from ..errors import RobofmuError
 from ..locations import user_cache
 
@@ -72,12 +73,13 @@ def run_ecos(ssp_path, scenario, parameter_set: str | None = None) -> pd.DataFra
 
     program = ecos_program()
     name = parameter_set or system_name(scenario)
-    with tempfile.TemporaryDirectory(prefix="robofmu_ecos_") as tmp:
+    with scratch_dir("ecos") as tmp:       # ecos dies with us and leaves nothing behind
         command = [str(program), "simulate", "--path", str(Path(ssp_path).resolve()),
                    "--stepSize", repr(scenario.step), "--startTime", repr(scenario.start),
                    "--stopTime", repr(scenario.stop), "--parameterSet", name]
-        child = subprocess.run(command, cwd=tmp, capture_output=True, text=True)
-        results = sorted(Path(tmp).glob("*.csv"))
+        child = subprocess.run(command, cwd=tmp, capture_output=True, text=True,
+                               env={**os.environ, "TMPDIR": str(tmp)}, preexec_fn=tied_to_us())
+        results = sorted(tmp.glob("*.csv"))
         if child.returncode != 0 or not results:
             log = (child.stdout + child.stderr).strip().splitlines() or ["no output"]
             raise RobofmuError(f"ecos: {Path(ssp_path).name}: exit status {child.returncode}: {log[-1]}")

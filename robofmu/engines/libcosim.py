@@ -50,7 +50,7 @@ import pandas as pd
 
 from ..errors import RobofmuError
 from ..cosim.coupling import OncePerStep
-from ..cosim.lifetime import scratch_dir
+from ..cosim.lifetime import scratch_dir, tied_to_us
 from ..cosim.master import RunFailed, simulate
 from ..cosim.scenario import Scenario
 
@@ -149,9 +149,6 @@ def _worker(argv: list[str]) -> int:
     """``python -m robofmu.engines.libcosim SSP SPEC.json OUT.npz``: one libcosim run in a child process."""
     import json
 
-    from ..cosim.lifetime import die_with_parent
-
-    die_with_parent(int(os.environ.get("ROBOFMU_PARENT", os.getppid())))
     ssp, spec_path, out = argv
     spec = json.loads(Path(spec_path).read_text())
     times, data, message = _run_here(ssp, spec["stop_ns"], spec["n_steps"],
@@ -194,9 +191,9 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
         spec.write_text(json.dumps({"stop_ns": stop_ns, "n_steps": n_steps,
                                     "record": scenario.record}))
         # the child dies with us, and whatever libcosim unpacks goes into our scratch folder
-        environment = {**os.environ, "TMPDIR": str(tmp), "ROBOFMU_PARENT": str(os.getpid())}
         child = subprocess.run([sys.executable, "-m", "robofmu.engines.libcosim", str(Path(ssp_path).resolve()),
-                                str(spec), str(out)], capture_output=True, text=True, env=environment)
+                                str(spec), str(out)], capture_output=True, text=True,
+                               env={**os.environ, "TMPDIR": str(tmp)}, preexec_fn=tied_to_us())
         if not out.is_file():
             log = child.stdout + child.stderr  # libcosim logs to stdout, std::terminate to stderr
             reason = _fmu_messages(log) or (log.strip().splitlines() or ["no output"])[-1]
