@@ -63,6 +63,7 @@ FILES = {
     "empty/metrics.csv": "",
     "nometrics/metrics.csv": _metrics_without_observer(),
     "afile": "not a folder\n",
+    "header.csv": '"time","plant.q[1]"\n',
 }
 BINARY = {
     "notutf8.toml": b"\xff\xfe not text",
@@ -144,11 +145,14 @@ CASES = [
      "--out afile: is a file, not a folder"),
     ("sweep: --vary an unknown name", ["sweep", "s.toml", "--steps", "1e-2", "--stop", "0.1", "--out", "sw",
                                        "--vary", "observer.Nx=1,2"], 2, "has no variable 'Nx' (did you mean N?"),
+    ("sweep: too many steps", ["sweep", "s.toml", "--steps", "1e-3:1e-2:100000000", "--out", "sw"], 2,
+     "--steps '1e-3:1e-2:100000000': 100000000 steps, more than a sweep takes (1000)"),
     ("sweep: --steps nonsense", ["sweep", "s.toml", "--steps", "a:b", "--out", "sw"], 2, "--steps 'a:b': expected"),
     # compare: bad input (2) and results that do not pass (1)
     ("compare: unsorted rows", ["compare", "unsorted.csv", "ref.csv"], 2,
      "unsorted.csv: time goes back at data row 3 (t = 0.01 s after 0.02 s): the rows must be sorted by time"),
     ("compare: a result that is not a CSV", ["compare", "bad.fmu", "ref.csv"], 2, "bad.fmu: "),
+    ("compare: a header and no rows", ["compare", "header.csv", "ref.csv"], 2, "header.csv: a header and no rows"),
     ("compare: a missing file", ["compare", "nope.csv", "ref.csv"], 2, "nope.csv: result file not found"),
     ("compare: --rtol nan", ["compare", "ref.csv", "ref.csv", "--rtol", "nan"], 2, "--rtol nan: expected a finite"),
     ("compare: --signals not in the reference", ["compare", "ref.csv", "ref.csv", "--signals", "plant.x"], 2,
@@ -167,6 +171,8 @@ CASES = [
     ("plot: an unknown signal", ["plot", "ref.csv", "--signals", "plant.nope", "--out", "p.png"], 2,
      "ref.csv: no signal plant.nope"),
     ("plot: --out a FIFO", ["plot", "ref.csv", "--signals", "plant.q[1]", "--out", "fifo.png"], 2, "is a FIFO"),
+    ("plot: a header and no rows", ["plot", "header.csv", "--signals", "plant.q[1]", "--out", "p.png"], 2,
+     "header.csv: a header and no rows"),
     ("plot: a missing CSV", ["plot", "nope.csv", "--signals", "plant.q[1]", "--out", "p.png"], 2,
      "nope.csv: result file not found"),
     # report

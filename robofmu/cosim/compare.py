@@ -65,6 +65,8 @@ def load_result(path, instance: str | None = None) -> pd.DataFrame:
         frame = normalize_columns(frame, instance)
     except RobofmuError as error:
         raise RobofmuError(f"{path}: {error}") from None
+    if not len(frame):
+        raise RobofmuError(f"{path}: a header and no rows")
     bad = [c for c in frame.columns if not pd.api.types.is_numeric_dtype(frame[c])]
     if bad:
         raise RobofmuError(f"{path}: non-numeric column(s) {', '.join(bad[:3])}")

@@ -64,7 +64,11 @@ def read_result(path) -> pd.DataFrame:
     try:
         traj = read_csv(str(path))
     except (ValueError, IndexError, UnicodeDecodeError) as error:
-        raise RobofmuError(f"{path}: not a result CSV with a header and numeric rows ({error})") from None
+        with open(path, "rb") as file:
+            lines = sum(1 for line in file if line.strip())
+        reason = "a header and no rows" if lines == 1 else "no header" if not lines else \
+            f"not a result CSV with a header and numeric rows ({error})"
+        raise RobofmuError(f"{path}: {reason}") from None
     if traj.dtype.names is None or "time" not in traj.dtype.names:
         raise RobofmuError(f"{path}: no 'time' column")
     return pd.DataFrame({name: traj[name] for name in traj.dtype.names})

@@ -71,8 +71,12 @@ FINISHED = ("ok", "failed")
 
 
 # ------------------------------------------------------------------ arguments
+MAX_SWEPT_STEPS = 1000
+
+
 def parse_steps(text: str) -> list[float]:
-    """``a:b:n`` -> n log-spaced values from a to b; ``a,b,c`` -> a list; ``a`` -> [a]."""
+    """``a:b:n`` -> n log-spaced values from a to b; ``a,b,c`` -> a list; ``a`` -> [a]; at most
+    :data:`MAX_SWEPT_STEPS` values."""
     try:
         if ":" in text:
             parts = text.split(":")
@@ -81,6 +85,8 @@ def parse_steps(text: str) -> list[float]:
             a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
             if not (0 < a and 0 < b and n >= 1):
                 raise ValueError
+            if n > MAX_SWEPT_STEPS:
+                raise RobofmuError(f"--steps {text!r}: {n} steps, more than a sweep takes ({MAX_SWEPT_STEPS})")
             if n == 1:
                 return [a]
             return [a * (b / a) ** (k / (n - 1)) for k in range(n)]
@@ -90,6 +96,8 @@ def parse_steps(text: str) -> list[float]:
                            "separated list of positive steps in s") from None
     if not values or any(not (v > 0 and math.isfinite(v)) for v in values):
         raise RobofmuError(f"--steps {text!r}: steps must be positive numbers of seconds")
+    if len(values) > MAX_SWEPT_STEPS:
+        raise RobofmuError(f"--steps: {len(values)} steps, more than a sweep takes ({MAX_SWEPT_STEPS})")
     return values
 
 
