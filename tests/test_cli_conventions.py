@@ -162,3 +162,12 @@ def test_an_interrupted_build_says_what_it_replaced_and_leaves_nothing(tmp_path,
     assert err.strip() == "robofmu build: interrupted after building 2 FMUs (listed above); the others are as they were"
     assert out.split() == [str(tmp_path / f"{name}.fmu") for name in calls[:2]]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{name}.fmu" for name in calls[:2])
+
+
+def test_a_build_leaves_no_lock_file(tmp_path, capsys):
+    """The folder itself is locked; an empty .build.lock of an older robofmu is removed."""
+    (tmp_path / ".build.lock").touch()
+    assert main(["build", "--fmus", str(tmp_path), "--no-shim"]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(line.split("/")[-1] for line in capsys.readouterr().out.split())
+    assert all(name.endswith(".fmu") for name in names)

@@ -52,6 +52,9 @@ def build_all(out_dir: Path, shim: bool = True, sources: list[ModelSource] | Non
     built = []
     with _locked(out_dir) if lock else nullcontext(), scratch_dir("", folder=out_dir, prefix=SCRATCH) as tmp:
         reap(out_dir, prefix=SCRATCH)
+        legacy = out_dir / ".build.lock"     # the lock file of robofmu before issue 13, left empty
+        if legacy.is_file() and not legacy.is_symlink() and legacy.stat().st_size == 0:
+            legacy.unlink()
         shim_so = None
         if shim:
             from .shim import compile_shim

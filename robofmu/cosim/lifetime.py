@@ -140,8 +140,11 @@ def scratch_dir(what: str, folder=None, prefix: str = SCRATCH_PREFIX):
     fd = os.open(path, os.O_RDONLY)
     entry = (str(path), os.getpid())
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        (path / _MARK).touch()
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            (path / _MARK).touch()      # reapable once unlocked (a file system without locks: never)
+        except OSError:
+            pass
         _owned.append(entry)
         yield path
     finally:
