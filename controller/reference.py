@@ -1,5 +1,6 @@
 """Source FMU ``Reference``: the desired trajectory q_d(t) = a - b cos(omega t) with its
-analytic derivatives (a constant set-point when b = 0). Outputs depend on time only."""
+analytic derivatives (a constant set-point when b = 0). Outputs depend on time only; their
+time derivatives of orders 1 and 2 are analytic too (fmi2GetRealOutputDerivatives)."""
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -19,6 +20,7 @@ class Reference(RobotFmu):
                    "Humaloja section 7 (a = 0.8, b = 1, omega = pi/4, pi/5; omega_i = pi/(3+i) "
                    "for further joints)")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-2)
+    output_derivative_order = 2
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -40,3 +42,8 @@ class Reference(RobotFmu):
     def compute_outputs(self):
         self.q_ref[:], self.dq_ref[:], self.ddq_ref[:] = control_laws.reference_of(
             self.coefficients[0], self.coefficients[1], self.coefficients[2], self.time)
+
+    def output_derivatives(self, order):
+        a, b, omega = self.coefficients
+        return {name: control_laws.reference_derivative_of(a, b, omega, self.time, order + n)
+                for n, name in enumerate(("q_ref", "dq_ref", "ddq_ref"))}

@@ -15,18 +15,14 @@ q_hat0; z(0) such that qdot_hat(0) = dq_hat0 at the measured q(0); P_hat(0) = P(
 measurement at the initial communication point); Z(0) = V_hat(0) = the link velocities
 that dq_hat0 implies at the measured q(0) by (8).
 
-Measurement hold (``measurement_hold``): the observers multiply the measured q and P by
-high gains (L = 210 1/s in (25a), M_B^-1 L_B up to ~520 1/s in (17a)). Held constant over a
-communication step H, they are a staircase that leads or lags the true signal by H/2 on
-average, and the velocity estimates get a bias of about L H/2 qdot (10 % at H = 1 ms).
-q and P are smooth states of the plant, so the observer can instead interpolate them
-linearly over the step from their values at the previous and the current fmi2DoStep:
-'interpolate' when those are the values at the end of the step (Gauss-Seidel with the
-plant stepping before the observer), 'extrapolate' when they are the values at its start
-(Jacobi, or the observer stepping first). Both are second-order accurate; 'zero-order' is
-the plain hold. The default 'interpolate' fits the master's Gauss-Seidel order, which steps
-the plant (no feedthrough from its inputs to q, P) before the observer. tau, tau_a and F* stay held (tau is held by the plant too; tau_a and F*
-jump with tau), and G_B of (17b) is evaluated at the step's mid-point angles.
+Measurements over a communication step: the observers multiply the measured q and P by high
+gains (L = 210 1/s in (25a), M_B^-1 L_B up to ~520 1/s in (17a)). Held constant over a step H
+they are a staircase that leads or lags the true signal by H/2 on average, and the velocity
+estimates get a bias of about L H/2 qdot (10 % at H = 1 ms; the theory is in
+:mod:`robomodels.vdc_study`). The remedy is the master's: a hold that gives the FMU input
+derivatives (``experiment.hold`` of a scenario, e.g. ``interpolate``), with which every input
+(q, P, tau, tau_a, F*) follows its polynomial over the step (:meth:`RobotFmu.step_inputs`).
+G_B of (17b) is evaluated once per step, at the angles of the step's midpoint.
 """
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
@@ -35,12 +31,12 @@ from pythonfmu.enums import Fmi2Status
 from robofmu.authoring.robot_fmu import RobotFmu
 from robofmu.authoring.vdc_fmu import chain_of, check_gains, declare_robot_model
 from robomodels import vdc
-from robomodels.errors import require, require_finite
+from robomodels.errors import require_finite
 from robomodels.integrate import check_method, check_step, integrate
 
 FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4}}
 
-HOLDS = ("zero-order", "interpolate", "extrapolate")
+MEASUREMENTS = ("q", "P_x", "P_y", "P_phi", "tau", "tau_a", "Fstar_x", "Fstar_y", "Fstar_m")
 
 
 class VDCObserver(RobotFmu):
@@ -67,12 +63,6 @@ class VDCObserver(RobotFmu):
         self.parameter("V_bound", 5.0, "m/s", "Velocity bound M_v,i >= ||B_iV|| assumed in the check of "
                        "(24) at initialisation (omega counted in rad/s)", size=n)
         self.integrator_parameters()
-        self.string_parameter("measurement_hold", "interpolate",
-                              "How q and P are taken over a communication step: 'zero-order' (held), "
-                              "'interpolate' (linear between the previous and the current fmi2DoStep's "
-                              "values: the inputs are the measurements at the end of the step, e.g. "
-                              "Gauss-Seidel with the plant stepping first) or 'extrapolate' (the inputs "
-                              "are the measurements at the start of the step, e.g. Jacobi)")
         self.input("q", "rad", "Measured joint angle", size=n)
         self.input("tau", "N.m", "Applied joint torque tau_i", size=n)
         self.input("tau_a", "N.m", "Measured joint actuation torque tau_a,i (14)", size=n)
@@ -92,7 +82,6 @@ class VDCObserver(RobotFmu):
         self.output("V_hat_omega", "rad/s", "Estimated link angular velocity omega_hat_i (17a)",
                     size=n, depends_on=("P_y", "P_phi"))
         self.state = np.zeros(8 * n)
-        self._previous = np.zeros(4 * n)   # q, P at the previous fmi2DoStep (measurement_hold)
         self.warnings: list[str] = []
         self._outputs_of = None   # (time, q, P) the outputs were last computed for
 
@@ -108,10 +97,7 @@ class VDCObserver(RobotFmu):
         self.L = chain.joint_observer_gain(self.ell)
         self._gains = (self.L.tolist(), self.ell.tolist(), self.L_B.tolist())
         self.warnings = vdc.observer_condition_violations(chain, self.L_B, self.ell, self.V_bound)
-        require(self.measurement_hold in HOLDS, f"measurement_hold = {self.measurement_hold!r}: expected "
-                f"one of {', '.join(HOLDS)}")
         if self._in_initialization:
-            self._previous = np.concatenate([self.q, self._measured_P().ravel()])
             z0 = self.dq_hat0 + self.L * (self.q_hat0 - self.q)
             V0 = chain.outward(self.q, self.dq_hat0)
             self.state = np.concatenate([self.q_hat0, z0, self._measured_P().ravel(), V0.ravel()])
@@ -137,26 +123,23 @@ class VDCObserver(RobotFmu):
         chain = self.chain
         L, ell, L_B = self._gains
         n = self.n_joints
-        tau, tau_a = self.tau.tolist(), self.tau_a.tolist()
-        F_star = np.stack([self.Fstar_x, self.Fstar_y, self.Fstar_m], axis=1).ravel().tolist()
-        current = np.concatenate([self.q, self._measured_P().ravel()])
-        if self.measurement_hold == "zero-order":
-            q, P = current[:n].tolist(), current[n:].tolist()
-            G = chain.gravity(current[:n]).ravel().tolist()   # G_B of (17b) from the measured q
+        inputs = self.step_inputs(MEASUREMENTS, t)
+        if inputs is None:
+            q, P = self.q.tolist(), self._measured_P().ravel().tolist()
+            tau, tau_a = self.tau.tolist(), self.tau_a.tolist()
+            F_star = np.stack([self.Fstar_x, self.Fstar_y, self.Fstar_m], axis=1).ravel().tolist()
+            G = chain.gravity(self.q).ravel().tolist()   # G_B of (17b) from the measured q
 
             def rhs(_, x):
                 return np.array(chain.observer_rates(x.tolist(), q, tau, tau_a, F_star, P, G, L, ell, L_B)[0])
         else:
-            # measurement at time s in [t, t+h]: current + (w - offset) (current - previous), w = (s-t)/h
-            offset = 1.0 if self.measurement_hold == "interpolate" else 0.0
-            change = current - self._previous
-            G = chain.gravity(current[:n] + (0.5 - offset) * change[:n]).ravel().tolist()
+            G = chain.gravity(inputs(t + 0.5 * h)[0]).ravel().tolist()   # at the step's midpoint
 
             def rhs(s, x):
-                y = (current + ((s - t) / h - offset) * change).tolist()
-                return np.array(chain.observer_rates(x.tolist(), y[:n], tau, tau_a, F_star, y[n:], G,
-                                                     L, ell, L_B)[0])
-        self._previous = current
+                q, P_x, P_y, P_phi, tau, tau_a, F_x, F_y, F_m = inputs(s)
+                P = [c for link in zip(P_x, P_y, P_phi) for c in link]
+                F_star = [c for link in zip(F_x, F_y, F_m) for c in link]
+                return np.array(chain.observer_rates(x.tolist(), q, tau, tau_a, F_star, P, G, L, ell, L_B)[0])
         self._outputs_of = None
 
         self.state = integrate(self.integrator, rhs, t, self.state, h, self.h_int)

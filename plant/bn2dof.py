@@ -1,7 +1,9 @@
 """Plant FMU ``BN2DoF``: the 2-DoF robot of Khelfi (1996), Appendix, eq. (1).
 
 State x = (q, q'), integrated with fixed-step RK4 in ceil(H/h_int) equal
-substeps per communication step, torque held over the step.
+substeps per communication step, torque held over the step (or following its input
+derivatives, when the master gives them). Output derivatives of order 1 (fmi2GetRealOutputDerivatives):
+q' = dq, dq' = the acceleration (1) at the current torque.
 
 Default h_int = 1e-3 s, from a measurement on khelfi_p2p_roo (2 s, H = 1 ms,
 plant and observer): against a run with h_int = 1e-5 the joint angles differ by
@@ -27,6 +29,7 @@ class BN2DoF(RobotFmu):
                    "as in Khelfi et al. 1996, Appendix) with viscous friction; "
                    "q is the measurement, dq the true velocity for evaluation only")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=5.0, step_size=1e-3)
+    output_derivative_order = 1
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -50,11 +53,22 @@ class BN2DoF(RobotFmu):
         self.q[:] = self.state[:N]
         self.dq[:] = self.state[N:]
 
+    def output_derivatives(self, order):
+        q1, q2, dq1, dq2 = self.state
+        return {"q": [dq1, dq2], "dq": bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.tau.tolist())}
+
     def rhs(self, t, x):
         q1, q2, dq1, dq2 = x
         return [dq1, dq2, *bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.held_tau)]
 
     def advance(self, t, h):
-        self.held_tau = self.tau.tolist()
-        self.state = rk4(self.rhs, t, self.state, h, self.h_int)
+        torque = self.step_inputs(("tau",), t)
+        if torque is None:
+            self.held_tau = self.tau.tolist()
+            rhs = self.rhs
+        else:
+            def rhs(s, x):
+                self.held_tau, = torque(s)
+                return self.rhs(s, x)
+        self.state = rk4(rhs, t, self.state, h, self.h_int)
         require_finite("x", self.state, t + h, STATE_NAMES)

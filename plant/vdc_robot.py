@@ -7,7 +7,8 @@ The link and joint models are coupled through (8), (12)-(14); the plant solves t
 for qddot (see :meth:`robomodels.vdc.Chain._dynamics`).
 
 State x = (q, qdot, ^{B_i}P), integrated with fixed-step RK4 in ceil(H/h_int) equal
-substeps per communication step, torque held over the step.
+substeps per communication step, torque held over the step (or following the input
+derivatives the master gives for the step).
 
 Virtual sensors (what the observer design assumes, Assumption 4.1 and (17)): besides the
 joint angles q, the plant outputs
@@ -22,7 +23,12 @@ joint angles q, the plant outputs
   geometric meaning (quasi-coordinates), which is all (17) needs.
 
 tau_a and F* depend on the applied torque directly (through qddot): they are the plant's
-only direct-feedthrough outputs. dq and the link velocities V are true values for
+only direct-feedthrough outputs.
+
+Output derivatives of order 1 (fmi2GetRealOutputDerivatives), with the torque held: q' = dq,
+dq' = qddot, P' = V, V' = dV (the link accelerations), and for tau_a, F* (whose derivatives
+involve the jerk, which the model does not have in closed form) a central difference of the
+output function along the state's own rate, over +-1e-6 s. dq and the link velocities V are true values for
 evaluation; no observer or controller may use them.
 """
 import numpy as np
@@ -45,6 +51,7 @@ class VDCRobot(RobotFmu):
                    "Assumption 4.1 and (17): joint actuation torques tau_a, link net "
                    "forces/moments F* and link positions P; dq and V are for evaluation only")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=5.0, step_size=1e-3)
+    output_derivative_order = 1
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -109,15 +116,30 @@ class VDCRobot(RobotFmu):
         self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F[:, 0], F[:, 1], F[:, 2]
         self.tau_a[:] = signals["tau_a"]
 
+    def output_derivatives(self, order):
+        n, x, tau = self.n_joints, self.state, self.tau
+        q, dq = x[:n], x[n:2 * n]
+        now = self.chain.plant_signals(q, dq, tau)
+        ddq, eps = now["ddq"], 1e-6
+        ahead, behind = (self.chain.plant_signals(q + sign * eps * dq, dq + sign * eps * ddq, tau) for sign in (1, -1))
+        dF = (ahead["F_star"] - behind["F_star"]) / (2 * eps)
+        V, dV = now["V"], now["dV"]
+        return {"q": dq, "dq": ddq, "P_x": V[:, 0], "P_y": V[:, 1], "P_phi": V[:, 2],
+                "V_x": dV[:, 0], "V_y": dV[:, 1], "V_omega": dV[:, 2],
+                "tau_a": (ahead["tau_a"] - behind["tau_a"]) / (2 * eps),
+                "Fstar_x": dF[:, 0], "Fstar_y": dF[:, 1], "Fstar_m": dF[:, 2]}
+
     def advance(self, t, h):
         n = self.n_joints
         chain = self.chain
+        torque = self.step_inputs(("tau",), t)
         tau = self.tau.tolist()
 
-        def rhs(_, x):
+        def rhs(s, x):
+            tau_s = tau if torque is None else torque(s)[0]
             x = x.tolist()
             dq = x[n:2 * n]
-            ddq, V = chain.plant_rates(x[:n], dq, tau)
+            ddq, V = chain.plant_rates(x[:n], dq, tau_s)
             rates = dq + ddq
             for v in V:
                 rates.extend(v)          # d/dt B_iP = B_iV

@@ -103,13 +103,14 @@ def scenario_path(scenario) -> Path:
 
 def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None = None,
                   ordering: str | None = None, stop: float | None = None, settings: dict | None = None,
-                  every: int | None = None) -> Scenario:
+                  every: int | None = None, hold: str | None = None) -> Scenario:
     """A scenario (name, path or Scenario) loaded and checked against its FMUs (built first unless
     ``build=False``), with the overrides of :func:`run` applied and checked."""
     if not isinstance(scenario, Scenario):
         folder = ensure_fmus(fmu_dir, quiet=True) if build else resolve_fmu_dir(fmu_dir)
         scenario = load_scenario_file(scenario_path(scenario), folder)
-    return with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings, every=every)
+    return with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings, every=every,
+                          hold=hold)
 
 
 # -------------------------------------------------------------------- runs
@@ -122,7 +123,7 @@ def coupling_warnings(scenario: Scenario, engine: str = "robofmu") -> list[str]:
 
 
 def default_result_path(scenario, step=None, ordering=None, stop=None, settings: list[str] | None = None,
-                        every=None, engine: str = "robofmu") -> Path:
+                        every=None, engine: str = "robofmu", hold: str | None = None) -> Path:
     """``results/<scenario>.csv``, with what the command line changes in the name, so that runs
     of different configurations never overwrite each other: ``results/khelfi_p2p_roo-jacobi-
     H0.002-observer.N=-60,-60.csv`` (a hash instead when that would be longer than 120
@@ -133,6 +134,7 @@ def default_result_path(scenario, step=None, ordering=None, stop=None, settings:
              (scenario.path.stem if scenario.path else "scenario")]
     parts += ["libcosim"] if engine == "libcosim" else []
     parts += [ordering] if ordering else []
+    parts += [hold] if hold else []
     parts += [f"H{step:g}"] if step is not None else []
     parts += [f"stop{stop:g}"] if stop is not None else []
     parts += [f"every{every}"] if every is not None else []
@@ -152,10 +154,12 @@ def _short(value) -> str:
 
 def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,
         settings: dict | None = None, every: int | None = None, fmu_dir=None, loop: str | None = None,
-        engine: str = "robofmu", profile: bool = False, progress: bool = False, build: bool = True) -> pd.DataFrame:
+        engine: str = "robofmu", profile: bool = False, progress: bool = False, build: bool = True,
+        hold: str | None = None) -> pd.DataFrame:
     """Co-simulate a scenario; returns the recorded variables over time (``time`` first).
 
     ``step``, ``ordering``, ``stop``, ``every`` override the scenario's experiment and record;
+    ``hold`` (:data:`robomodels.holds.HOLDS`) replaces the hold of every connection;
     ``settings`` maps ``"instance.parameter"`` to a value. ``loop``: "c", "python" or None (C,
     or Python with a note when there is no C compiler); ``engine``: "robofmu" or "libcosim" (the
     scenario exported as SSP and run in libcosim). The frame's ``attrs`` hold ``"warnings"`` (the
@@ -164,13 +168,18 @@ def run(scenario, step: float | None = None, ordering: str | None = None, stop: 
     when a run fails.
     """
     scenario = load_scenario(scenario, fmu_dir, build, step=step, ordering=ordering, stop=stop, settings=settings,
-                             every=every)
+                             every=every, hold=hold)
     if engine == "libcosim":
         if profile:
             raise RobofmuError("--profile: only the robofmu engine can be profiled")
         from .engines.libcosim import simulate_libcosim
 
-        return simulate_libcosim(scenario)
+        frame = simulate_libcosim(scenario)
+        held = sorted({scenario.hold_of(c) for c in scenario.connections} - {"zero-order"})
+        if held:
+            frame.attrs["warnings"] = [f"libcosim holds every input constant: the scenario's hold "
+                                       f"{', '.join(held)} is not applied"] + list(frame.attrs.get("warnings", ()))
+        return frame
     if engine != "robofmu":
         raise RobofmuError(f"--engine {engine!r}: expected robofmu or libcosim")
     return simulate(scenario, loop=loop, progress=progress, profile=profile)

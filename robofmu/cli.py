@@ -17,6 +17,8 @@ import os
 import sys
 from pathlib import Path
 
+from robomodels.holds import HOLDS
+
 from . import __version__, api
 from .errors import RobofmuError
 
@@ -110,14 +112,14 @@ def _run(args) -> int:
     from .cosim.results import partial_path, remove_partials, write_result
 
     scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, ordering=args.ordering, stop=args.stop,
-                                 settings=_settings(args.set), every=args.every)
+                                 settings=_settings(args.set), every=args.every, hold=args.hold)
     if args.out is not None:
         out = args.out
         if not out.strip():
             raise RobofmuError("--out '': expected a file name, or - for standard output")
     else:
         out = api.default_result_path(args.scenario, args.step, args.ordering, args.stop, args.set, args.every,
-                                      args.engine)
+                                      args.engine, args.hold)
     inputs = scenario.input_files
     to_stdout = str(out) == STDOUT          # then no partial result files either
     if not to_stdout:
@@ -158,6 +160,9 @@ def _run(args) -> int:
     write_result(frame, out, inputs)
     removed = remove_partials(out)
     ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
+    holds = sorted({scenario.hold_of(c) for c in scenario.connections})
+    if args.engine != "libcosim" and holds != ["zero-order"]:
+        ordering += ", hold " + "/".join(holds)
     if args.engine == "libcosim":
         from .engines.ssp import export_scenario
 
@@ -353,6 +358,11 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--ordering", choices=["jacobi", "gauss-seidel"],
                      help="coupling: jacobi (all FMUs step from the outputs at t_k) or gauss-seidel (one after "
                           "another, each with its predecessors' new outputs) (default: the scenario's)")
+    run.add_argument("--hold", choices=HOLDS,
+                     help="how every input follows its source over a communication step: input derivatives "
+                          "by extrapolation from the source's samples, by interpolation to its new sample "
+                          "(gauss-seidel), or from its own output derivatives; replaces the scenario's holds "
+                          "(default: the scenario's, else zero-order)")
     run.add_argument("--stop", type=float, metavar="T", help="stop time in s (default: the scenario's)")
     run.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE", help=SET_HELP)
     run.add_argument("--every", type=int, metavar="M",
@@ -360,7 +370,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="FILE",
                      help="result CSV, or - for standard output (the summary then goes to stderr, and no partial "
                           "results are written) (default: results/<scenario>.csv, the name extended "
-                          "by what --ordering, --step, --stop, --every, --set and --engine change, e.g. "
+                          "by what --ordering, --hold, --step, --stop, --every, --set and --engine change, e.g. "
                           "results/khelfi_p2p_roo-jacobi-H0.002.csv, so that different runs never overwrite each "
                           "other; an older <out>.FAILED.csv is removed when the run succeeds)")
     run.add_argument("--keep-partial", action="store_true",

@@ -61,6 +61,21 @@ def reference_of(a, b, omega, t: float) -> tuple[list[float], list[float], list[
     return q_d, dq_d, ddq_d
 
 
+def reference_derivative_of(a, b, omega, t: float, n: int) -> list[float]:
+    """The n-th time derivative of q_d(t) = a - b cos(omega t) on floats (n = 0: q_d itself),
+    -b omega^n cos(omega t + n pi/2) written out per n mod 4; n = 1, 2 give the bits of
+    :func:`reference_of`."""
+    out = []
+    for a_i, b_i, w_i in zip(a, b, omega):
+        c, s = math.cos(w_i * t), math.sin(w_i * t)
+        if n == 0:
+            out.append(a_i - b_i * c)
+            continue
+        scale = b_i * w_i if n == 1 else b_i * w_i * w_i if n == 2 else b_i * w_i ** n
+        out.append((-scale * c, scale * s, scale * c, -scale * s)[n % 4])
+    return out
+
+
 def reference(a, b, omega, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """q_d(t), q_d'(t), q_d''(t) (arrays)."""
     return tuple(np.array(v) for v in reference_of(a, b, omega, t))

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import bn2dof
 from .errors import require
-from .integrate import check_hold
+from .holds import check_signal, euler_view, quasi_steady_bias, step_integrals
 
 A_JOINT = np.array([[0.0, 1.0], [0.0, 0.0]])
 H_JOINT = np.array([[1.0, 0.0]])
@@ -55,20 +55,6 @@ def error_matrix(theta: float) -> np.ndarray:
     return np.array([[-k[0], 1.0], [-k[1], 0.0]])
 
 
-def _integrals(F: np.ndarray, H: float, count: int) -> list[np.ndarray]:
-    """[e^{FH}, int_0^H e^{F(H-s)} s^j / j! ds for j = 0 .. count-2], from one exponential of a
-    block matrix (d/ds of the blocks of [[F, I, 0..], [0, 0, I, ..], ...] gives the iterated integrals)."""
-    from scipy.linalg import expm   # never runs inside an FMU
-
-    n = len(F)
-    M = np.zeros((count * n, count * n))
-    M[:n, :n] = F
-    for b in range(count - 1):
-        M[b * n:(b + 1) * n, (b + 1) * n:(b + 2) * n] = np.eye(n)
-    E = expm(M * H)
-    return [E[:n, b * n:(b + 1) * n] for b in range(count)]
-
-
 def hold_bias(theta: float, H: float, hold: str, integrator: str = "rk4") -> float:
     """b/v of the high-gain observer at steady motion with the measurement held over H (``hold``:
     "start" y = q_k, "end" y = q_{k+1}), exact under the assumptions of
@@ -87,12 +73,15 @@ def hold_bias(theta: float, H: float, hold: str, integrator: str = "rk4") -> flo
     the same for both holds; expanding, b / v = -theta^2 H^2 / 12 + O(H^3): second order in H.
     (Evaluated exactly, with matrix exponentials.) Forward Euler: eps_{k+1} = (I + H F) eps_k +
     H K (y_bar - q_k), whose fixed point (y_bar - q_k)(1, 0)^T has no velocity bias at all.
+    Other signals (:data:`robomodels.holds.SIGNALS`): see :func:`hold_bias_coefficients`.
     """
-    check_hold(hold, integrator)
+    check_signal(hold, integrator)
     if integrator == "euler":
         return 0.0
+    if hold not in ("start", "end"):
+        return hold_bias_coefficients(theta, H, hold, integrator)[0]
     F, K = error_matrix(theta), gain(theta)
-    Phi, G0, I2 = _integrals(F, H, 3)   # I2 = int_0^H e^{F(H-s)} s ds
+    Phi, G0, I2 = step_integrals(F, H, 3)   # I2 = int_0^H e^{F(H-s)} s ds
     delta = 0.0 if hold == "start" else H
     forcing = G0 @ K * delta - I2 @ K   # int e^{F(H-s)} K (delta - s) ds, v = 1
     return float(np.linalg.solve(np.eye(2) - Phi, forcing)[1])
@@ -105,12 +94,22 @@ def hold_bias_coefficients(theta: float, H: float, hold: str, integrator: str = 
     s^2/2 ds; Euler: Phi = I + H F, g_v = H K dv, g_a = H K da - (H^2/2, 0). The hold acts like a
     delay (start) or an advance (end) of H/2: beta_a = -+ H/2, first order in H whenever the robot
     accelerates, although the steady-motion bias beta_v is second order.
+
+    First-order signals (interpolate, extrapolate, taylor; exact integration): the same
+    recursion with the forcing K e(s) of the signal's error polynomial
+    (:func:`robomodels.holds.quasi_steady_bias`): beta_v = 0 and beta_a = O(H^2) (measured by the
+    tests against an independent fine-step recursion). Euler: only the value at t_k enters a
+    step, so they act as "start".
     """
-    check_hold(hold, integrator)
+    check_signal(hold, integrator)
+    if integrator == "euler":
+        hold = euler_view(hold)
+    elif hold not in ("start", "end"):
+        return quasi_steady_bias(error_matrix(theta), gain(theta), [0.0, 1.0], H, hold)
     dv, da = (0.0, 0.0) if hold == "start" else (H, H * H / 2)
     F, K, n = error_matrix(theta), gain(theta), 2
     if integrator == "rk4":
-        Phi, G0, I1, I2 = _integrals(F, H, 4)
+        Phi, G0, I1, I2 = step_integrals(F, H, 4)
         g_v = dv * G0 @ K - I1 @ K
         g_a = da * G0 @ K - I2 @ K
     else:

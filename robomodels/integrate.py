@@ -1,7 +1,8 @@
 """Fixed-step integrators used inside the FMUs over one communication step.
 
-Inputs are held over the step (zero-order hold), so ``rhs`` is a function of
-time and state only: the caller closes over the held inputs.
+``rhs`` is a function of time and state only: the caller closes over the inputs, held over the
+step or, when the FMU was given input derivatives, as the polynomial of
+:func:`robomodels.holds.taylor` in time.
 
 The state is a list of floats: for the few states of these models, list
 arithmetic on Python floats costs a fraction of numpy's per-operation
@@ -21,9 +22,6 @@ from .errors import ModelError, require
 Rhs = Callable[[float, np.ndarray], np.ndarray]
 
 METHODS = ("rk4", "euler")
-# Which measurement an observer holds over a communication step [t_k, t_k + H]: its value at
-# t_k ("start") or at t_k + H ("end"); the hold-bias theory of the observers is stated for both.
-HOLDS = ("start", "end")
 
 
 # Internal steps per communication step: beyond this an h_int is a mistake (at some 10 us a
@@ -85,12 +83,6 @@ def integrate(method: str, rhs: Rhs, t: float, x: np.ndarray, step: float, h_max
 
 def check_method(method: str) -> None:
     require(method in METHODS, f"integrator = {method!r}: expected one of {', '.join(METHODS)}")
-
-
-def check_hold(hold: str, method: str) -> None:
-    """A hold of :data:`HOLDS` and an integrator of :data:`METHODS` (raises ModelError)."""
-    require(hold in HOLDS, f"hold = {hold!r}: expected one of {', '.join(HOLDS)}")
-    check_method(method)
 
 
 def check_step(h_int: float) -> None:

@@ -34,7 +34,7 @@ import numpy as np
 
 from . import bn2dof
 from .errors import require
-from .integrate import check_hold
+from .holds import check_signal, euler_view, quasi_steady_bias
 
 
 @dataclass(frozen=True)
@@ -110,9 +110,11 @@ def z_rate(d: Design, model: bn2dof.Coefficients, z: np.ndarray, q: np.ndarray,
 def hold_bias(N: float, H: float, hold: str, integrator: str = "rk4") -> float:
     """b/v: the velocity-estimate bias at steady motion when the measurement is held over H.
 
-    ``hold`` says which measurement the observer holds over [t_k, t_k + H]: "start" y = q_k
-    (a co-simulation in Jacobi order), "end" y = q_{k+1} (Gauss-Seidel with the plant stepped
-    first). Assumptions: steady motion q(t) = q_k + v (t - t_k), the model term of (14)
+    ``hold`` is the signal the observer sees over [t_k, t_k + H] (:data:`robomodels.holds.SIGNALS`):
+    "start" y = q_k (a co-simulation in Jacobi order), "end" y = q_{k+1} (Gauss-Seidel with the
+    plant stepped first); every first-order signal (interpolate, extrapolate, ...) reproduces a
+    steady motion exactly and has no steady-motion bias (0.0 under exact integration; under
+    Euler it acts as "start", :func:`robomodels.holds.euler_view`). Assumptions: steady motion q(t) = q_k + v (t - t_k), the model term of (14)
     neglected (it is the true acceleration, here 0), the held-input ODE integrated exactly
     (``rk4``) or by one forward-Euler step (``euler``).
 
@@ -132,7 +134,11 @@ def hold_bias(N: float, H: float, hold: str, integrator: str = "rk4") -> float:
     x/(e^x - 1) - 1 = -x/2 + x^2/12 + ...: first order in H, opposite signs, and their
     difference is x exactly. Forward Euler (c = 1 - x): start 0 exactly, end -x.
     """
-    check_hold(hold, integrator)
+    check_signal(hold, integrator)
+    if integrator == "euler":
+        hold = euler_view(hold)
+    if hold not in ("start", "end"):
+        return hold_bias_coefficients(N, H, hold, integrator)[0]
     x = -N * H
     c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H
     if integrator == "euler" and hold == "start":
@@ -155,10 +161,36 @@ def hold_bias_coefficients(N: float, H: float, hold: str, integrator: str = "rk4
     da = H^2/2); with v_{k+1} = v_k + a H the quasi-steady solution eps_k = beta_v v_k + beta_a a is
     beta_v = g_v / (1 - c), beta_a = (g_a - H beta_v) / (1 - c). The hold acts like a delay
     (start) or an advance (end) of H/2 of the measurement: beta_a = -+ H/2 + O(H^2).
+
+    **First-order holds** (exact integration). The signals interpolate, extrapolate and taylor
+    (output derivatives) reproduce q_k + v s exactly; for q'' = a their error over the step is
+    e(s) = a (sigma H s/2 - s^2/2) with sigma = +1 (interpolate: the chord, a s (H - s)/2),
+    -1 (extrapolate: the line through q_k, q_{k-1}, -a s (H + s)/2), 0 (taylor: q_k + q'_k s).
+    The error obeys eps' = N eps - N^2 e(s) (the model term is the true acceleration), so
+    g_v = 0 and, with I_m = int_0^H e^{N(H-s)} s^m ds, I_1 = (c - 1 - x)/N^2,
+    I_2 = (2 (c - 1 - x) - x^2)/N^3 (x = N H here, c = e^x):
+
+        beta_v = 0,   beta_a = g_a / (1 - c),   g_a = [(c - 1 - x)(1 - sigma x/2) - x^2/2] / N
+
+    and expanding, beta_a = N H^2/12 (interpolate), -5 N H^2/12 (extrapolate), -N H^2/6
+    (taylor), each + O(H^3): the bias is second order in H (for N = -30, H = 1 ms:
+    -2.5e-6, +1.25e-5, +5e-6 s^2 times q''). The second-order extrapolation reproduces a
+    constant acceleration too (beta_v = beta_a = 0: its bias is O(H^3) times the jerk, not
+    modelled). Under forward Euler only the value at t_k enters a step: every such signal acts
+    as "start".
     """
-    check_hold(hold, integrator)
-    dv, da = (0.0, 0.0) if hold == "start" else (H, H * H / 2)
+    check_signal(hold, integrator)
+    if integrator == "euler":
+        hold = euler_view(hold)
     N = float(N)
+    if hold in _FIRST_ORDER_SIGMA:
+        x = N * H
+        c1x = math.expm1(x) - x                     # c - 1 - x, without cancellation in c - 1
+        g_a = (c1x * (1.0 - _FIRST_ORDER_SIGMA[hold] * x / 2) - x * x / 2) / N
+        return 0.0, float(g_a / -math.expm1(x))
+    if hold not in ("start", "end"):
+        return quasi_steady_bias([[N]], [-N * N], [1.0], H, hold)
+    dv, da = (0.0, 0.0) if hold == "start" else (H, H * H / 2)
     c = math.exp(N * H) if integrator == "rk4" else 1.0 + N * H
     G0 = (c - 1.0) / N
     g_v = c - 1.0 - N * H - G0 * N * N * dv
@@ -166,6 +198,9 @@ def hold_bias_coefficients(N: float, H: float, hold: str, integrator: str = "rk4
     beta_v = g_v / (1.0 - c)
     beta_a = (g_a - H * beta_v) / (1.0 - c)
     return float(beta_v), float(beta_a)
+
+
+_FIRST_ORDER_SIGMA = {"interpolate": 1.0, "extrapolate": -1.0, "taylor": 0.0}
 
 
 # ------------------------------------------------------- what the study may ask

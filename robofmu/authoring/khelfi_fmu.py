@@ -43,7 +43,8 @@ def robot_model_of(fmu: RobotFmu) -> bn2dof.Coefficients:
 
 
 class ObserverFmu(RobotFmu):
-    """Velocity observer: integrates its own ODE over each communication step, inputs held."""
+    """Velocity observer: integrates its own ODE over each communication step, the inputs held
+    or following the polynomial of the input derivatives the master gave for the step."""
 
     role = "observer"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
@@ -69,12 +70,19 @@ class ObserverFmu(RobotFmu):
         check_method(self.integrator)
 
     def rate(self, t, state):
-        """The observer's state derivative on float lists, inputs held in ``self.held_q``/``held_tau``."""
+        """The observer's state derivative on float lists, the inputs at t in ``self.held_q``/``held_tau``."""
         raise NotImplementedError
 
     def advance(self, t, h):
-        self.held_q, self.held_tau = self.q.tolist(), self.tau.tolist()
-        self.state = integrate(self.integrator, self.rate, t, self.state, h, self.h_int)
+        inputs = self.step_inputs(("q", "tau"), t)
+        if inputs is None:
+            self.held_q, self.held_tau = self.q.tolist(), self.tau.tolist()
+            rate = self.rate
+        else:
+            def rate(s, state):
+                self.held_q, self.held_tau = inputs(s)
+                return self.rate(s, state)
+        self.state = integrate(self.integrator, rate, t, self.state, h, self.h_int)
         require_finite(self.state_name, self.state, t + h, self.state_element_names)
 
 

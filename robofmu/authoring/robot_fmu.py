@@ -16,6 +16,16 @@ pythonfmu leaves out and what users importing the FMUs into other tools need:
   master reports as bad input, not as a failed run. (pythonfmu 0.7's binary reports any
   Python exception as fmi2Fatal; ``robofmu build`` installs a small shim,
   ``robofmu/build/fmi_shim.c``, that reports it as fmi2Error.)
+* input derivatives (FMI 2.0 section 4.2.1): every FMU with inputs declares
+  ``canInterpolateInputs="true"``; ``fmi2SetRealInputDerivatives`` of orders 1 and 2 gives an
+  input the polynomial :func:`robomodels.holds.taylor` over the next step only (a new
+  ``fmi2SetReal`` of the input resets it), the model integrates with it
+  (:meth:`RobotFmu.step_inputs`), and after the step the input holds its value at the step's
+  end. A model whose outputs have known time derivatives declares ``output_derivative_order``
+  (``maxOutputDerivativeOrder``) and implements :meth:`RobotFmu.output_derivatives`, read by
+  ``fmi2GetRealOutputDerivatives``. pythonfmu 0.7 offers neither call: the shim in front of its
+  binary (``robofmu/build/fmi_shim.c``) turns them into fmi2SetReal / fmi2GetReal of hidden
+  value references (:func:`derivative_vr`) that only this class answers;
 * what the study may ask the model (:mod:`robofmu.study.models`): a class names its
   ``role`` ("plant", "observer", "controller", "reference") and its ``study`` interface
   (``"module:Class"``, a class of the model math that is built from the FMU's parameter
@@ -28,11 +38,14 @@ A model declares its variables in ``__init__`` and implements
 * ``setup()``: validate parameters (raise :class:`ModelError`), do the design
   computations and set the initial state;
 * ``compute_outputs()``: fill the output arrays from state, inputs and time;
-* ``advance(t, h)``: integrate the state over ``[t, t+h]`` with inputs held.
+* ``advance(t, h)``: integrate the state over ``[t, t+h]``, inputs held or, when the master gave
+  input derivatives, as :meth:`RobotFmu.step_inputs` says.
 """
 from __future__ import annotations
 
+import math
 from functools import partial
+from itertools import repeat
 from operator import getitem
 from typing import Iterable, Sequence
 from xml.etree.ElementTree import Element, SubElement
@@ -42,6 +55,7 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from robomodels.errors import ModelError
+from robomodels.holds import MAX_INPUT_ORDER, taylor, taylor_of
 
 # The log message of a parameter rejected by setup() starts so (robofmu.cosim.master reads it).
 INVALID_PARAMETER = "invalid parameter: "
@@ -69,12 +83,26 @@ UNITS: dict[str, dict[str, int]] = {
 }
 
 
+# Hidden value references of the derivative calls (keep in sync with fmi_shim.c, DERIVATIVE_SHIFT):
+# the derivative of order d of the variable with value reference vr is (d << 28) | vr.
+DERIVATIVE_SHIFT = 28
+PLAIN_VR_LIMIT = 1 << DERIVATIVE_SHIFT
+
+
+def derivative_vr(vr: int, order: int) -> int:
+    """The hidden value reference of the ``order``-th time derivative of variable ``vr``: what the
+    shim passes to fmi2SetReal / fmi2GetReal for fmi2SetRealInputDerivatives /
+    fmi2GetRealOutputDerivatives."""
+    return (order << DERIVATIVE_SHIFT) | vr
+
+
 class RobotFmu(Fmi2Slave):
     """Base class of all robofmu FMUs (see module docstring)."""
 
     n_joints = 2
     role: str | None = None      # what the model is to the study: plant, observer, controller, reference
     study: str | None = None     # "module:Class" of its study interface (robofmu.study.models)
+    output_derivative_order = 0  # maxOutputDerivativeOrder: output_derivatives(order) answers 1 .. this
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -85,6 +113,21 @@ class RobotFmu(Fmi2Slave):
         self._dependencies: dict[str, tuple[str, ...]] = {}
         self._names_by_base: dict[str, list[str]] = {}
         self._output_vrs: set[int] = set()
+        self._element_of: dict[int, tuple[str, int | None]] = {}   # vr -> (base name, index or None)
+        self._input_vrs_by_base: dict[str, list[int]] = {}
+        # Input derivatives (FMI 2.0 section 4.2.1), by hidden value reference (derivative_vr):
+        # for the next step, and the inputs they are for; after that step, the last step's and
+        # the inputs still to be taken to its end (those not set anew since). Kept in sets and
+        # dicts updated by C-level calls: a step costs few Python operations.
+        self._derivatives: dict[int, float] = {}
+        self._derived_inputs: set[int] = set()
+        self._ended: dict[int, float] = {}
+        self._to_advance: set[int] = set()
+        self._end_step = 0.0
+        self._base_of: dict[int, int] = {}                  # hidden -> input vr
+        self._hidden_of: dict[int, tuple[int, ...]] = {}    # input vr -> its hidden vrs, orders 1 ..
+        self._step_input_layouts: dict[tuple, tuple] = {}
+        self._feedthrough_vrs: frozenset[int] | None = None   # inputs some output depends on directly
         self._in_initialization = True
         self._outputs_stale = True
 
@@ -114,8 +157,13 @@ class RobotFmu(Fmi2Slave):
             self._getters[vr] = get
             self._setters[vr] = set_
             self._units[vr] = unit
+            self._element_of[vr] = (name, None if size is None else i)
             if causality == Fmi2Causality.output:
                 self._output_vrs.add(vr)
+            if causality == Fmi2Causality.input:
+                self._input_vrs_by_base.setdefault(name, []).append(vr)
+                self._hidden_of[vr] = tuple(derivative_vr(vr, order) for order in range(1, MAX_INPUT_ORDER + 1))
+                self._base_of.update((hidden, vr) for hidden in self._hidden_of[vr])
 
     def parameter(self, name: str, start, unit: str, description: str, size: int | None = None) -> None:
         """A fixed parameter (scalar, or a vector of ``size`` elements named ``name[i]``)."""
@@ -151,6 +199,11 @@ class RobotFmu(Fmi2Slave):
     # ----------------------------------------------------- model description
     def to_xml(self, model_options: dict[str, str] = dict()) -> Element:
         root = super().to_xml(model_options)
+        cosimulation = root.find("CoSimulation")
+        if self._input_vrs_by_base:       # fmi2SetRealInputDerivatives, orders 1 .. MAX_INPUT_ORDER
+            cosimulation.set("canInterpolateInputs", "true")
+        if self.output_derivative_order:
+            cosimulation.set("maxOutputDerivativeOrder", str(self.output_derivative_order))
         variables = list(self.vars.values())
         index_of = {v.name: i + 1 for i, v in enumerate(variables)}
         for element, var in zip(root.find("ModelVariables"), variables):
@@ -197,7 +250,127 @@ class RobotFmu(Fmi2Slave):
         raise NotImplementedError
 
     def advance(self, t: float, h: float) -> None:
-        """Integrate the state over [t, t+h] with the inputs held."""
+        """Integrate the state over [t, t+h], the inputs as :meth:`step_inputs` says."""
+
+    def output_derivatives(self, order: int) -> dict:
+        """The ``order``-th time derivatives of the outputs now (1 <= order <=
+        ``output_derivative_order``), by output base name (a float or a sequence per vector)."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------- input derivatives
+    def step_inputs(self, names: tuple[str, ...], t: float):
+        """The inputs ``names`` over the step from ``t``: None when none of them was given
+        derivatives for this step (they are held: read them as they are), else a function of the
+        time s returning a list per name of its values at s (:func:`robomodels.holds.taylor`; one
+        element for a scalar input). Values are cached per s (an RK4 substep asks for three)."""
+        if not self._derived_inputs:
+            return None
+        layout = self._step_input_layouts.get(names)
+        if layout is None:
+            layout = self._step_input_layouts[names] = self._step_input_layout(names)
+        groups_of, members = layout
+        if members.isdisjoint(self._derived_inputs):
+            return None
+        get, zeros, half = self._derivatives.get, repeat(0.0), (0.5).__mul__
+        groups = [(getattr(self, name).tolist() if vector else [getattr(self, name)], list(map(get, first, zeros)),
+                   list(map(half, map(get, second, zeros))))
+                  for name, vector, first, second in groups_of]
+        cache: dict[float, list] = {t: [u for u, _, _ in groups]}     # w = 0: the values as set
+
+        def at(s: float) -> list:
+            values = cache.get(s)
+            if values is None:
+                w = s - t
+                values = cache[s] = [taylor_of(u, d1, half_d2, w) for u, d1, half_d2 in groups]
+            return values
+
+        return at
+
+    def _step_input_layout(self, names: tuple[str, ...]) -> tuple:
+        groups, members = [], set()
+        for name in names:
+            vrs = self._input_vrs_by_base[name]
+            members.update(vrs)
+            groups.append((name, self._element_of[vrs[0]][1] is not None,
+                           [self._hidden_of[vr][0] for vr in vrs], [self._hidden_of[vr][1] for vr in vrs]))
+        return groups, frozenset(members)
+
+    def _take_input_derivatives(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        """fmi2SetRealInputDerivatives through the shim (hidden value references; the shim checked
+        the orders): for the next step."""
+        if not self._base_of.keys() >= set(vrs):
+            self._derivative_failure(next(v for v in vrs if v not in self._base_of), "is not a derivative of an input")
+        if not all(map(math.isfinite, values)):
+            hidden, value = next((v, x) for v, x in zip(vrs, values) if not math.isfinite(x))
+            self._derivative_failure(hidden, f"= {value}: must be finite")
+        self._derivatives.update(zip(vrs, values))
+        self._derived_inputs.update(map(self._base_of.__getitem__, vrs))
+        self._outputs_stale = True
+
+    def _derivative_failure(self, hidden: int, problem: str) -> None:
+        order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
+        name, index = self._element_of.get(vr, (f"value reference {vr}", None))
+        element = name if index is None else f"{name}[{index + 1}]"
+        error = ModelError(f"fmi2SetRealInputDerivatives: the derivative of order {order} of {element} {problem}")
+        self._fail(error)
+        raise error
+
+    def _reset_input_derivatives(self, vrs: Sequence[int]) -> None:
+        """A new value of an input resets its derivatives (FMI 2.0) and replaces its value at the
+        last step's end."""
+        derived = self._derived_inputs
+        if derived and not derived.isdisjoint(vrs):
+            for vr in derived.intersection(vrs):
+                for hidden in self._hidden_of[vr]:
+                    self._derivatives.pop(hidden, None)
+            derived.difference_update(vrs)
+        self._to_advance.difference_update(vrs)
+
+    def _end_input_polynomials(self, only: frozenset[int] | None = None) -> None:
+        """After a step with input derivatives each such input takes its value at the step's end
+        (the derivatives applied to that step only). Done when the inputs are next needed, for the
+        inputs not set anew since (a host that sets them right after the step pays nothing):
+        ``only`` the inputs some output depends on when outputs are computed, all of them before
+        the next step or when an input is read."""
+        todo = self._to_advance if only is None else self._to_advance & only
+        if not todo:
+            return
+        getters, setters, get, h = self._getters, self._setters, self._ended.get, self._end_step
+        for vr in list(todo):
+            first, second = self._hidden_of[vr]
+            setters[vr](taylor(getters[vr](), get(first, 0.0), get(second, 0.0), h))
+        self._to_advance.difference_update(todo)
+
+    @property
+    def _feedthrough_inputs(self) -> frozenset[int]:
+        if self._feedthrough_vrs is None:
+            self._feedthrough_vrs = frozenset(vr for inputs in self._dependencies.values() for base in inputs
+                                              for vr in self._input_vrs_by_base.get(base, ()))
+        return self._feedthrough_vrs
+
+    def _output_derivative_values(self, vrs: Sequence[int]) -> list[float]:
+        """fmi2GetRealOutputDerivatives through the shim: hidden value references (derivative_vr)."""
+        if self._outputs_stale:
+            self._refresh_outputs()
+        answers: dict[int, dict] = {}
+        values = []
+        for hidden in vrs:
+            order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
+            try:
+                if vr not in self._output_vrs:
+                    raise ModelError(f"fmi2GetRealOutputDerivatives: value reference {vr} is not an output")
+                if not 1 <= order <= self.output_derivative_order:
+                    raise ModelError(f"fmi2GetRealOutputDerivatives: order {order} is not available "
+                                     f"(maxOutputDerivativeOrder = {self.output_derivative_order})")
+                if order not in answers:
+                    answers[order] = self.output_derivatives(order)
+            except ModelError as error:
+                self._fail(error)
+                raise
+            name, index = self._element_of[vr]
+            value = answers[order][name]
+            values.append(float(value if index is None else value[index]))
+        return values
 
     # ------------------------------------------------------------ FMI calls
     def _fail(self, error: Exception, in_setup: bool = False) -> None:
@@ -226,6 +399,8 @@ class RobotFmu(Fmi2Slave):
         self._outputs_stale = False
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._to_advance:
+            self._end_input_polynomials()
         try:
             try:
                 self.advance(current_time, step_size)
@@ -240,11 +415,17 @@ class RobotFmu(Fmi2Slave):
             # the call fail; robofmu's binary shim reports it as fmi2Error.
             self._fail(error)
             raise
+        if self._derived_inputs:
+            self._ended, self._to_advance = self._derivatives, self._derived_inputs
+            self._derivatives, self._derived_inputs = {}, set()
+            self._end_step = step_size
         self.time = current_time + step_size
         self._outputs_stale = True
         return True
 
     def _refresh_outputs(self) -> None:
+        if self._to_advance:
+            self._end_input_polynomials(self._feedthrough_inputs)
         if self._in_initialization:
             try:
                 self.setup()  # outputs in initialisation mode follow the parameters just set
@@ -259,13 +440,22 @@ class RobotFmu(Fmi2Slave):
         self._outputs_stale = False
 
     def get_real(self, vrs: Sequence[int]) -> list[float]:
+        if vrs and vrs[0] >= PLAIN_VR_LIMIT:      # the shim never mixes them with plain ones
+            return self._output_derivative_values(vrs)
         if self._outputs_stale:
             self._refresh_outputs()
+        if self._to_advance and not self._to_advance.isdisjoint(vrs):   # a host reading an input
+            self._end_input_polynomials()
         getters = self._getters
         return [getters[vr]() for vr in vrs]
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        if vrs and vrs[0] >= PLAIN_VR_LIMIT:      # the shim never mixes them with plain ones
+            self._take_input_derivatives(vrs, values)
+            return
         setters = self._setters
         for vr, value in zip(vrs, values):
             setters[vr](value)
+        if self._derived_inputs or self._to_advance:
+            self._reset_input_derivatives(vrs)
         self._outputs_stale = True

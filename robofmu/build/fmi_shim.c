@@ -141,6 +141,19 @@
  * this library.  A retired instance's leaked component stays allocated but
  * is never called again.
  *
+ * Input and output derivatives
+ * ----------------------------
+ * pythonfmu 0.7 answers fmi2SetRealInputDerivatives and fmi2GetRealOutputDerivatives with
+ * "FMI function not supported".  robofmu's authoring layer (RobotFmu in
+ * robofmu/authoring/robot_fmu.py) answers fmi2SetReal / fmi2GetReal of hidden value
+ * references instead: the derivative of order d of the variable vr is
+ * (d << DERIVATIVE_SHIFT) | vr, outside the model description.  The shim checks the orders
+ * (1 .. MAX_DERIVATIVE_ORDER, else fmi2Error naming the order, without reaching Python) and
+ * the value references, translates, and forwards; see "Derivatives" below.  A host cannot
+ * reach the hidden references through fmi2SetReal / fmi2GetReal: an error naming the
+ * reference.  What the FMU does with the derivatives (FMI 2.0 section 4.2.1: they apply to
+ * the next fmi2DoStep only, a new fmi2SetReal of the input resets them) is RobotFmu's.
+ *
  * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl
  * No FMI headers are needed; the types below follow FMI 2.0 fmi2TypesPlatform.h
  * and fmi2FunctionTypes.h.
@@ -739,6 +752,94 @@ static fmi2Status end_call(ShimInstance *w, fmi2Status status)
     return status;
 }
 
+/* ---- Derivatives (see "Input and output derivatives" above) -------------- */
+
+/* Keep in sync with robofmu/authoring/robot_fmu.py (DERIVATIVE_SHIFT) and
+ * robomodels/holds.py (MAX_INPUT_ORDER). */
+#define DERIVATIVE_SHIFT 28
+#define PLAIN_VR_LIMIT (1u << DERIVATIVE_SHIFT)
+#define MAX_DERIVATIVE_ORDER 2
+#define STACK_REFERENCES 64
+
+/* 1 if every value reference is a plain one (below the hidden range), else logs and returns 0. */
+static int plain_references(ShimInstance *w, const char *function,
+                            const fmi2ValueReference vr[], size_t nvr)
+{
+    size_t i;
+    char text[256];
+    for (i = 0; i < nvr; ++i) {
+        if (vr[i] >= PLAIN_VR_LIMIT) {
+            snprintf(text, sizeof text, "%s: unknown value reference %u", function, vr[i]);
+            log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError", text);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* The hidden references of a derivative call in *out (the caller's stack buffer, or
+ * malloc'ed when larger: the caller frees *out if it differs from stack).  Returns 0 after
+ * logging why, when an order or a reference cannot be used. */
+static int hidden_references(ShimInstance *w, const char *function,
+                             const fmi2ValueReference vr[], size_t nvr,
+                             const fmi2Integer order[], fmi2ValueReference stack[],
+                             fmi2ValueReference **out)
+{
+    size_t i;
+    char text[256];
+    if (nvr > 0 && (vr == NULL || order == NULL)) {
+        snprintf(text, sizeof text, "%s: no value references or orders given", function);
+        log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError", text);
+        return 0;
+    }
+    if (!plain_references(w, function, vr, nvr))
+        return 0;
+    for (i = 0; i < nvr; ++i) {
+        if (order[i] < 1 || order[i] > MAX_DERIVATIVE_ORDER) {
+            snprintf(text, sizeof text,
+                     "%s: derivative order %d of value reference %u is not supported "
+                     "(this FMU takes orders 1 to %d)", function, (int)order[i], vr[i],
+                     MAX_DERIVATIVE_ORDER);
+            log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError", text);
+            return 0;
+        }
+    }
+    *out = nvr <= STACK_REFERENCES ? stack : (fmi2ValueReference *)malloc(nvr * sizeof **out);
+    if (*out == NULL) {
+        log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError", "FMI shim: out of memory");
+        return 0;
+    }
+    for (i = 0; i < nvr; ++i)
+        (*out)[i] = ((fmi2ValueReference)order[i] << DERIVATIVE_SHIFT) | vr[i];
+    return 1;
+}
+
+static fmi2Status set_input_derivatives(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], const fmi2Real value[])
+{
+    fmi2ValueReference stack[STACK_REFERENCES], *hidden = NULL;
+    fmi2Status status;
+    if (!hidden_references(w, "fmi2SetRealInputDerivatives", vr, nvr, order, stack, &hidden))
+        return fmi2Error;
+    status = end_call(w, g_inner.SetReal(w->inner, hidden, nvr, value));
+    if (hidden != stack)
+        free(hidden);
+    return status;
+}
+
+static fmi2Status get_output_derivatives(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
+                                         const fmi2Integer order[], fmi2Real value[])
+{
+    fmi2ValueReference stack[STACK_REFERENCES], *hidden = NULL;
+    fmi2Status status;
+    if (!hidden_references(w, "fmi2GetRealOutputDerivatives", vr, nvr, order, stack, &hidden))
+        return fmi2Error;
+    status = end_call(w, g_inner.GetReal(w->inner, hidden, nvr, value));
+    if (hidden != stack)
+        free(hidden);
+    return status;
+}
+
 /* ---- FMI 2.0 Co-Simulation API ------------------------------------------- */
 
 /* Constants of the standard; answering them here also works before (or
@@ -872,7 +973,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, fmi2Real value[])
 {
     ShimInstance *w = begin_call(c, __func__);
-    if (w == NULL)
+    if (w == NULL || !plain_references(w, __func__, vr, nvr))
         return fmi2Error;
     return end_call(w, g_inner.GetReal(w->inner, vr, nvr, value));
 }
@@ -908,7 +1009,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, const fmi2Real value[])
 {
     ShimInstance *w = begin_call(c, __func__);
-    if (w == NULL)
+    if (w == NULL || !plain_references(w, __func__, vr, nvr))
         return fmi2Error;
     return end_call(w, g_inner.SetReal(w->inner, vr, nvr, value));
 }
@@ -1019,8 +1120,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
-    return end_call(w, g_inner.SetRealInputDerivatives(w->inner, vr, nvr,
-                                                       order, value));
+    return set_input_derivatives(w, vr, nvr, order, value);
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
@@ -1031,8 +1131,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
-    return end_call(w, g_inner.GetRealOutputDerivatives(w->inner, vr, nvr,
-                                                        order, value));
+    return get_output_derivatives(w, vr, nvr, order, value);
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,

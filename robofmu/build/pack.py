@@ -39,7 +39,7 @@ from ..cosim.atomic import replacing
 from ..errors import RobofmuError
 from .sources import ModelSource
 
-FORMAT = 2                        # bump when what build_fmu writes changes (2: GUID, script name, shim settings)
+FORMAT = 3                        # bump when what build_fmu writes changes (2: GUID, script name, shim settings; 3: --no-shim drops the derivative capabilities)
 MANIFEST = "robofmu_manifest.json"
 AUTHORING = Path(__file__).resolve().parent.parent / "authoring"
 
@@ -290,9 +290,11 @@ def build_fmu(source: ModelSource, out_dir: Path, shim_so: Path | None,
         if str(Path(tmp)) in sys.path:
             sys.path.remove(str(Path(tmp)))
     set_guid(Path(fmu), record["guid"])
-    if shim_so is not None:
-        from .shim import install_error_shim
+    from .shim import drop_derivative_capabilities, install_error_shim
 
+    if shim_so is not None:
         install_error_shim(Path(fmu), shim_so)
+    else:
+        drop_derivative_capabilities(Path(fmu))
     return Path(fmu)
 

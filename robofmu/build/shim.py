@@ -7,6 +7,9 @@ linux64 binary, loads pythonfmu's original from next to itself and fixes these
 (see the header comment of fmi_shim.c): it reports those exceptions as fmi2Error,
 loads the Python recorded here when the host has none, releases pythonfmu's
 interpreter state before exit and rejects a GUID other than the FMU's.
+It also implements fmi2SetRealInputDerivatives and fmi2GetRealOutputDerivatives,
+which pythonfmu's binary does not offer: an FMU built without the shim says so in
+its model description (:func:`drop_derivative_capabilities`).
 
 Typical use after ``FmuBuilder.build_FMU``::
 
@@ -16,6 +19,7 @@ Typical use after ``FmuBuilder.build_FMU``::
 
 from __future__ import annotations
 
+import re
 import sys
 import sysconfig
 import xml.etree.ElementTree as ET
@@ -124,3 +128,17 @@ def _renamed(info: zipfile.ZipInfo, name: str) -> zipfile.ZipInfo:
     new.create_system = info.create_system
     new.compress_type = zipfile.ZIP_DEFLATED
     return new
+
+
+def drop_derivative_capabilities(fmu_path: Path) -> None:
+    """Declare ``canInterpolateInputs="false"`` and no ``maxOutputDerivativeOrder`` in an FMU
+    left without the shim (``robofmu build --no-shim``): pythonfmu's binary answers both
+    derivative calls with "not supported". Rewrites the FMU atomically, the text otherwise as is."""
+
+    def edit(info, data):
+        if info.filename != "modelDescription.xml":
+            return [(info, data)]
+        text = data.decode("utf-8").replace('canInterpolateInputs="true"', 'canInterpolateInputs="false"')
+        return [(info, re.sub(r'\s+maxOutputDerivativeOrder="\d+"', "", text).encode("utf-8"))]
+
+    rewrite_fmu(fmu_path, edit)

@@ -33,12 +33,11 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from ..errors import RobofmuError
 from . import lifetime
 from .coupling import for_ordering
-from .loops import LoopFailure, make_loop
+from .loops import FUNCTIONS, LoopFailure, make_loop
 from .plan import Kind
 from .scenario import Scenario, check_inputs
 
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
-CALLS = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep"}
 # How an FMU's log message says that a parameter value was rejected (robofmu's FMUs write it,
 # robofmu.authoring.robot_fmu; any FMU may).
 INVALID_PARAMETER = "invalid parameter: "
@@ -167,7 +166,7 @@ class CoSimulation:
         if failure.unsupported:
             return RunFailed(f"{self.plan.algorithm} plan: action kind {failure.kind!r} is not supported by "
                              f"the {self.loop_name} loop", failure.time)
-        return self._failure(failure.instance, CALLS.get(failure.kind, str(failure.kind)), failure.status,
+        return self._failure(failure.instance, FUNCTIONS.get(failure.kind, str(failure.kind)), failure.status,
                              failure.time, mark)
 
     def _execute(self, phase: str, time: float) -> None:
@@ -231,7 +230,8 @@ class CoSimulation:
     # -------------------------------------------------------------------- run
     def run(self) -> pd.DataFrame:
         """Run the scenario; the frame has ``time`` then the recorded variables, and
-        ``frame.attrs["warnings"]`` (the FMUs' logged warnings), ``frame.attrs["loop"]`` and,
+        ``frame.attrs["warnings"]`` (the coupling algorithm's, e.g. an FMU that cannot interpolate
+        its inputs, then the FMUs' logged warnings), ``frame.attrs["loop"]`` and,
         when profiling, ``frame.attrs["profile"]`` (:meth:`profile_rows`)."""
         s = self.scenario
         n_steps = s.n_steps
@@ -294,7 +294,7 @@ class CoSimulation:
                     bar.close()
                 self.close()
         frame = self._frame(times, data)
-        frame.attrs["warnings"] = self.log.warnings()
+        frame.attrs["warnings"] = list(self.plan.notes.get("warnings", ())) + self.log.warnings()
         frame.attrs["loop"] = self.loop_name
         if self.profile:
             frame.attrs["profile"] = self.profile_rows()

@@ -22,7 +22,17 @@ Action kinds (:class:`Kind`) and the rules every executor applies:
   the plan's memory of ``n_inputs`` sent values);
 * ``DO_STEP``: fmi2DoStep of the instance over [t_k, t_k + H] (see :class:`Clock`); actions of
   a step before its first DO_STEP happen at t_k, later ones at t_k + H;
-* ``COPY``: bus ``targets`` = bus ``slots`` (a transfer, no FMI call).
+* ``COPY``: bus ``targets`` = bus ``slots`` (a transfer, no FMI call); the pairs are copied in
+  order, so one copy can shift a history (oldest pair first);
+* ``SET_REAL_INPUT_DERIVATIVES``: fmi2SetRealInputDerivatives of ``vrs``, every value of
+  derivative ``order``, each value a stencil over the bus: value j =
+  (sum_m ``weights[m]`` bus[``slots[j * w + m]``]) / h^``power`` (w = len(weights), h the step
+  size; the sum in the order of the weights, starting from 0.0, so that every executor computes
+  the same bits). FMI 2.0: the derivatives apply to the next fmi2DoStep only and the FMU may
+  take its inputs to their value at the step's end, so the values last sent to ``inputs`` are
+  forgotten (a later set of them is never skipped);
+* ``GET_REAL_OUTPUT_DERIVATIVES``: fmi2GetRealOutputDerivatives of ``vrs``, derivative
+  ``order``, into the bus ``slots`` (contiguous, ascending).
 
 Skip rules (:class:`Skip`), stated on the values so that a skipped call provably changes
 nothing an FMU sees:
@@ -33,8 +43,10 @@ nothing an FMU sees:
 
 After every step the whole bus must be finite (else the run diverged at t_k + H).
 
-For later issues the enum stays open: input derivatives (fmi2SetRealInputDerivatives),
-Integer/Boolean/String values, and per-FMU rates (a DO_STEP that runs every m-th step) are new
+The input derivatives are how the master's holds reach the FMUs (:mod:`robofmu.cosim.coupling`,
+:mod:`robomodels.holds`): a hold is history COPYs, a stencil per input and the output-derivative
+gets, nothing an executor needs to know about holds. For later issues the enum stays open:
+Integer/Boolean/String values and per-FMU rates (a DO_STEP that runs every m-th step) are new
 kinds or fields here and a ``case`` in each executor; an executor refuses a kind it does not
 know (the C loop with RUN_UNSUPPORTED, the Python loop with the same error).
 """
@@ -49,7 +61,12 @@ class Kind(IntEnum):
     SET_REAL = 1
     DO_STEP = 2
     COPY = 3
-    # reserved: SET_REAL_INPUT_DERIVATIVES (issue 11), GET/SET_INTEGER, _BOOLEAN, _STRING (issue 15)
+    SET_REAL_INPUT_DERIVATIVES = 4
+    GET_REAL_OUTPUT_DERIVATIVES = 5
+    # reserved: GET/SET_INTEGER, _BOOLEAN, _STRING (issue 15)
+
+
+MAX_DERIVATIVE_ORDER = 2          # what the executors pass on (robomodels.holds.MAX_INPUT_ORDER)
 
 
 class Skip(IntEnum):
@@ -73,7 +90,10 @@ class Action:
     slots: tuple[int, ...] = ()
     targets: tuple[int, ...] = ()        # COPY: the slots written
     skip: Skip = Skip.NEVER
-    inputs: tuple[int, ...] = ()         # SET_REAL: index of each value in the sent-values memory
+    inputs: tuple[int, ...] = ()         # SET_REAL(_INPUT_DERIVATIVES): index of each value in the sent-values memory
+    order: int = 0                       # derivative actions: the derivative's order
+    weights: tuple[float, ...] = ()      # SET_REAL_INPUT_DERIVATIVES: the stencil over each value's slots
+    power: int = 0                       # SET_REAL_INPUT_DERIVATIVES: the stencil is divided by h^power
 
     def __str__(self) -> str:
         if self.kind == Kind.COPY:
@@ -81,6 +101,13 @@ class Action:
         what = f"{self.kind.name} #{self.instance}"
         if self.kind == Kind.DO_STEP:
             return what
+        if self.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+            per = len(self.weights)
+            stencils = [list(self.slots[j * per:(j + 1) * per]) for j in range(len(self.vrs))]
+            scale = f" / h^{self.power}" if self.power else ""
+            return f"{what} order {self.order} vr {list(self.vrs)} = {list(self.weights)} . slots {stencils}{scale}"
+        if self.kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
+            return f"{what} order {self.order} vr {list(self.vrs)} slots {list(self.slots)}"
         skip = f" skip if {self.skip.name.lower()}" if self.skip else ""
         return f"{what} vr {list(self.vrs)} slots {list(self.slots)}{skip}"
 
@@ -119,10 +146,24 @@ class CallPlan:
                         raise ValueError(f"{where}: a copy needs as many targets as slots, no instance")
                 elif not 0 <= a.instance < n:
                     raise ValueError(f"{where}: no instance {a.instance}")
-                if a.kind in (Kind.GET_REAL, Kind.SET_REAL) and len(a.vrs) != len(a.slots):
+                if a.kind in (Kind.GET_REAL, Kind.SET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES) \
+                        and len(a.vrs) != len(a.slots):
                     raise ValueError(f"{where}: one slot per value reference")
-                if a.kind == Kind.GET_REAL and list(a.slots) != list(range(a.slots[0], a.slots[0] + len(a.slots))):
+                if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES) and \
+                        list(a.slots) != list(range(a.slots[0], a.slots[0] + len(a.slots))):
                     raise ValueError(f"{where}: a get fills contiguous slots")
+                if a.kind in (Kind.SET_REAL_INPUT_DERIVATIVES, Kind.GET_REAL_OUTPUT_DERIVATIVES):
+                    if not 1 <= a.order <= MAX_DERIVATIVE_ORDER:
+                        raise ValueError(f"{where}: derivative order must be 1 to {MAX_DERIVATIVE_ORDER}")
+                    if phase == "initialize":
+                        raise ValueError(f"{where}: no derivative calls in initialisation mode")
+                if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+                    if not a.weights or len(a.slots) != len(a.vrs) * len(a.weights):
+                        raise ValueError(f"{where}: one stencil of len(weights) slots per value reference")
+                    if len(a.inputs) != len(a.vrs):
+                        raise ValueError(f"{where}: one sent-values index per value")
+                    if not 0 <= a.power <= MAX_DERIVATIVE_ORDER:
+                        raise ValueError(f"{where}: the stencil's power of h must be 0 to {MAX_DERIVATIVE_ORDER}")
                 if a.kind == Kind.SET_REAL and len(a.inputs) != len(a.slots):
                     raise ValueError(f"{where}: one sent-values index per value")
                 if a.kind == Kind.DO_STEP and phase != "step":

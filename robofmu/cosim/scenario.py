@@ -14,6 +14,10 @@ A scenario is TOML data (nothing in it is executed)::
     step = 1e-3
     ordering = "gauss-seidel"             # or "jacobi"
     order = ["plant", "observer"]         # optional gauss-seidel order (else derived)
+    hold = "zero-order"                   # how inputs follow their sources over a step (below)
+
+    [holds]                               # optional: a hold per connection (vector shorthand too)
+    "plant.q -> observer.q" = "interpolate"
 
     [fmus.plant]
     fmu = "BN2DoF"                        # fmus/BN2DoF.fmu, or a path ending in .fmu
@@ -25,6 +29,11 @@ A scenario is TOML data (nothing in it is executed)::
 
     [export]                              # optional: what an SSP export declares
     step = 5e-4                           # for tools that exchange once per step (default: step)
+
+Holds (:data:`robomodels.holds.HOLDS`, :mod:`robofmu.cosim.coupling`): ``zero-order`` (every
+input constant over the step, the default), ``extrapolate`` / ``extrapolate-2`` (input
+derivatives from the source's last two / three samples), ``interpolate`` (gauss-seidel: the
+line to the source's new sample), ``output-derivatives`` (the source's own derivative).
 
 Everything is checked against the FMUs' model descriptions when loaded;
 each problem is one :class:`~robofmu.errors.RobofmuError` line naming the
@@ -45,6 +54,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fmpy import read_model_description
+
+from robomodels.holds import DEFAULT_HOLD, HOLDS
 
 from ..errors import RobofmuError
 from ..locations import default_fmu_dir
@@ -165,6 +176,7 @@ class Connection:
     output: str          # variable name
     target: str
     input: str
+    hold: str | None = None   # this connection's hold; None: the experiment's
 
     def __str__(self) -> str:
         return f"{self.source}.{self.output} -> {self.target}.{self.input}"
@@ -185,6 +197,10 @@ class Scenario:
     record_every: int
     # the step an SSP export declares (tools that exchange once per step); None: ``step``
     export_step: float | None = None
+    hold: str = DEFAULT_HOLD         # the experiment's hold, for connections without their own
+
+    def hold_of(self, connection: Connection) -> str:
+        return connection.hold or self.hold
 
     @property
     def label(self) -> str:
@@ -306,7 +322,7 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     label = str(path) if path else "scenario"
     scenario_dir = path.parent if path else Path.cwd()
     fmu_dir = Path(fmu_dir) if fmu_dir else default_fmu_dir()
-    known_keys = {"description", "connections", "experiment", "fmus", "record", "export"}
+    known_keys = {"description", "connections", "experiment", "fmus", "record", "export", "holds"}
     for key in data:
         if key not in known_keys:
             raise RobofmuError(f"{label}: unknown field {key!r} (expected one of {', '.join(sorted(known_keys))})")
@@ -346,11 +362,16 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     for name, instance in instances.items():
         _check_not_connected(instance, connections, f"{label}: fmus.{name}.parameters")
 
+    connections = _parse_holds(_table(data, "holds", label), connections, instances, label)
+
     experiment = _table(data, "experiment", label)
     for key in experiment:
-        if key not in ("start", "stop", "step", "ordering", "order"):
+        if key not in ("start", "stop", "step", "ordering", "order", "hold"):
             raise RobofmuError(f"{label}: experiment.{key}: unknown field "
-                               "(expected start, stop, step, ordering, order)")
+                               "(expected start, stop, step, ordering, order, hold)")
+    hold = experiment.get("hold", DEFAULT_HOLD)
+    if hold not in HOLDS:
+        raise RobofmuError(f"{label}: experiment.hold = {hold!r}: expected one of {', '.join(HOLDS)}")
 
     def number(key, default=None):
         value = experiment.get(key, default)
@@ -393,7 +414,7 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         steps_between(start, stop, export_step, f"{label}: export.step")
 
     scenario = Scenario(path, str(data.get("description", "")), instances, connections, start, stop,
-                        step, ordering, order, record, every, export_step)
+                        step, ordering, order, record, every, export_step, hold)
     scenario.n_steps  # checks step and stop now
     check_size(scenario)
     return scenario
@@ -444,6 +465,31 @@ def _parse_connections(items, instances: dict[str, Instance], label: str) -> lis
                                    f"(also from {fed[(target, input_)].source}.{fed[(target, input_)].output})")
             fed[(target, input_)] = connection
             connections.append(connection)
+    return connections
+
+
+def _parse_holds(table: dict, connections: list[Connection], instances: dict[str, Instance],
+                 label: str) -> list[Connection]:
+    """The ``[holds]`` table: "source.output -> target.input" = hold, for connections of the list."""
+    by_pair = {(c.source, c.output, c.target, c.input): k for k, c in enumerate(connections)}
+    connections = list(connections)
+    for key, hold in table.items():
+        where = f"{label}: holds.{key!r}"
+        match = _CONNECTION.match(key)
+        if not match:
+            raise RobofmuError(f"{where}: expected a connection \"instance.output -> instance.input\"")
+        if hold not in HOLDS:
+            raise RobofmuError(f"{where} = {hold!r}: expected one of {', '.join(HOLDS)}")
+        source, outputs = _split_variable(f"{match.group(1)}.{match.group(2)}", instances, where)
+        target, inputs = _split_variable(f"{match.group(3)}.{match.group(4)}", instances, where)
+        if len(outputs) != len(inputs):
+            raise RobofmuError(f"{where}: connects {len(outputs)} outputs to {len(inputs)} inputs")
+        for output, input_ in zip(outputs, inputs):
+            k = by_pair.get((source, output, target, input_))
+            if k is None:
+                raise RobofmuError(f"{where}: {source}.{output} -> {target}.{input_} is not one of the "
+                                   "scenario's connections")
+            connections[k] = replace(connections[k], hold=hold)
     return connections
 
 
@@ -523,11 +569,13 @@ def load_scenario(path, fmu_dir: Path | None = None) -> Scenario:
 
 
 def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
-                   settings: dict[str, object] | None = None, every: int | None = None) -> Scenario:
-    """A copy with the CLI's --step/--ordering/--stop/--set applied and checked.
+                   settings: dict[str, object] | None = None, every: int | None = None,
+                   hold: str | None = None) -> Scenario:
+    """A copy with the CLI's --step/--ordering/--stop/--set/--hold applied and checked.
 
     ``settings`` maps ``"instance.name"`` to a value (number, list or string). A ``step`` is
-    the step of every engine: it replaces the scenario's ``[export] step`` too.
+    the step of every engine: it replaces the scenario's ``[export] step`` too. ``hold``
+    replaces the hold of every connection (the experiment's and the per-connection ones).
     """
     label = scenario.label
     scenario = replace(scenario, instances={k: replace(v, real_parameters=dict(v.real_parameters),
@@ -548,6 +596,11 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise RobofmuError(f"--every {every}: expected a whole number >= 1")
         scenario.record_every = int(every)
+    if hold is not None:
+        if hold not in HOLDS:
+            raise RobofmuError(f"--hold {hold!r}: expected one of {', '.join(HOLDS)}")
+        scenario.hold = hold
+        scenario.connections = [replace(c, hold=None) for c in scenario.connections]
     for key, value in (settings or {}).items():
         instance, _, name = key.partition(".")
         if instance not in scenario.instances or not name:

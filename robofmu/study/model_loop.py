@@ -8,13 +8,20 @@ The study's sampled-loop theory and monolithic reference use the very plan the m
   inputs (in initialisation mode at the state its inputs imply, as the FMUs do), a SET writes
   the block's inputs, a DO_STEP integrates the block over the step with its inputs held (RK4
   in ceil(H/h_int) substeps, or one Euler step: the FMUs' integrators), a COPY copies slots.
+  The holds' actions as the FMUs answer them (:class:`~robofmu.authoring.robot_fmu.RobotFmu`):
+  SET_REAL_INPUT_DERIVATIVES gives the next step the input polynomial
+  :func:`robomodels.holds.taylor` (a SET resets it), after which the inputs hold their value at
+  the step's end; GET_REAL_OUTPUT_DERIVATIVES is the block's ``output_derivatives(t, x, inputs,
+  order)`` if it offers it, else the outputs' derivative along the state's rate (central
+  differences, inputs held).
 * :class:`LinearLoop`: the same plan over the blocks linearized at an operating point, values
   being rows over the deviation of the whole state vector: its result is the Jacobian of
   ModelLoop's one-step map, built from each block's continuous Jacobians and the linear form of
   its integrator.
 
 The plan's skip rules are optimisations that change nothing a block sees, so both execute
-every action. Variables are matched by value reference to the blocks' inputs and outputs by
+every action. A plan with holds keeps samples of past steps in bus slots (:func:`memory_slots`):
+they are part of the one-step map's state, after the blocks' states. Variables are matched by value reference to the blocks' inputs and outputs by
 FMU variable name (``q[2]`` is element 2 of the block's ``q``).
 """
 from __future__ import annotations
@@ -23,12 +30,47 @@ import re
 
 import numpy as np
 
+from robomodels.holds import taylor
 from robomodels.integrate import euler, rk4, substeps
 
 from ..cosim.plan import Action, CallPlan, Kind
 from ..cosim.scenario import Scenario
 
 _ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+def exchange_of(plan: CallPlan) -> tuple[Action, ...]:
+    """The exchange at a communication point t: the initialisation resolution and the output
+    derivatives the holds read (got after initialisation and at the end of every step)."""
+    return plan.initialize + tuple(a for a in plan.after_initialize if a.kind == Kind.GET_REAL_OUTPUT_DERIVATIVES)
+
+
+def memory_slots(plan: CallPlan) -> list[int]:
+    """Bus slots a step reads before the exchange or the step itself wrote them: the holds'
+    sample history (none for a zero-order plan)."""
+    written, memory = set(), []
+    for a in exchange_of(plan) + plan.step:
+        reads = a.slots if a.kind in (Kind.SET_REAL, Kind.SET_REAL_INPUT_DERIVATIVES, Kind.COPY) else ()
+        for slot in reads:
+            if slot not in written and slot not in memory:
+                memory.append(slot)
+        written.update(a.targets if a.kind == Kind.COPY else
+                       a.slots if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES) else ())
+    return sorted(memory)
+
+
+def stencil_values(a: Action, bus: np.ndarray, h: float) -> list[float]:
+    """The values of a SET_REAL_INPUT_DERIVATIVES, with the executors' arithmetic (the sum in the
+    order of the weights from 0.0, then / h^power); ``bus`` may hold rows (linear form)."""
+    width = len(a.weights)
+    scale = 1.0 if a.power == 0 else h if a.power == 1 else h * h
+    values = []
+    for j in range(len(a.vrs)):
+        total = 0.0
+        for m, weight in enumerate(a.weights):
+            total = total + weight * bus[a.slots[j * width + m]]
+        values.append(total / scale)
+    return values
 
 
 def _element(name: str) -> tuple[str, int | None]:
@@ -109,6 +151,9 @@ class ModelLoop:
         self._cache: dict[int, np.ndarray] = {}        # outputs per instance, until its inputs or state change
         self._input_dicts: dict[int, dict] = {}        # inputs per instance as the block reads them
         self._actions: dict[int, tuple] = {}
+        # input derivatives for the next step, per instance: (d1, d2) over its inputs
+        self.derivatives: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.memory = memory_slots(plan)
 
     # ------------------------------------------------------------ the blocks
     def _inputs(self, i: int) -> dict:
@@ -125,20 +170,45 @@ class ModelLoop:
 
     def _step(self, i: int, t: float, h: float) -> None:
         block, x = self.blocks[i], self.x[i]
+        derivatives = self.derivatives.pop(i, None)
         if len(x):
-            u = self._inputs(i)
+            if derivatives is None:
+                u = self._inputs(i)
 
-            def rate(s, state):
-                return block.rate(s, state, u)
+                def rate(s, state):
+                    return block.rate(s, state, u)
+            else:
+                signals, u0, (d1, d2) = self.inputs[i], self.u[i], derivatives
+
+                def rate(s, state):   # the FMU's input polynomial (robomodels.holds.taylor)
+                    return block.rate(s, state, signals.as_dict(np.array(
+                        [taylor(a, b, c, s - t) for a, b, c in zip(u0, d1, d2)])))
 
             self.x[i] = (rk4(rate, t, x, h, block.h_int) if self.integrators[i] == "rk4" else euler(rate, t, x, h))
+        if derivatives is not None:       # the inputs hold their value at the step's end
+            self.u[i] = np.array([taylor(a, b, c, h) for a, b, c in zip(self.u[i], *derivatives)])
+            self._input_dicts.pop(i, None)
+
+    def _output_derivatives(self, i: int, t: float, order: int) -> np.ndarray:
+        block, u = self.blocks[i], self._inputs(i)
+        if hasattr(block, "output_derivatives"):
+            return self.outputs[i].flatten(block.output_derivatives(t, self.x[i], u, order))
+        if order != 1:
+            raise ValueError(f"{self.plan.instances[i]}: output derivatives of order {order} need the block's "
+                             "output_derivatives")
+        x = np.asarray(self.x[i], dtype=float)
+        f = np.asarray(block.rate(t, x, u), dtype=float)
+        eps = 1e-6
+        ahead, behind = (self.outputs[i].flatten(block.outputs(t, x + sign * eps * f, u)) for sign in (1, -1))
+        return (ahead - behind) / (2 * eps)
 
     def _compiled(self, a: Action) -> tuple:
         """(kind, instance, positions in the block's signals, bus slots) of an action, once."""
         key = id(a)
         if key not in self._actions:
-            signals = (self.outputs if a.kind == Kind.GET_REAL else self.inputs)[a.instance] \
-                if a.kind in (Kind.GET_REAL, Kind.SET_REAL) else None
+            reads_outputs = a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES)
+            signals = (self.outputs if reads_outputs else self.inputs)[a.instance] \
+                if a.kind != Kind.COPY and a.kind != Kind.DO_STEP and a.kind in Kind._value2member_map_ else None
             positions = np.array([signals.position[vr] for vr in a.vrs], dtype=int) if signals else a.targets
             self._actions[key] = (a, a.kind, a.instance, np.array(positions, dtype=int),
                                   np.array(a.slots, dtype=int))
@@ -152,6 +222,14 @@ class ModelLoop:
             self.u[i][positions] = self.bus[slots]
             self._cache.pop(i, None)
             self._input_dicts.pop(i, None)
+            if i in self.derivatives:                  # a new value resets its derivatives (FMI 2.0)
+                for d in self.derivatives[i]:
+                    d[positions] = 0.0
+        elif kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+            d = self.derivatives.setdefault(i, (np.zeros(len(self.u[i])), np.zeros(len(self.u[i]))))
+            d[a.order - 1][positions] = stencil_values(a, self.bus, h)
+        elif kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
+            self.bus[slots] = self._output_derivatives(i, t, a.order)[positions]
         elif kind == Kind.DO_STEP:
             self._step(i, t, h)
             self._cache.pop(i, None)
@@ -195,12 +273,23 @@ class ModelLoop:
                                else np.zeros(0) for i, b in enumerate(self.blocks)])
 
     def one_step(self, s: np.ndarray, t: float, h: float) -> np.ndarray:
-        """From the states s at t: the exchange at t (the plan's initialisation exchange, which for
-        Jacobi and Gauss-Seidel is the full feedthrough resolution), then one step of the plan."""
-        self.set_state(s)
-        self.run(self.plan.initialize, t)
+        """From the states s at t (the blocks', then the :func:`memory_slots`): the exchange at t
+        (:func:`exchange_of`: for Jacobi and Gauss-Seidel the full feedthrough resolution), then
+        one step of the plan."""
+        n = sum(self.sizes)
+        self.set_state(s[:n])
+        self.bus[self.memory] = s[n:]
+        self.derivatives.clear()
+        self.run(exchange_of(self.plan), t)
         self.run(self.plan.step, t, h)
-        return self.state()
+        return np.concatenate([self.state(), self.bus[self.memory]])
+
+    def memory_at_rest(self, t: float) -> np.ndarray:
+        """The memory slots after the exchange at t with the blocks' states now, filled as after
+        initialisation (the history of signals constant so far)."""
+        self.run(exchange_of(self.plan), t)
+        self.run([a for a in self.plan.after_initialize if a.kind == Kind.COPY], t)
+        return self.bus[self.memory].copy()
 
     def output_names(self) -> list[str]:
         """``instance.variable`` of every output of every instance, in :meth:`output_values` order."""
@@ -222,6 +311,28 @@ def jacobian(f, x0: np.ndarray, eps: float = 1e-7) -> np.ndarray:
         d[i] = eps * max(1.0, abs(x0[i]))
         J[:, i] = (np.asarray(f(x0 + d)) - np.asarray(f(x0 - d))) / (2 * d[i])
     return J
+
+
+def rk4_linear_polynomial(A: np.ndarray, B: np.ndarray, step: float, h_max: float) -> tuple[np.ndarray, ...]:
+    """(Ad, B0, B1, B2) of RK4 over ``step`` in ceil(step/h_max) substeps for x' = A x + B u(w),
+    u(w) = u + w d1 + w^2 d2 / 2 (w from the step's start): x_new = Ad x + B0 u + B1 d1 + B2 d2.
+    The RK4 recursion itself run on the matrix [x | u | d1 | d2] of the step's start."""
+    n, m = B.shape
+    k = substeps(step, h_max)
+    h = step / k
+    Phi = np.hstack([np.eye(n), np.zeros((n, 3 * m))])
+
+    def inputs(w):
+        return np.hstack([np.zeros((m, n)), np.eye(m), w * np.eye(m), 0.5 * w * w * np.eye(m)])
+
+    for j in range(k):
+        w = j * h
+        k1 = A @ Phi + B @ inputs(w)
+        k2 = A @ (Phi + 0.5 * h * k1) + B @ inputs(w + 0.5 * h)
+        k3 = A @ (Phi + 0.5 * h * k2) + B @ inputs(w + 0.5 * h)
+        k4 = A @ (Phi + h * k3) + B @ inputs(w + h)
+        Phi = Phi + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+    return Phi[:, :n], Phi[:, n:n + m], Phi[:, n + m:n + 2 * m], Phi[:, n + 2 * m:]
 
 
 def rk4_linear(A: np.ndarray, B: np.ndarray, step: float, h_max: float) -> tuple[np.ndarray, np.ndarray]:
@@ -270,20 +381,41 @@ class LinearLoop:
             })
 
     def one_step_matrix(self, plan: CallPlan, h: float, integrators: dict[int, str]) -> np.ndarray:
-        """d s_{k+1} / d s_k of :meth:`ModelLoop.one_step` for ``plan``."""
+        """d s_{k+1} / d s_k of :meth:`ModelLoop.one_step` for ``plan`` (s: the blocks' states,
+        then the plan's :func:`memory_slots`)."""
         loop, J = self.loop, self.jacobians
         sizes = loop.sizes
-        n = sum(sizes)
+        memory = memory_slots(plan)
+        n = sum(sizes) + len(memory)
         offsets = np.cumsum([0] + sizes)
         X = [np.eye(n)[offsets[i]:offsets[i + 1]] for i in range(len(sizes))]
         U = [np.zeros((len(u), n)) for u in loop.u]
+        D: dict[int, list[np.ndarray]] = {}                # pending input derivatives (rows), per instance
         bus = np.zeros((max(1, plan.n_slots), n))
-        discrete: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        bus[memory] = np.eye(n)[offsets[-1]:]
+        discrete: dict[tuple[int, bool], tuple] = {}
+
+        def step_maps(i: int, polynomial: bool) -> tuple:
+            if (i, polynomial) not in discrete:
+                A, B = J[i]["A"], J[i]["B"]
+                if integrators[i] == "euler":            # one Euler step reads the inputs at t only
+                    maps = (np.eye(len(A)) + h * A, h * B) + ((0 * B, 0 * B) if polynomial else ())
+                elif polynomial:
+                    maps = rk4_linear_polynomial(A, B, h, loop.blocks[i].h_int)
+                else:
+                    maps = rk4_linear(A, B, h, loop.blocks[i].h_int)
+                discrete[(i, polynomial)] = maps
+            return discrete[(i, polynomial)]
 
         def act(a: Action) -> None:
             i = a.instance
-            if a.kind == Kind.GET_REAL:
+            if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES):
                 Y = J[i]["C"] @ X[i] + J[i]["D"] @ U[i]
+                if a.kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:     # d/dt of the outputs, inputs held
+                    if a.order != 1:
+                        raise ValueError(f"{plan.algorithm} plan: output derivatives of order {a.order} "
+                                         "cannot be linearized")
+                    Y = J[i]["C"] @ (J[i]["A"] @ X[i] + J[i]["B"] @ U[i])
                 position = loop.outputs[i].position
                 for vr, slot in zip(a.vrs, a.slots):
                     bus[slot] = Y[position[vr]]
@@ -291,19 +423,29 @@ class LinearLoop:
                 position = loop.inputs[i].position
                 for vr, slot in zip(a.vrs, a.slots):
                     U[i][position[vr]] = bus[slot]
+                    for d in D.get(i, ()):
+                        d[position[vr]] = 0.0
+            elif a.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+                position = loop.inputs[i].position
+                d = D.setdefault(i, [np.zeros_like(U[i]), np.zeros_like(U[i])])[a.order - 1]
+                for vr, value in zip(a.vrs, stencil_values(a, bus, h)):
+                    d[position[vr]] = value
             elif a.kind == Kind.DO_STEP:
+                pending = D.pop(i, None)
                 if sizes[i]:
-                    if i not in discrete:
-                        A, B = J[i]["A"], J[i]["B"]
-                        discrete[i] = (rk4_linear(A, B, h, loop.blocks[i].h_int) if integrators[i] == "rk4"
-                                       else (np.eye(len(A)) + h * A, h * B))
-                    Ad, Bd = discrete[i]
-                    X[i] = Ad @ X[i] + Bd @ U[i]
+                    if pending is None:
+                        Ad, Bd = step_maps(i, False)
+                        X[i] = Ad @ X[i] + Bd @ U[i]
+                    else:
+                        Ad, B0, B1, B2 = step_maps(i, True)
+                        X[i] = Ad @ X[i] + B0 @ U[i] + B1 @ pending[0] + B2 @ pending[1]
+                if pending is not None:                # the inputs hold their value at the step's end
+                    U[i] = U[i] + h * (pending[0] + h * (0.5 * pending[1]))
             elif a.kind == Kind.COPY:
                 bus[list(a.targets)] = bus[list(a.slots)]
             else:
                 raise ValueError(f"{plan.algorithm} plan: action kind {a.kind!r} cannot be linearized")
 
-        for a in (*plan.initialize, *plan.step):
+        for a in (*exchange_of(plan), *plan.step):
             act(a)
-        return np.vstack(X)
+        return np.vstack(X + [bus[memory]])

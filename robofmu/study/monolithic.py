@@ -17,7 +17,7 @@ import pandas as pd
 from scipy.integrate import solve_ivp
 
 from ..cosim.coupling import Jacobi
-from ..cosim.scenario import Scenario
+from ..cosim.scenario import Scenario, with_overrides
 from ..errors import RobofmuError
 from .model_loop import ModelLoop
 from .models import study_models
@@ -31,7 +31,7 @@ def solve(scenario: Scenario, rtol: float = 1e-11, atol: float = 1e-11) -> pd.Da
     if missing:
         raise RobofmuError(f"{scenario.label}: the monolithic reference needs every model's dynamics; "
                            f"not offered by {', '.join(missing)}")
-    plan = Jacobi().plan(scenario)
+    plan = Jacobi().plan(with_overrides(scenario, hold="zero-order"))   # only its resolution is used: no hold
     loop = ModelLoop(scenario, [m.study for m in models.values()], plan)
     loop.initialize(scenario.start)
     resolve = plan.initialize

@@ -22,10 +22,13 @@ Three predictions, unit-tested in tests/test_theory.py, each asked of the models
    algorithm's own call plan (:mod:`robofmu.study.model_loop`); the largest H with spectral
    radius < 1 is the predicted stability boundary.
 
-The hold (:func:`measurement_hold`): over [t_k, t_k + H] the observer's measurement is held at
-the value the master gives it, q_k ("start": jacobi, or an observer stepping before the plant)
-or q_{k+1} ("end": gauss-seidel with the plant stepped first, the derived order of every Khelfi
-scenario).
+The hold (:func:`measurement_hold`): what the observer's measurement q is over [t_k, t_k + H],
+as the coupling algorithm's plan gives it (:mod:`robomodels.holds`): under a zero-order hold
+q_k ("start": jacobi, or an observer stepping before the plant) or q_{k+1} ("end": gauss-seidel
+with the plant stepped first, the derived order of every Khelfi scenario); under the other
+holds the polynomial of its samples ("interpolate", "extrapolate", "extrapolate-2") or of the
+plant's own derivative ("taylor"). Every prediction takes the hold: ``hold`` None is the
+scenario's own, a name of :data:`robomodels.holds.HOLDS` replaces every connection's.
 """
 from __future__ import annotations
 
@@ -37,9 +40,8 @@ import numpy as np
 from robomodels.integrate import METHODS
 
 from ..cosim.coupling import for_ordering
-from ..cosim.scenario import ORDERINGS, Scenario
+from ..cosim.scenario import ORDERINGS, Scenario, with_overrides
 from ..errors import RobofmuError
-from ..cosim.schedule import stepping_order
 from .model_loop import LinearLoop, ModelLoop
 from .models import StudyModel, study_models, with_role
 
@@ -53,14 +55,23 @@ def _check(ordering: str, integrator: str) -> None:
         raise ValueError(f"integrator {integrator!r}: expected one of {', '.join(INTEGRATORS)}")
 
 
-def measurement_hold(scenario: Scenario, ordering: str) -> str:
-    """"end" when the observer steps after the plant under gauss-seidel (it holds q_{k+1}),
-    else "start" (it holds q_k); needs instances with the roles plant and observer."""
-    if ordering == "jacobi":
-        return "start"
-    order = stepping_order(scenario)
-    plant, observer = (with_role(scenario, role).instance for role in ("plant", "observer"))
-    return "end" if order.index(plant) < order.index(observer) else "start"
+def held(scenario: Scenario, hold: str | None) -> Scenario:
+    """The scenario with every connection under ``hold`` (None: as it is)."""
+    return scenario if hold is None else with_overrides(scenario, hold=hold)
+
+
+def measurement_hold(scenario: Scenario, ordering: str, hold: str | None = None) -> str:
+    """The signal (:data:`robomodels.holds.SIGNALS`) the observer's measurement q sees in the plan
+    of ``ordering`` under ``hold``: e.g. "end" when the observer steps after the plant under
+    gauss-seidel with a zero-order hold (it holds q_{k+1}), "start" under jacobi (q_k); needs
+    instances with the roles plant and observer, and one connection plant -> observer.q."""
+    plan = for_ordering(ordering).plan(held(scenario, hold))
+    observer = with_role(scenario, "observer").instance
+    signals = {plan.notes["signals"][f"{c.target}.{c.input}"] for c in scenario.connections
+               if c.target == observer and c.input.partition("[")[0] == "q"}
+    if len(signals) != 1:
+        raise ValueError(f"{scenario.label}: the observer's q sees {sorted(signals) or 'no'} signals, expected one")
+    return signals.pop()
 
 
 def hold_notes(scenario: Scenario, ordering: str) -> list[str]:
@@ -176,56 +187,62 @@ class SampledLoop:
     def integrator(self) -> str:
         return self.observer.integrator
 
-    def _plan(self, ordering: str):
-        if ordering not in self._plans:
-            self._plans[ordering] = for_ordering(ordering).plan(self.scenario)
-        return self._plans[ordering]
+    def _plan(self, ordering: str, hold: str | None = None):
+        if (ordering, hold) not in self._plans:
+            self._plans[(ordering, hold)] = for_ordering(ordering).plan(held(self.scenario, hold))
+        return self._plans[(ordering, hold)]
 
-    def _model_loop(self, ordering: str, integrator: str | None) -> ModelLoop:
-        """A ModelLoop of the plan of ``ordering``, every block at the set-point."""
+    def _model_loop(self, ordering: str, integrator: str | None, hold: str | None = None) -> ModelLoop:
+        """A ModelLoop of the plan of ``ordering`` and ``hold``, every block at the set-point."""
         blocks = [m.study for m in self.models.values()]
-        loop = ModelLoop(self.scenario, blocks, self._plan(ordering),
+        loop = ModelLoop(self.scenario, blocks, self._plan(ordering, hold),
                          {self.observer_index: integrator or self.integrator})
         loop.x = [np.asarray(b.equilibrium_state(self.set_point), dtype=float) for b in blocks]
         return loop
 
-    def equilibrium(self) -> np.ndarray:
-        """Every block at rest at the set-point (the observer estimating q' = 0 at q = q_d)."""
-        return np.concatenate([np.asarray(m.study.equilibrium_state(self.set_point), dtype=float)
-                               for m in self.models.values()])
+    def equilibrium(self, ordering: str = "jacobi", hold: str | None = None) -> np.ndarray:
+        """Every block at rest at the set-point (the observer estimating q' = 0 at q = q_d), and
+        the plan's sample history (:func:`~robofmu.study.model_loop.memory_slots`) at its values
+        there: the state of :meth:`step`."""
+        loop = self._model_loop(ordering, None, hold)
+        return np.concatenate([loop.state(), loop.memory_at_rest(self.scenario.start)])
 
-    def step(self, s: np.ndarray, H: float, ordering: str, integrator: str | None = None) -> np.ndarray:
-        """One co-simulation step of the nonlinear loop from the states s (the master's algorithm)."""
+    def step(self, s: np.ndarray, H: float, ordering: str, integrator: str | None = None,
+             hold: str | None = None) -> np.ndarray:
+        """One co-simulation step of the nonlinear loop from the state s (blocks' states, then the
+        plan's sample history: :meth:`equilibrium`'s layout) by the master's algorithm."""
         integrator = integrator or self.integrator
         _check(ordering, integrator)
-        return self._model_loop(ordering, integrator).one_step(np.asarray(s, dtype=float), self.scenario.start, H)
+        return self._model_loop(ordering, integrator, hold).one_step(np.asarray(s, dtype=float),
+                                                                     self.scenario.start, H)
 
     # --------------------------------------------------------- linearization
     def continuous_jacobians(self) -> LinearLoop:
         """The blocks' continuous Jacobians at the set-point (state and inputs of the resolved
         exchange there)."""
         if self._linear is None:
-            loop = self._model_loop("jacobi", None)
-            loop.run(self._plan("jacobi").initialize, self.scenario.start)
+            loop = self._model_loop("jacobi", None, "zero-order")
+            loop.run(self._plan("jacobi", "zero-order").initialize, self.scenario.start)
             self._linear = LinearLoop(loop, self.scenario.start)
         return self._linear
 
     def matrix(self, H: float, ordering: str, integrator: str | None = None,
-               jacobians: LinearLoop | None = None) -> np.ndarray:
+               jacobians: LinearLoop | None = None, hold: str | None = None) -> np.ndarray:
         """The one-step matrix of the sampled loop linearized at the set-point."""
         integrator = integrator or self.integrator
         _check(ordering, integrator)
         linear = jacobians or self.continuous_jacobians()
         integrators = {i: (integrator if i == self.observer_index else m.study.integrator)
                        for i, m in enumerate(self.models.values())}
-        return linear.one_step_matrix(self._plan(ordering), H, integrators)
+        return linear.one_step_matrix(self._plan(ordering, hold), H, integrators)
 
     def spectral_radius(self, H: float, ordering: str, integrator: str | None = None,
-                        jacobians: LinearLoop | None = None) -> float:
-        return float(max(abs(np.linalg.eigvals(self.matrix(H, ordering, integrator, jacobians)))))
+                        jacobians: LinearLoop | None = None, hold: str | None = None) -> float:
+        return float(max(abs(np.linalg.eigvals(self.matrix(H, ordering, integrator, jacobians, hold)))))
 
     def stability_boundary(self, ordering: str, integrator: str | None = None, H_min: float = 1e-4,
-                           H_max: float = 1.0, points: int = 200, rtol: float = 1e-4) -> float:
+                           H_max: float = 1.0, points: int = 200, rtol: float = 1e-4,
+                           hold: str | None = None) -> float:
         """Largest H in [H_min, H_max] below which every scanned H has spectral radius < 1.
 
         A log-spaced scan finds the first H with rho >= 1; bisection refines it. Returns
@@ -233,7 +250,7 @@ class SampledLoop:
         """
         J = self.continuous_jacobians()
         grid = np.geomspace(H_min, H_max, points)
-        rho = [self.spectral_radius(h, ordering, integrator, J) for h in grid]
+        rho = [self.spectral_radius(h, ordering, integrator, J, hold) for h in grid]
         unstable = [i for i, r in enumerate(rho) if r >= 1.0]
         if not unstable:
             return float(H_max)
@@ -243,7 +260,7 @@ class SampledLoop:
         lo, hi = grid[i - 1], grid[i]
         while hi - lo > rtol * lo:
             mid = 0.5 * (lo + hi)
-            if self.spectral_radius(mid, ordering, integrator, J) < 1.0:
+            if self.spectral_radius(mid, ordering, integrator, J, hold) < 1.0:
                 lo = mid
             else:
                 hi = mid

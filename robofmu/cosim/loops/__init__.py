@@ -19,6 +19,10 @@ import numpy as np
 from ..plan import CallPlan, Kind
 
 LOOPS = ("c", "python")
+# the FMI function of each action kind that calls one
+FUNCTIONS = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep",
+             Kind.SET_REAL_INPUT_DERIVATIVES: "fmi2SetRealInputDerivatives",
+             Kind.GET_REAL_OUTPUT_DERIVATIVES: "fmi2GetRealOutputDerivatives"}
 
 
 class LoopFailure(Exception):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..plan import CallPlan, Kind, Skip
-from . import LoopFailure
+from . import FUNCTIONS, LoopFailure
 
 RUN_OK, RUN_FMI_FAILED, RUN_DIVERGED, RUN_UNSUPPORTED = 0, 1, 2, 3
 TRACK_SENT, TRACK_GOT = 1, 2
@@ -25,7 +25,8 @@ class ActionStruct(ctypes.Structure):
                 ("component", ctypes.c_void_p), ("vrs", ctypes.POINTER(ctypes.c_uint)), ("n", ctypes.c_size_t),
                 ("values", ctypes.POINTER(ctypes.c_double)), ("slots", ctypes.POINTER(ctypes.c_int)),
                 ("targets", ctypes.POINTER(ctypes.c_int)), ("skip", ctypes.c_int),
-                ("inputs", ctypes.POINTER(ctypes.c_int))]
+                ("inputs", ctypes.POINTER(ctypes.c_int)), ("orders", ctypes.POINTER(ctypes.c_int)),
+                ("weights", ctypes.POINTER(ctypes.c_double)), ("width", ctypes.c_int), ("power", ctypes.c_int)]
 
 
 class ActionsStruct(ctypes.Structure):
@@ -106,20 +107,21 @@ class CLoop:
 
         self._bus = array(ctypes.c_double, [0.0] * plan.n_slots)
         self.bus = np.frombuffer(self._bus, dtype=np.float64)[:max(1, plan.n_slots)]
-        functions = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep"}
-
         def action(a) -> ActionStruct:
             struct = ActionStruct(kind=int(a.kind), instance=a.instance, skip=int(a.skip),
-                                  n=len(a.slots) if a.kind == Kind.COPY else len(a.vrs))
-            if a.kind in functions:
+                                  n=len(a.slots) if a.kind == Kind.COPY else len(a.vrs),
+                                  width=len(a.weights), power=a.power)
+            if a.kind in FUNCTIONS:
                 slave = slaves[a.instance]
-                struct.function = ctypes.cast(slave._functions[functions[a.kind]], ctypes.c_void_p)
+                struct.function = ctypes.cast(slave._functions[FUNCTIONS[a.kind]], ctypes.c_void_p)
                 struct.component = slave.component
             struct.vrs = array(ctypes.c_uint, a.vrs)
             struct.slots = array(ctypes.c_int, a.slots)
             struct.targets = array(ctypes.c_int, a.targets)
             struct.inputs = array(ctypes.c_int, a.inputs)
-            if a.kind == Kind.GET_REAL:
+            struct.orders = array(ctypes.c_int, [a.order] * len(a.vrs))
+            struct.weights = array(ctypes.c_double, a.weights)
+            if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES):
                 struct.values = ctypes.cast(ctypes.byref(self._bus, a.slots[0] * 8), ctypes.POINTER(ctypes.c_double))
             else:
                 struct.values = array(ctypes.c_double, [0.0] * len(a.vrs))

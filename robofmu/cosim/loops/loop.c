@@ -25,8 +25,13 @@
  *   - after every step the whole bus must be finite; at every record_every-th
  *     step the record actions run, the bus is checked again and the record
  *     slots are copied into the next row of data.
- * Action kinds this file does not know (later issues: input derivatives,
- * Integer/Boolean/String values) fail with RUN_UNSUPPORTED, never silently.
+ *   - SET_REAL_INPUT_DERIVATIVES: value j = (sum over m of weights[m] *
+ *     bus[slots[j * width + m]], from 0.0 in the order of m) / h^power, every
+ *     value of derivative `order`; the values last sent to its inputs are
+ *     forgotten (NAN), as the FMU may move them over the step.
+ *   - GET_REAL_OUTPUT_DERIVATIVES: straight into the bus, like GET_REAL.
+ * Action kinds this file does not know (later issues: Integer/Boolean/String
+ * values) fail with RUN_UNSUPPORTED, never silently.
  *
  * Build: cc -shared -fPIC -O2 -std=c99 (robofmu/build/native.py does it).
  */
@@ -38,8 +43,11 @@
 typedef int (*GetReal)(void *, const unsigned int *, size_t, double *);
 typedef int (*SetReal)(void *, const unsigned int *, size_t, const double *);
 typedef int (*DoStep)(void *, double, double, int);
+typedef int (*SetDerivatives)(void *, const unsigned int *, size_t, const int *, const double *);
+typedef int (*GetDerivatives)(void *, const unsigned int *, size_t, const int *, double *);
 
-enum { KIND_GET_REAL = 0, KIND_SET_REAL = 1, KIND_DO_STEP = 2, KIND_COPY = 3 };
+enum { KIND_GET_REAL = 0, KIND_SET_REAL = 1, KIND_DO_STEP = 2, KIND_COPY = 3,
+       KIND_SET_REAL_INPUT_DERIVATIVES = 4, KIND_GET_REAL_OUTPUT_DERIVATIVES = 5 };
 enum { SKIP_NEVER = 0, SKIP_UNCHANGED_INPUTS = 1, SKIP_FRESH_OUTPUTS = 2 };
 enum { CLOCK_NOMINAL = 0, CLOCK_NANOSECONDS = 1 };
 enum { TRACK_SENT = 1, TRACK_GOT = 2 };  /* memories kept only when some action's skip rule reads them */
@@ -57,7 +65,11 @@ typedef struct {
     const int *slots;        /* GET_REAL: written; SET_REAL, COPY: read */
     const int *targets;      /* COPY: written */
     int skip;
-    const int *inputs;       /* SET_REAL: index of each value in `sent` */
+    const int *inputs;       /* SET_REAL(_INPUT_DERIVATIVES): index of each value in `sent` */
+    const int *orders;       /* derivative kinds: the order of each value (all the same) */
+    const double *weights;   /* SET_REAL_INPUT_DERIVATIVES: the stencil, `width` weights */
+    int width;
+    int power;               /* SET_REAL_INPUT_DERIVATIVES: the stencil divided by h^power */
 } Action;
 
 typedef struct {
@@ -179,6 +191,26 @@ static int act(Loop *loop, const Action *a, double t, double h)
         if (loop->track & TRACK_GOT)
             ++loop->generation[a->instance];
         break;
+    case KIND_SET_REAL_INPUT_DERIVATIVES: {
+        double scale = a->power == 0 ? 1.0 : a->power == 1 ? h : h * h;
+        int m;
+        for (j = 0; j < a->n; ++j) {
+            double total = 0.0;
+            for (m = 0; m < a->width; ++m)
+                total += a->weights[m] * loop->bus[a->slots[j * (size_t)a->width + m]];
+            a->values[j] = total / scale;
+        }
+        if (loop->track & TRACK_SENT)
+            for (j = 0; j < a->n; ++j)
+                loop->sent[a->inputs[j]] = NAN;
+        status = ((SetDerivatives)a->function)(a->component, a->vrs, a->n, a->orders, a->values);
+        if (loop->track & TRACK_GOT)
+            ++loop->generation[a->instance];
+        break;
+    }
+    case KIND_GET_REAL_OUTPUT_DERIVATIVES:
+        status = ((GetDerivatives)a->function)(a->component, a->vrs, a->n, a->orders, a->values);
+        break;
     default:
         return fail(loop, a, -1, t);
     }
@@ -276,6 +308,8 @@ int robofmu_layout(long *out, int capacity)
         (long)offsetof(Action, function), (long)offsetof(Action, component), (long)offsetof(Action, vrs),
         (long)offsetof(Action, n), (long)offsetof(Action, values), (long)offsetof(Action, slots),
         (long)offsetof(Action, targets), (long)offsetof(Action, skip), (long)offsetof(Action, inputs),
+        (long)offsetof(Action, orders), (long)offsetof(Action, weights), (long)offsetof(Action, width),
+        (long)offsetof(Action, power),
         (long)sizeof(Actions), (long)offsetof(Actions, actions), (long)offsetof(Actions, n),
         (long)sizeof(Loop), (long)offsetof(Loop, step), (long)offsetof(Loop, record),
         (long)offsetof(Loop, bus), (long)offsetof(Loop, n_bus), (long)offsetof(Loop, record_slots),

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from ..plan import CallPlan, Clock, Kind, Skip
-from . import LoopFailure
+from . import FUNCTIONS, LoopFailure
 
 
 class PythonLoop:
@@ -33,20 +33,21 @@ class PythonLoop:
                         for phase, actions in plan.phases.items()}
 
     def _prepare(self, a, slaves) -> tuple:
-        """(action, C function, component, vrs array, values array) for one action."""
+        """(action, C function, component, vrs array, values array, orders array) for one action."""
         if a.kind == Kind.COPY:
-            return a, None, None, None, None
+            return a, None, None, None, None, None
         slave = slaves[a.instance]
-        name = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep"}.get(a.kind)
+        name = FUNCTIONS.get(a.kind)
         if name is None:
-            return a, None, None, None, None           # unknown kind: refused when executed
+            return a, None, None, None, None, None     # unknown kind: refused when executed
         function = slave._functions[name]
         vrs = (ctypes.c_uint * max(1, len(a.vrs)))(*a.vrs)
-        if a.kind == Kind.GET_REAL:
+        orders = (ctypes.c_int * max(1, len(a.vrs)))(*([a.order] * len(a.vrs))) if a.order else None
+        if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES):
             values = ctypes.cast(ctypes.byref(self._bus, a.slots[0] * 8), ctypes.POINTER(ctypes.c_double))
         else:
             values = (ctypes.c_double * max(1, len(a.vrs)))()
-        return a, function, slave.component, vrs, values
+        return a, function, slave.component, vrs, values, orders
 
     # ------------------------------------------------------------ the rules
     def _skipped(self, a) -> bool:
@@ -57,7 +58,7 @@ class PythonLoop:
         return False
 
     def _act(self, prepared, t: float, h: float) -> None:
-        a, function, component, vrs, values = prepared
+        a, function, component, vrs, values, orders = prepared
         bus = self.bus
         if a.kind == Kind.COPY:
             for s, target in zip(a.slots, a.targets):
@@ -79,6 +80,19 @@ class PythonLoop:
                 values[j] = self.sent[i] = float(bus[s])
             status = function(component, vrs, len(a.vrs), values)
             self.generation[a.instance] += 1
+        elif a.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+            width = len(a.weights)
+            scale = 1.0 if a.power == 0 else h if a.power == 1 else h * h
+            for j, i in enumerate(a.inputs):
+                total = 0.0
+                for m, weight in enumerate(a.weights):
+                    total += weight * float(bus[a.slots[j * width + m]])
+                values[j] = total / scale
+                self.sent[i] = math.nan        # the FMU may move the input over the step
+            status = function(component, vrs, len(a.vrs), orders, values)
+            self.generation[a.instance] += 1
+        elif a.kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
+            status = function(component, vrs, len(a.vrs), orders, values)
         else:
             status = function(component, t, h, 1)
             self.generation[a.instance] += 1
