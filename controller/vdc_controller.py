@@ -29,6 +29,7 @@ INPUTS = REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_x", "V_hat_y", "V_hat_omega
 
 class VDCController(RobotFmu):
     role = "controller"
+    study = "robomodels.vdc_study:VDCControllerStudy"
     description = ("Virtual decomposition control with decentralized velocity observers "
                    "(Humaloja et al., (29)-(33), (37)-(38)) for a planar n-link chain: required "
                    "velocities from the observed q_hat, link control with the observed link "

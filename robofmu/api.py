@@ -207,11 +207,12 @@ def export_ssp(scenario, out, step: float | None = None, stop: float | None = No
 
 def sweep(scenarios_, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep", workers=None,
           scheduler=None, fmu_dir=None, progress: bool = False, options: dict | None = None, log=None,
-          on_run=None):
-    """A communication-step sweep (see :mod:`robofmu.study.sweep`); scenarios by name or path."""
+          on_run=None, holds=None):
+    """A communication-step sweep (see :mod:`robofmu.study.sweep`); scenarios by name or path;
+    ``holds``: hold names to sweep (default: each scenario's own)."""
     from .study.sweep import sweep as run_sweep
 
     folder = ensure_fmus(fmu_dir, quiet=not progress)
     return run_sweep([scenario_path(s) for s in scenarios_], steps, orderings, settings, vary, stop, out,
                      workers=workers, scheduler=scheduler, fmu_dir=folder, progress=progress, options=options,
-                     log=log, on_run=on_run)
+                     log=log, on_run=on_run, holds=holds)

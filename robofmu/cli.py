@@ -259,24 +259,31 @@ def _bench(args) -> int:
     return 0
 
 
+def _choices(text: str | None, option: str, allowed) -> list[str] | None:
+    """A comma-separated list of values of ``allowed`` (None when the option is not given)."""
+    if not text:
+        return None
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    for v in values:
+        if v not in allowed:
+            raise RobofmuError(f"{option} {v!r}: expected one of {', '.join(allowed)}")
+    return values
+
+
 def _sweep(args) -> int:
     from .cosim.scenario import ORDERINGS
     from .study.sweep import METRICS_FILE, parse_steps, parse_vary
 
     steps = parse_steps(args.steps)
-    orderings = None
-    if args.ordering:
-        orderings = [o.strip() for o in args.ordering.split(",") if o.strip()]
-        for o in orderings:
-            if o not in ORDERINGS:
-                raise RobofmuError(f"--ordering {o!r}: expected one of {', '.join(ORDERINGS)}")
+    orderings = _choices(args.ordering, "--ordering", ORDERINGS)
+    holds = _choices(args.hold, "--hold", HOLDS)
     vary = dict(parse_vary(v) for v in args.vary)
     metrics = Path(args.out) / METRICS_FILE
     args.interrupted = lambda: (f"interrupted; the finished runs are kept in {metrics} (and runs/); run the same "
                                 "command again to resume")
     result = api.sweep(args.scenarios, steps, orderings, _settings(args.set), vary, args.stop, Path(args.out),
                        workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmus,
-                       progress=sys.stderr.isatty())
+                       progress=sys.stderr.isatty(), holds=holds)
     print(f"{result.summary()} -> {result.out / METRICS_FILE}")
     return 0
 
@@ -425,6 +432,9 @@ def make_parser() -> argparse.ArgumentParser:
                             "each rounded so that it divides the run (required)")
     sweep.add_argument("--ordering", metavar="LIST",
                        help="comma-separated orderings, e.g. jacobi,gauss-seidel (default: each scenario's own)")
+    sweep.add_argument("--hold", metavar="LIST",
+                       help="comma-separated holds, e.g. zero-order,extrapolate,interpolate (default: each "
+                            "scenario's own; interpolate is left out under jacobi)")
     sweep.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
                        help="fixed parameter override, as for robofmu run (repeatable; default: none)")
     sweep.add_argument("--vary", action="append", default=[], metavar="INSTANCE.NAME=V1,V2,...",

@@ -191,3 +191,8 @@ class BN2DoFStudy:
 
     def outputs(self, t, x, inputs) -> dict:
         return {"q": np.asarray(x[:N_JOINTS], dtype=float), "dq": np.asarray(x[N_JOINTS:], dtype=float)}
+
+    def output_derivatives(self, t, x, inputs, order: int) -> dict:
+        """Order 1, as the FMU gives them: q' = dq, dq' = the acceleration at the current torque."""
+        rates = self.rate(t, x, inputs)
+        return {"q": rates[:N_JOINTS], "dq": rates[N_JOINTS:]}

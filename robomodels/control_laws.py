@@ -82,7 +82,7 @@ def reference(a, b, omega, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 # ------------------------------------------------------- what the study may ask
-class _StaticBlock:
+class StaticBlock:
     """A block without state (its outputs are functions of time and inputs)."""
 
     integrator = "rk4"
@@ -98,7 +98,7 @@ class _StaticBlock:
         return np.zeros(0)
 
 
-class _ControlLaw(_StaticBlock):
+class _ControlLaw(StaticBlock):
     """A controller FMU as the study sees it: tau is its control law of the inputs q, dq_hat,
     q_ref (and dq_ref, ddq_ref), with its own robot model and gains."""
 
@@ -123,7 +123,7 @@ class TrajectoryTrackingStudy(_ControlLaw):
                                            u["dq_ref"], u["ddq_ref"])}
 
 
-class ReferenceStudy(_StaticBlock):
+class ReferenceStudy(StaticBlock):
     """The Reference FMU as the study sees it: q_d(t) and its derivatives; a set-point when b = 0."""
 
     def __init__(self, a, b, omega):
@@ -136,6 +136,16 @@ class ReferenceStudy(_StaticBlock):
     def set_point(self) -> np.ndarray | None:
         """The constant q_d, or None if the reference moves."""
         return self.a.copy() if np.all(self.b == 0) else None
+
+    def frozen_at(self, t: float) -> "ReferenceStudy":
+        """The set-point reference at q_d(t): where the sampled closed loop of a moving reference
+        is linearized (at rest at the trajectory's point t)."""
+        return ReferenceStudy(np.array(reference_derivative_of(self.a, self.b, self.omega, t, 0)),
+                              np.zeros_like(self.b), self.omega)
+
+    def output_derivatives(self, t, x, u, order: int) -> dict:
+        return {name: np.array(reference_derivative_of(self.a, self.b, self.omega, t, order + n))
+                for n, name in enumerate(("q_ref", "dq_ref", "ddq_ref"))}
 
     def outputs(self, t, x, u) -> dict:
         q_d, dq_d, ddq_d = reference(self.a, self.b, self.omega, t)

@@ -173,20 +173,31 @@ def step_integrals(F: np.ndarray, H: float, count: int) -> list[np.ndarray]:
     return [E[:n, b * n:(b + 1) * n] for b in range(count)]
 
 
-def quasi_steady_bias(F, K, C, H: float, signal: Signal | str) -> tuple[float, float]:
+def quasi_steady_bias(F, K, C, H: float, signal: Signal | str, integrator: str = "rk4",
+                      image=None) -> tuple[float, float]:
     """(beta_v, beta_a) of the bias C E = beta_v q' + beta_a q'' at the communication points of
-    E' = F E + K e(s), integrated exactly over each step (module docstring).
+    E' = F E + K e(s) (module docstring), E = x_hat - T x the observer's error.
 
-    Per step E_{k+1} = Phi E_k + g_v v_k + g_a a with Phi = e^{FH} and g = sum_m m! J_m K E[m]
-    (:func:`step_integrals`, :func:`measurement_error`); with v_{k+1} = v_k + a H the
-    quasi-steady E_k = B_v v_k + B_a a solves (I - Phi) B_v = g_v, (I - Phi) B_a = g_a - H B_v.
+    Exact integration (``rk4``): per step E_{k+1} = Phi E_k + g_v v_k + g_a a with Phi = e^{FH}
+    and g = sum_m m! J_m K E[m] (:func:`step_integrals`, :func:`measurement_error`).
+    Forward Euler (one step reads the input at t_k only): Phi = I + H F, g = H K e(0), and the
+    step's own truncation of the true motion adds -(H^2/2) image a to g_a, where ``image`` is
+    the derivative of T x per unit q' (so that (T x)'' = image q'' + ...: (1, 0) for an error in
+    (q, q'), N for the reduced-order observer's w = N q + q'; the jerk is left out).
+    With v_{k+1} = v_k + a H the quasi-steady E_k = B_v v_k + B_a a solves (I - Phi) B_v = g_v,
+    (I - Phi) B_a = g_a - H B_v.
     """
     F = np.atleast_2d(np.asarray(F, dtype=float))
     K = np.asarray(K, dtype=float).reshape(len(F))
     C = np.asarray(C, dtype=float).reshape(len(F))
     E = measurement_error(signal, H)
-    Phi, *J = step_integrals(F, H, 5)
-    g = [sum(math.factorial(m) * (J[m] @ K) * E[m, d] for m in range(4)) for d in range(2)]
+    if integrator == "euler":
+        Phi = np.eye(len(F)) + H * F
+        g = [H * K * E[0, d] for d in range(2)]
+        g[1] = g[1] - 0.5 * H * H * np.asarray(image, dtype=float).reshape(len(F))
+    else:
+        Phi, *J = step_integrals(F, H, 5)
+        g = [sum(math.factorial(m) * (J[m] @ K) * E[m, d] for m in range(4)) for d in range(2)]
     A = np.eye(len(F)) - Phi
     B_v = np.linalg.solve(A, g[0])
     B_a = np.linalg.solve(A, g[1] - H * B_v)

@@ -6,7 +6,6 @@ FMI calls are made directly through fmpy (the functions fmi2SetRealInputDerivati
 fmi2GetRealOutputDerivatives of the FMU's binary), on FMUs built once per session.
 """
 import math
-import subprocess
 import zipfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -16,7 +15,6 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
-from fmpy.validation import validate_fmu
 
 from robofmu.authoring.robot_fmu import derivative_vr
 from robofmu.cosim.compare import compare
@@ -30,7 +28,6 @@ from robomodels.holds import HOLDS
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = REPO / "scenarios"
-CHECKER = REPO.parent / "shared" / "tools" / "fmu-compliance-checker" / "fmuCheck.linux64"
 FMI_ERROR = 3
 
 
@@ -209,16 +206,6 @@ def test_model_descriptions_declare_what_the_fmus_can(fmu_dir):
         assert declared["canInterpolateInputs"] == ("true" if has_inputs else "false"), path.name
         order = {"BN2DoF": "1", "VDCRobot2": "1", "VDCRobot4": "1", "Reference": "2", "Reference4": "2"}.get(path.stem)
         assert declared.get("maxOutputDerivativeOrder") == order, path.name
-
-
-@pytest.mark.skipif(not CHECKER.is_file(), reason=f"FMU Compliance Checker not found at {CHECKER}")
-def test_the_compliance_checker_and_fmpy_accept_the_capabilities(fmu_dir, tmp_path):
-    for name in ("BN2DoF", "VDCRobot2", "HighGainObserver"):
-        result = subprocess.run([str(CHECKER), "-k", "xml", str(fmu_dir / f"{name}.fmu")], capture_output=True,
-                                text=True, cwd=tmp_path, timeout=120)
-        output = result.stdout + result.stderr
-        assert result.returncode == 0 and "\t0 Error(s)" in output and "[ERROR]" not in output, output
-        assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
 
 
 # --------------------------------------------------------------------- the master

@@ -35,7 +35,7 @@ ROLES = {"BN2DoF": ("plant", "robomodels.bn2dof:BN2DoFStudy"),
          "Reference": ("reference", "robomodels.control_laws:ReferenceStudy"),
          "VDCRobot2": ("plant", "robomodels.vdc_study:VDCRobotStudy"),
          "VDCObserver2": ("observer", "robomodels.vdc_study:VDCObserverStudy"),
-         "VDCController2": ("controller", None)}
+         "VDCController2": ("controller", "robomodels.vdc_study:VDCControllerStudy")}
 
 
 @pytest.mark.parametrize("name", list(ROLES))
@@ -54,7 +54,8 @@ def test_every_fmu_names_its_role_and_study_interface_in_its_model_description(f
 
 @pytest.mark.skipif(not CHECKER.is_file(), reason=f"FMU Compliance Checker not found at {CHECKER}")
 def test_the_fmu_compliance_checker_accepts_the_annotated_model_description(fmu_dir, tmp_path):
-    for name in ("ReducedOrderObserver", "Reference", "VDCController2"):
+    # with their capabilities (canInterpolateInputs, maxOutputDerivativeOrder, tests/test_holds.py)
+    for name in ("ReducedOrderObserver", "Reference", "VDCController2", "BN2DoF", "VDCRobot2"):
         result = subprocess.run([str(CHECKER), "-k", "xml", str(fmu_dir / f"{name}.fmu")], capture_output=True,
                                 text=True, cwd=tmp_path, timeout=120)
         output = result.stdout + result.stderr
@@ -74,7 +75,9 @@ def test_the_study_objects_carry_the_instances_parameters(fmu_dir):
     assert with_role(s, "reference", models).study.set_point().tolist() == [0.0, 0.0]
     assert list(with_role(s, "plant", models).study.q0) == [3.0, -2.0]
     vdc = describe_observer(load_scenario(SCENARIOS / "humaloja_vdc2.toml", fmu_dir))
-    assert (vdc.label, vdc.kind, vdc.integrator) == ("VDCObserver2", "VDCObserver2", "rk4") and np.isnan(vdc.pole)
+    # the VDC observer's slower joint pole: s^2 + (ell + (1 + m_c)/I_m) s + ell/I_m = 0 (robomodels.vdc_study)
+    assert (vdc.label, vdc.kind, vdc.integrator) == ("vdc ell=200 L_B=200", "vdc", "rk4")
+    assert vdc.pole == pytest.approx(-110 + np.sqrt(110 ** 2 - 2000), rel=1e-12)
 
 
 # ------------------------------------------------------------------- a new observer

@@ -9,7 +9,7 @@ import pytest
 
 from robofmu.errors import RobofmuError
 from robofmu.cosim.results import read_result
-from robofmu.study.sweep import parse_steps, parse_vary, read_metrics, rounded_step, sweep
+from robofmu.study.sweep import METRICS_FILE, parse_steps, parse_vary, plan, read_metrics, rounded_step, sweep
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 ROO = SCENARIOS / "khelfi_p2p_roo.toml"
@@ -147,19 +147,20 @@ def test_report_of_a_sweep(pooled, tmp_path):
     verdicts = {line.split(":")[0]: line.rsplit(": ", 1)[1] for line in text.splitlines() if line.startswith("- ")}
     # the measured boundary of the Euler observer (stable at 10 ms, diverged at 50 ms) brackets
     # the predicted 36 ms, and the floors agree with the hold-bias prediction
-    assert verdicts == {"- stability, roo N=-30, rk4, jacobi": "**agrees** (the prediction lies between them)",
-                        "- floor, roo N=-30, rk4, jacobi": "**agrees**",
-                        "- stability, roo N=-30, euler, jacobi": "**agrees** (the prediction lies between them)",
-                        "- floor, roo N=-30, euler, jacobi": "**agrees**"}
+    assert verdicts == {"- stability, roo N=-30, rk4, jacobi, zero-order": "**agrees** (the prediction lies between them)",
+                        "- floor, roo N=-30, rk4, jacobi, zero-order": "**agrees**",
+                        "- stability, roo N=-30, euler, jacobi, zero-order": "**agrees** (the prediction lies between them)",
+                        "- floor, roo N=-30, euler, jacobi, zero-order": "**agrees**"}
     summary = pd.read_csv(tmp_path / "summary.csv")
     euler = summary[summary["integrator"] == "euler"].iloc[0]
     assert euler["largest_stable_step"] == pytest.approx(1e-2) and euler["first_diverged_step"] == pytest.approx(5e-2)
     assert 1e-2 < euler["predicted_boundary"] < 5e-2
 
 
-def test_report_of_a_vdc_sweep_without_a_theory_overlay(fmu_dir, tmp_path):
-    """The VDC observer has no single design pole and no derived bias theory: the report
-    still draws and tabulates the measurements (no overlay), and says what diverged."""
+def test_report_of_a_vdc_sweep_with_the_vdc_observers_theory(fmu_dir, tmp_path):
+    """The VDC observer offers its blocks and its joint observer's bias and error dynamics
+    (robomodels.vdc_study): the report predicts its rate (the slower joint pole) and the sampled
+    loop's stability boundary, linearized at rest at the reference's start, and says what diverged."""
     from robofmu.study.report import write_report
 
     lines = []
@@ -171,7 +172,17 @@ def test_report_of_a_vdc_sweep_without_a_theory_overlay(fmu_dir, tmp_path):
     assert lines == [] and result.counts() == {"converged": 2, "diverged": 2, "failed": 0, "error": 0}
     write_report(tmp_path / "vdc", tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
-    assert "| VDCObserver2 | euler | gauss-seidel | 0.002 | 0.05 |" in text
+    assert "| vdc ell=200 L_B=200 | euler | gauss-seidel | per-connection | 0.002 | 0.05 |" in text
+    # measured 2 ms stable, 50 ms diverged; predicted 24 ms (rk4) and 3.4 ms (euler) between them
+    for integrator in ("rk4", "euler"):
+        assert (f"- stability, vdc ell=200 L_B=200, {integrator}, gauss-seidel, per-connection: predicted boundary "
+                in text)
+    assert text.count("**agrees** (the prediction lies between them)") == 2
+    summary = pd.read_csv(tmp_path / "report" / "summary.csv").set_index("integrator")
+    assert summary.loc["rk4", "predicted_boundary"] == pytest.approx(0.0243, rel=0.01)
+    assert summary.loc["euler", "predicted_boundary"] == pytest.approx(0.00338, rel=0.01)
+    assert summary.loc["rk4", "rate_1_smallest_step"] == pytest.approx(summary.loc["rk4", "predicted_fitted_rate"], rel=0.02)
+    assert "| vdc ell=200 L_B=200 | euler | gauss-seidel | per-connection | 0.05 | plant: fmi2DoStep failed" in text
 
 
 def test_a_run_is_reused_only_while_its_fmus_compute_the_same(fmu_dir, tmp_path):
@@ -215,3 +226,33 @@ def test_the_same_sweep_writes_the_same_bytes(pooled, fmu_dir, tmp_path):
     reports = [write_report(folder, tmp_path / f"report_{k}") for k, folder in enumerate((out, again))]
     for a, b in zip(*reports):
         assert a.name == b.name and a.read_bytes() == b.read_bytes(), a.name
+
+
+def test_a_sweep_across_holds_and_its_report(fmu_dir, tmp_path):
+    """--hold: one more dimension (interpolate is left out under jacobi, with one note); the rows
+    name their hold and the theory follows it; the report groups by hold and tests the paper's
+    claim per hold (reduced-order / high-gain theta = 30: about half)."""
+    from robofmu.study.report import write_report
+
+    lines = []
+    result = sweep([SCENARIOS / "khelfi_p2p_roo.toml", SCENARIOS / "khelfi_p2p_hgo30.toml"], steps=[1e-3],
+                   orderings=["jacobi", "gauss-seidel"], holds=["zero-order", "interpolate"], stop=1.0,
+                   out=tmp_path / "holds", workers=2, fmu_dir=fmu_dir, log=lines.append)
+    assert result.executed == 6 and result.failed == 0
+    assert lines == ["robofmu sweep: note: hold interpolate under jacobi is extrapolation (no source has stepped "
+                     "when its target steps): left out for khelfi_p2p_hgo30, khelfi_p2p_roo"]
+    m = pd.read_csv(tmp_path / "holds" / METRICS_FILE)
+    roo = m[m["kind"] == "roo"].set_index(["ordering", "hold"])
+    assert set(roo.index) == {("jacobi", "zero-order"), ("gauss-seidel", "zero-order"), ("gauss-seidel", "interpolate")}
+    # the zero-order rows are the runs of a sweep without --hold (same key), the theory follows the hold
+    own = plan([SCENARIOS / "khelfi_p2p_roo.toml"], [1e-3], ["gauss-seidel"], stop=1.0, fmu_dir=fmu_dir)[0]
+    assert roo.loc[("gauss-seidel", "zero-order"), "key"] == own[0].key
+    assert roo.loc[("gauss-seidel", "interpolate"), "theory_bias"] == 0.0
+    assert roo.loc[("gauss-seidel", "interpolate"), "theory_bias_accel"] == pytest.approx(-30 * 1e-6 / 12, rel=1e-3)
+    assert roo.loc[("gauss-seidel", "interpolate"), "floor"] < 0.01 * roo.loc[("gauss-seidel", "zero-order"), "floor"]
+    write_report(tmp_path / "holds", tmp_path / "report")
+    text = (tmp_path / "report" / "report.md").read_text()
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in text.splitlines()
+             if line.startswith("| roo N=-30 / hgo theta=30 | rk4 | gauss-seidel")]
+    assert {c[3]: c[-1] for c in cells} == {"zero-order": "**fails** (claim 0.5)", "interpolate": "**holds** (claim 0.5)"}
+    assert (tmp_path / "report" / "figures" / "claim_vs_H.png").stat().st_size > 10_000

@@ -194,3 +194,149 @@ def test_predicted_floor_matches_real_runs(loops, name, ordering, tol):
     predicted = th.predicted_floor(loop.observer, H, HOLD[ordering], "rk4", r["vv_floor"], r["va_floor"], r["aa_floor"])
     assert r["floor"] == pytest.approx(predicted, rel=tol)
     assert error_floor(f["time"].to_numpy(), np.zeros(len(f))) == 0.0
+
+
+# ------------------------------------------------------------ holds (issue 11)
+from robomodels import holds  # noqa: E402
+from robomodels.vdc_study import VDCObserverStudy  # noqa: E402
+
+
+def test_each_holds_measurement_error_is_its_stated_polynomial():
+    """e(s) = u(s) - q(t_k + s) from the signals' own stencil weights, against the closed forms
+    of robomodels.holds (v = 0.7, a = 3, no jerk)."""
+    H, v, a = 2e-3, 0.7, 3.0
+    s = np.linspace(0, H, 7)
+    closed = {"start": -v * s - a * s ** 2 / 2, "end": v * (H - s) + a * (H ** 2 - s ** 2) / 2,
+              "interpolate": a * s * (H - s) / 2, "extrapolate": -a * s * (H + s) / 2,
+              "taylor": -a * s ** 2 / 2, "extrapolate-2": 0 * s}
+    for name, expected in closed.items():
+        E = holds.measurement_error(name, H)
+        got = sum(s ** m * (E[m] @ [v, a, 0.0]) for m in range(4))
+        assert got == pytest.approx(expected, abs=1e-15), name
+
+
+def _simulate_roo_signal_bias(N, H, signal, a=3.0, v0=0.7):
+    """Independent check: the per-joint ROO error recursion (model term = the true acceleration)
+    fed the hold's polynomial of q = v s + a s^2/2, fine RK4; returns eps at the last point."""
+    z, q, v, q_prev = v0, 0.0, v0, -v0 * H + a * H * H / 2
+    for _ in range(int(1.0 / H)):
+        q_next = q + v * H + a * H * H / 2
+        slope = {"interpolate": (q_next - q) / H, "extrapolate": (q - q_prev) / H, "taylor": v}[signal]
+        n = 50
+        h = H / n
+        for j in range(n):
+            f = lambda zz, w: N * zz - N * N * (q + slope * w) + a  # noqa: E731
+            w = j * h
+            k1 = f(z, w); k2 = f(z + h / 2 * k1, w + h / 2); k3 = f(z + h / 2 * k2, w + h / 2); k4 = f(z + h * k3, w + h)  # noqa: E702,E501
+            z += h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        q_prev, q, v = q, q_next, v + a * H
+    return z - N * q - v
+
+
+@pytest.mark.parametrize("signal, leading", [("interpolate", 1 / 12), ("extrapolate", -5 / 12), ("taylor", -1 / 6)])
+def test_roo_bias_under_a_first_order_hold_is_second_order(signal, leading):
+    """beta_v = 0 and beta_a = leading N H^2 + O(H^3) (robomodels.reduced_order's closed form),
+    against an independent recursion and the generic robomodels.holds.quasi_steady_bias."""
+    N = -30.0
+    for H in (1e-3, 4e-3):
+        bv, ba = reduced_order.hold_bias_coefficients(N, H, signal)
+        assert bv == 0.0
+        assert 3.0 * ba == pytest.approx(_simulate_roo_signal_bias(N, H, signal), rel=1e-6)
+        assert (bv, ba) == pytest.approx(holds.quasi_steady_bias([[N]], [-N * N], [1.0], H, signal), rel=1e-9, abs=1e-18)
+    H = 1e-4
+    assert reduced_order.hold_bias_coefficients(N, H, signal)[1] == pytest.approx(leading * N * H * H, rel=2e-3)
+    assert reduced_order.hold_bias(N, H, signal) == 0.0
+    assert reduced_order.hold_bias_coefficients(N, H, signal, "euler") == reduced_order.hold_bias_coefficients(
+        N, H, "start", "euler")
+
+
+def test_the_generic_bias_reproduces_the_closed_forms_of_the_zero_order_holds():
+    for H in (1e-3, 1e-2):
+        for signal in ("start", "end"):
+            for integrator in ("rk4", "euler"):
+                roo = reduced_order.hold_bias_coefficients(-30.0, H, signal, integrator)
+                assert holds.quasi_steady_bias([[-30.0]], [-900.0], [1.0], H, signal, integrator, image=[-30.0]) == \
+                    pytest.approx(roo, rel=1e-9, abs=1e-15)
+                hgo = high_gain.hold_bias_coefficients(30.0, H, signal, integrator)
+                assert holds.quasi_steady_bias(high_gain.error_matrix(30.0), high_gain.gain(30.0), [0.0, 1.0], H, signal,
+                                               integrator, image=[1.0, 0.0]) == pytest.approx(hgo, rel=1e-9, abs=1e-15)
+
+
+def test_hgo_bias_under_a_first_order_hold_matches_an_independent_recursion():
+    """Interpolation: fine RK4 of the high-gain observer fed the chord of q = v s + a s^2/2."""
+    theta, a, v0 = 30.0, 3.0, 0.7
+    for H in (1e-3, 2e-3):
+        k1, k2 = 2 * theta, theta ** 2
+        qh, vh, q, v = 0.0, v0, 0.0, v0
+        for _ in range(600):
+            q_next = q + v * H + a * H * H / 2
+            n, h = 40, H / 40
+            for j in range(n):
+                y = lambda w: q + (q_next - q) * w / H  # noqa: E731
+                f = lambda st, w: np.array([st[1] - k1 * (st[0] - y(w)), a - k2 * (st[0] - y(w))])  # noqa: E731
+                st, w = np.array([qh, vh]), j * h
+                r1 = f(st, w); r2 = f(st + h / 2 * r1, w + h / 2); r3 = f(st + h / 2 * r2, w + h / 2); r4 = f(st + h * r3, w + h)  # noqa: E702,E501
+                qh, vh = st + h / 6 * (r1 + 2 * r2 + 2 * r3 + r4)
+            q, v = q_next, v + a * H
+        bv, ba = high_gain.hold_bias_coefficients(theta, H, "interpolate")
+        assert bv * v + ba * a == pytest.approx(vh - v, rel=2e-2)       # both about 1e-10: O(H^4)
+    assert abs(high_gain.hold_bias_coefficients(theta, 1e-3, "extrapolate")[1]) == pytest.approx(
+        theta ** 2 * 1e-9 / 12, rel=0.02)                                  # theta^2 H^3 / 12
+
+
+def test_the_vdc_joint_observer_bias_is_first_order_held_and_second_order_interpolated(fmu_dir):
+    """robomodels.vdc_study: the joint observer (25) feeds the held q through with L = ell + 1/I_m:
+    a zero-order hold's bias is about +- L H/2 (210 1/s: 0.105 at 1 ms), a first-order hold's
+    beta_v is 0; the link observer (17) is the reduced-order structure with the pole -M^-1 L_B."""
+    observer = th.with_role(load_scenario(SCENARIOS / "humaloja_vdc2.toml", fmu_dir), "observer").study
+    assert isinstance(observer, VDCObserverStudy) and observer.L[0] == pytest.approx(210.0)
+    for H in (1e-4, 1e-3):
+        start, end = (observer.bias_coefficients(H, s)[0] for s in ("start", "end"))
+        assert start == pytest.approx(210 * H / 2, rel=0.05) and end == pytest.approx(-210 * H / 2, rel=0.05)
+        assert observer.bias_coefficients(H, "interpolate")[0] == 0.0
+    ratio = observer.bias_coefficients(1e-3, "interpolate")[1] / observer.bias_coefficients(5e-4, "interpolate")[1]
+    assert ratio == pytest.approx(4.0, rel=0.02)                          # second order
+    B_v, B_a = observer.link_bias_coefficients(0, 1e-3, "start")
+    gamma = np.linalg.eigvals(observer.link_gain(0))
+    assert sorted(np.linalg.eigvals(B_v).real) == pytest.approx(
+        sorted(reduced_order.hold_bias(-g, 1e-3, "start") for g in gamma.real), rel=1e-6)
+
+
+@pytest.mark.parametrize("hold, ordering", [("interpolate", "gauss-seidel"), ("extrapolate", "jacobi"),
+                                            ("output-derivatives", "gauss-seidel")])
+def test_the_sampled_loop_follows_the_holds(loops, fmu_dir, hold, ordering):
+    """With a hold the plan's sample history is state too: the linear one-step matrix is the
+    Jacobian of the nonlinear step, and five real co-simulation steps equal five steps of the map."""
+    scenario, loop = loops["roo"]
+    s0 = loop.equilibrium(ordering, hold)
+    H = 0.0237
+    assert len(s0) > 6 and np.allclose(loop.step(s0, H, ordering, "rk4", hold), s0, atol=1e-12)
+    numeric = jacobian(lambda s: loop.step(s, H, ordering, "rk4", hold), s0, eps=1e-6)
+    assert np.allclose(loop.matrix(H, ordering, "rk4", hold=hold), numeric, rtol=1e-6, atol=1e-7)
+    H, steps = 0.02, 5
+    q0, dq0, dq_hat0 = np.array([0.3, -0.2]), np.array([0.5, 0.4]), np.array([0.1, -0.3])
+    settings = {"plant.q0": q0.tolist(), "plant.dq0": dq0.tolist(), "observer.dq_hat0": dq_hat0.tolist()}
+    frame = simulate(with_overrides(scenario, step=H, stop=steps * H, ordering=ordering, settings=settings, hold=hold))
+    moved = th.SampledLoop.from_scenario(with_overrides(scenario, settings=settings))
+    model = moved._model_loop(ordering, None, hold)
+    model.initialize(scenario.start)
+    s = np.concatenate([model.state(), model.bus[model.memory]])
+    for _ in range(steps):
+        s = model.one_step(s, scenario.start, H)
+    last = frame.iloc[-1]
+    assert np.allclose([last["plant.q[1]"], last["plant.q[2]"]], s[:2], rtol=1e-9, atol=1e-12)
+    assert np.allclose([last["observer.dq_hat[1]"], last["observer.dq_hat[2]"]],
+                       model.output_values(0.0)[[model.output_names().index(f"observer.dq_hat[{i}]") for i in (1, 2)]],
+                       rtol=1e-9, atol=1e-12)
+
+
+def test_extrapolation_moves_the_stability_boundary(loops):
+    """The sampled loop's boundary under each hold (khelfi_p2p_roo, rk4): extrapolating the torque
+    and the measurement destabilizes earlier than holding them (measured in the shipped study)."""
+    _, loop = loops["roo"]
+    boundary = {(o, h): loop.stability_boundary(o, "rk4", points=60, hold=h)
+                for o, h in [("jacobi", "zero-order"), ("jacobi", "extrapolate"), ("gauss-seidel", "zero-order"),
+                             ("gauss-seidel", "interpolate")]}
+    assert boundary[("jacobi", "extrapolate")] == pytest.approx(0.0437, rel=0.01)
+    assert boundary[("jacobi", "extrapolate")] < 0.8 * boundary[("jacobi", "zero-order")]          # 0.0597
+    assert boundary[("gauss-seidel", "interpolate")] < 0.4 * boundary[("gauss-seidel", "zero-order")]  # 0.0546, 0.145

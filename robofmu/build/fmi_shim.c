@@ -814,27 +814,19 @@ static int hidden_references(ShimInstance *w, const char *function,
     return 1;
 }
 
-static fmi2Status set_input_derivatives(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
-                                        const fmi2Integer order[], const fmi2Real value[])
+/* fmi2SetRealInputDerivatives (values in `set`) or fmi2GetRealOutputDerivatives (into `get`)
+ * as one fmi2SetReal / fmi2GetReal of the hidden references. */
+static fmi2Status forward_derivatives(ShimInstance *w, const char *function,
+                                      const fmi2ValueReference vr[], size_t nvr,
+                                      const fmi2Integer order[], const fmi2Real set[],
+                                      fmi2Real get[])
 {
     fmi2ValueReference stack[STACK_REFERENCES], *hidden = NULL;
     fmi2Status status;
-    if (!hidden_references(w, "fmi2SetRealInputDerivatives", vr, nvr, order, stack, &hidden))
+    if (!hidden_references(w, function, vr, nvr, order, stack, &hidden))
         return fmi2Error;
-    status = end_call(w, g_inner.SetReal(w->inner, hidden, nvr, value));
-    if (hidden != stack)
-        free(hidden);
-    return status;
-}
-
-static fmi2Status get_output_derivatives(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
-                                         const fmi2Integer order[], fmi2Real value[])
-{
-    fmi2ValueReference stack[STACK_REFERENCES], *hidden = NULL;
-    fmi2Status status;
-    if (!hidden_references(w, "fmi2GetRealOutputDerivatives", vr, nvr, order, stack, &hidden))
-        return fmi2Error;
-    status = end_call(w, g_inner.GetReal(w->inner, hidden, nvr, value));
+    status = end_call(w, set != NULL ? g_inner.SetReal(w->inner, hidden, nvr, set)
+                                     : g_inner.GetReal(w->inner, hidden, nvr, get));
     if (hidden != stack)
         free(hidden);
     return status;
@@ -1120,7 +1112,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
-    return set_input_derivatives(w, vr, nvr, order, value);
+    return forward_derivatives(w, __func__, vr, nvr, order, value, NULL);
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
@@ -1131,7 +1123,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
-    return get_output_derivatives(w, vr, nvr, order, value);
+    return forward_derivatives(w, __func__, vr, nvr, order, NULL, value);
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,

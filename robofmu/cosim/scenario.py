@@ -432,6 +432,18 @@ def _split_variable(text: str, instances: dict[str, Instance], where: str) -> tu
     return instance, names
 
 
+def _connection_pairs(item, instances: dict[str, Instance], where: str) -> tuple[str, str, list[tuple[str, str]]]:
+    """``"a.x -> b.y"`` (vector shorthand too) -> (source, target, [(output, input), ...]), checked."""
+    match = _CONNECTION.match(item) if isinstance(item, str) else None
+    if not match:
+        raise RobofmuError(f"{where}: expected \"instance.output -> instance.input\", got {item!r}")
+    source, outputs = _split_variable(f"{match.group(1)}.{match.group(2)}", instances, where)
+    target, inputs = _split_variable(f"{match.group(3)}.{match.group(4)}", instances, where)
+    if len(outputs) != len(inputs):
+        raise RobofmuError(f"{where}: {item!r} connects {len(outputs)} outputs to {len(inputs)} inputs")
+    return source, target, list(zip(outputs, inputs))
+
+
 def _parse_connections(items, instances: dict[str, Instance], label: str) -> list[Connection]:
     if not isinstance(items, list):
         raise RobofmuError(f"{label}: connections: expected a list of \"a.x -> b.y\" strings")
@@ -439,14 +451,8 @@ def _parse_connections(items, instances: dict[str, Instance], label: str) -> lis
     fed: dict[tuple[str, str], Connection] = {}
     for k, item in enumerate(items):
         where = f"{label}: connections[{k + 1}]"
-        match = _CONNECTION.match(item) if isinstance(item, str) else None
-        if not match:
-            raise RobofmuError(f"{where}: expected \"instance.output -> instance.input\", got {item!r}")
-        source, outputs = _split_variable(f"{match.group(1)}.{match.group(2)}", instances, where)
-        target, inputs = _split_variable(f"{match.group(3)}.{match.group(4)}", instances, where)
-        if len(outputs) != len(inputs):
-            raise RobofmuError(f"{where}: {item!r} connects {len(outputs)} outputs to {len(inputs)} inputs")
-        for output, input_ in zip(outputs, inputs):
+        source, target, pairs = _connection_pairs(item, instances, where)
+        for output, input_ in pairs:
             out_var = instances[source].fmu.variables[output]
             in_var = instances[target].fmu.variables[input_]
             if out_var.causality != "output":
@@ -475,16 +481,10 @@ def _parse_holds(table: dict, connections: list[Connection], instances: dict[str
     connections = list(connections)
     for key, hold in table.items():
         where = f"{label}: holds.{key!r}"
-        match = _CONNECTION.match(key)
-        if not match:
-            raise RobofmuError(f"{where}: expected a connection \"instance.output -> instance.input\"")
         if hold not in HOLDS:
             raise RobofmuError(f"{where} = {hold!r}: expected one of {', '.join(HOLDS)}")
-        source, outputs = _split_variable(f"{match.group(1)}.{match.group(2)}", instances, where)
-        target, inputs = _split_variable(f"{match.group(3)}.{match.group(4)}", instances, where)
-        if len(outputs) != len(inputs):
-            raise RobofmuError(f"{where}: connects {len(outputs)} outputs to {len(inputs)} inputs")
-        for output, input_ in zip(outputs, inputs):
+        source, target, pairs = _connection_pairs(key, instances, where)
+        for output, input_ in pairs:
             k = by_pair.get((source, output, target, input_))
             if k is None:
                 raise RobofmuError(f"{where}: {source}.{output} -> {target}.{input_} is not one of the "

@@ -1,7 +1,8 @@
 """``robofmu bench``: wall time of a real scenario against the cost floor of pythonfmu + fmpy.
 
 Prints, measured in one run:
-* the master on ``khelfi_p2p_roo`` (H = 1 ms);
+* the master on ``khelfi_p2p_roo`` (H = 1 ms), also under the holds that give the FMUs input
+  derivatives (:mod:`robomodels.holds`), and their cost against the zero-order hold;
 * the monolithic reference of the same scenario (scipy solve_ivp);
 * the master on three trivial FMUs (benchmarks/integrator.py, x' = u in a ring)
   for the same number of steps, a plain fmpy loop over the same three FMUs
@@ -18,6 +19,9 @@ from ..cosim.lifetime import scratch_dir
 from ..locations import shipped
 from ..progress import nothing
 
+# the holds the bench times on khelfi_p2p_roo, each against the zero-order hold of its ordering
+HELD = (("interpolate", "gauss-seidel"), ("extrapolate", "gauss-seidel"), ("extrapolate", "jacobi"),
+        ("output-derivatives", "gauss-seidel"))
 
 
 def build_trivial(out_dir: Path) -> Path:
@@ -137,7 +141,7 @@ def timed(function, *args):
     return time.perf_counter() - started, value
 
 
-STAGES = 8          # the measurements bench() reports progress of (with libcosimpy installed)
+STAGES = 8 + len(HELD) + 1   # the measurements bench() reports progress of (with libcosimpy installed)
 
 
 def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None:
@@ -157,6 +161,12 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
     progress("khelfi_p2p_roo, robofmu master")
+    held = {}
+    for hold, ordering in HELD:
+        held[(hold, ordering)] = timed(simulate, with_overrides(scenario, hold=hold, ordering=ordering))[0]
+        progress(f"khelfi_p2p_roo, hold {hold}, {ordering}")
+    zero_jacobi = timed(simulate, with_overrides(scenario, ordering="jacobi"))[0]
+    progress("khelfi_p2p_roo jacobi, zero-order")
     libcosim = ours_jacobi = None
     if importlib.util.find_spec("libcosimpy") is not None:     # libcosimpy is an optional extra
         from ..engines.libcosim import simulate_libcosim
@@ -187,6 +197,8 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
     us = 1e6 / n
     out(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
     out(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
+    for (hold, ordering), seconds in held.items():
+        out(f"  khelfi_p2p_roo, {hold:11s} ({ordering[:5]}) {seconds:8.3f} s  {seconds * us:8.1f} us/step")
     out(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
     out(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
     out(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
@@ -200,6 +212,9 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
     out(f"  real scenario / monolithic          {real / mono:8.2f}")
     out(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
     out(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
+    for (hold, ordering), seconds in held.items():
+        base = real if ordering == scenario.ordering else zero_jacobi
+        out(f"  {hold} / zero-order ({ordering[:5]})  {seconds / base:8.2f}")
     if libcosim is not None:
         out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
     out("numerics:")

@@ -20,14 +20,17 @@ What the study may ask (every item optional; the study leaves out what a model d
   ``initial_state(inputs)``, ``equilibrium_state(q)`` (at rest at the joint angles q),
   ``rate(t, state, inputs)``, ``outputs(t, state, inputs)`` (a dict by output base name),
   ``integrator`` ("rk4" with steps <= ``h_int``, or "euler"); inputs are a dict by input base
-  name (vectors as arrays), exactly the FMU's variables;
+  name (vectors as arrays), exactly the FMU's variables; optionally
+  ``output_derivatives(t, state, inputs, order)`` (what the FMU's fmi2GetRealOutputDerivatives
+  gives; else the study differentiates the outputs along the state's rate);
 * an observer: ``label``, ``kind``, ``pole`` (for the report; else the model identifier and NaN),
   ``integrator``, ``design_poles()``, ``error_matrix()`` (joint 1's linear velocity-error
   dynamics), ``bias_coefficients(H, hold, integrator)`` (the quasi-steady hold bias; ``hold``
-  "start" or "end", see :func:`robofmu.study.theory.measurement_hold`), ``hold_note(given)``
-  (why its own input hold does not fit a coupling that gives it the measurement at the step's
-  ``given`` end, or None; ``robofmu run`` prints it as a warning);
-* a reference: ``set_point()`` (the constant q_d, or None when it moves).
+  the signal the observer's measurement sees, :data:`robomodels.holds.SIGNALS`: "start", "end",
+  "interpolate", ..., see :func:`robofmu.study.theory.measurement_hold`);
+* a reference: ``set_point()`` (the constant q_d, or None when it moves) and ``frozen_at(t)``
+  (a set-point reference at its value at t: where the sampled loop of a moving reference is
+  linearized).
 """
 from __future__ import annotations
 

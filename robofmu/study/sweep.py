@@ -1,7 +1,9 @@
 """``robofmu sweep``: communication-step sweeps of scenarios, in parallel or on a Dask cluster.
 
-One *run* is a scenario with one communication step H, one ordering and one value of
-every ``--vary`` parameter, on top of the fixed ``--set`` overrides. Runs are
+One *run* is a scenario with one communication step H, one ordering, one hold (``--hold``: the
+scenario's own when not given) and one value of every ``--vary`` parameter, on top of the fixed
+``--set`` overrides. ``interpolate`` under jacobi is extrapolation (:mod:`robofmu.cosim.coupling`):
+a sweep leaves that combination out, with one note. Runs are
 independent: they execute through the one executor interface of
 :mod:`robofmu.cosim.parallel`, in a local process pool (``--workers``, default the number
 of cores) or, with ``--scheduler tcp://host:port``, on a Dask distributed cluster; each gives
@@ -17,7 +19,7 @@ to the nearest (stop - start)/n; metrics.csv keeps both (``step`` and
 
 Output in ``--out DIR``:
 
-* ``runs/<scenario>-<ordering>-H<step>-<key>.csv``: each run's result (atomic, via
+* ``runs/<scenario>-<ordering>[-<hold>]-H<step>-<key>.csv``: each run's result (atomic, via
   :func:`robofmu.cosim.results.write_result`); a failed run's partial result as
   ``...FAILED.csv``; ``runs/<key>.json`` its metrics row (atomic).
 * ``metrics.csv``: one row per run of this sweep (identification, status and reason,
@@ -29,7 +31,8 @@ Output in ``--out DIR``:
 
 A run's key is a hash of the scenario file's content, the content hash of each of its FMUs
 (:func:`robofmu.build.content_hash`: a rebuild from changed models is a different run),
-the overrides (``--set`` and the varied values), the stop time, the step and the ordering.
+the overrides (``--set`` and the varied values), the stop time, the step, the ordering and
+the hold (when given and not the one every connection of the scenario has anyway).
 A run whose
 ``runs/<key>.json`` says it finished (``ok`` or ``failed``) is reused, so re-running
 the same command resumes an interrupted sweep; rows of status ``error`` (a worker
@@ -147,21 +150,31 @@ class Task:
     varied: dict                         # the varied part, for the metrics columns
     config: int                          # index into the sweep's configurations
     payload: dict = field(default_factory=dict, repr=False)
+    hold: str | None = None              # --hold: every connection's; None: the scenario's own
 
     @property
     def csv_name(self) -> str:
-        return f"{self.stem}-{self.ordering}-H{self.step:.4e}-{self.key}.csv"
+        hold = f"-{self.hold}" if self.hold else ""
+        return f"{self.stem}-{self.ordering}{hold}-H{self.step:.4e}-{self.key}.csv"
 
 
 def run_key(scenario_text: str, settings: dict, stop: float, step: float, ordering: str,
-            fmus: dict[str, str] | None = None) -> str:
-    """The run's identity (see the module docstring); ``fmus``: instance -> content hash."""
-    canonical = json.dumps({"version": KEY_VERSION, "scenario": scenario_text,
-                            "fmus": sorted((fmus or {}).items()),
-                            "settings": sorted((k, v) for k, v in settings.items()),
-                            "stop": repr(float(stop)), "step": repr(float(step)), "ordering": ordering},
-                           sort_keys=True, default=str)
+            fmus: dict[str, str] | None = None, hold: str | None = None) -> str:
+    """The run's identity (see the module docstring); ``fmus``: instance -> content hash; without
+    a hold the key the run has when its scenario's own holds apply."""
+    content = {"version": KEY_VERSION, "scenario": scenario_text, "fmus": sorted((fmus or {}).items()),
+               "settings": sorted((k, v) for k, v in settings.items()),
+               "stop": repr(float(stop)), "step": repr(float(step)), "ordering": ordering}
+    if hold is not None:
+        content["hold"] = hold
+    canonical = json.dumps(content, sort_keys=True, default=str)
     return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def hold_label(scenario) -> str:
+    """The hold a run's row names: the one hold of every connection, or "per-connection"."""
+    holds = {scenario.hold_of(c) for c in scenario.connections}
+    return holds.pop() if len(holds) == 1 else "per-connection" if holds else scenario.hold
 
 
 # --------------------------------------------------------------------- worker
@@ -233,7 +246,7 @@ def execute(task: "Task", bundle: dict[str, bytes] | None = None) -> RunOutcome:
                 data["fmus"][instance]["fmu"] = str(root / name)
             scenario = parse_scenario(data, Path(payload["scenario_path"]), root)
             scenario = with_overrides(scenario, step=payload["step"], ordering=payload["ordering"],
-                                      stop=payload["stop"], settings=payload["settings"])
+                                      stop=payload["stop"], settings=payload["settings"], hold=payload.get("hold"))
             outcome.n_steps = scenario.n_steps
             try:
                 frame = simulate(scenario)
@@ -271,8 +284,8 @@ def write_metrics(rows: list[dict], path: Path, inputs=()) -> None:
     columns; those go to runs/timings.csv next to the runs."""
     import pandas as pd
 
-    frame = pd.DataFrame(rows)
-    first = [c for c in ("scenario", "observer", "kind", "pole", "integrator", "ordering", "step",
+    frame = pd.DataFrame(rows).drop(columns=list(MACHINE_COLUMNS), errors="ignore")
+    first = [c for c in ("scenario", "observer", "kind", "pole", "integrator", "ordering", "hold", "step",
                          "step_requested", "stop", "settings", "status", "reason", "diverged",
                          "divergence_time") if c in frame.columns]
     frame = frame[first + [c for c in frame.columns if c not in first and c not in MACHINE_COLUMNS]]
@@ -355,7 +368,8 @@ class _Theory:
         except (ValueError, KeyError):
             self.loop = None
 
-    def columns(self, step: float, ordering: str, metrics: dict, n_steps: int | None) -> dict:
+    def columns(self, step: float, ordering: str, metrics: dict, n_steps: int | None,
+                hold: str | None = None) -> dict:
         import numpy as np
 
         from . import metrics as m
@@ -369,12 +383,12 @@ class _Theory:
         if observer is None or integrator not in theory.INTEGRATORS:
             return out
         if hasattr(observer, "bias_coefficients"):
-            hold = theory.measurement_hold(self.scenario, ordering)
-            beta_v, beta_a = observer.bias_coefficients(step, hold, integrator)
+            signal = theory.measurement_hold(self.scenario, ordering, hold)
+            beta_v, beta_a = observer.bias_coefficients(step, signal, integrator)
             out["theory_bias"] = beta_v
             out["theory_bias_accel"] = beta_a
             if all(isinstance(metrics.get(k), float) for k in ("vv_floor", "va_floor", "aa_floor")):
-                out["theory_floor"] = theory.predicted_floor(observer, step, hold, integrator, metrics["vv_floor"],
+                out["theory_floor"] = theory.predicted_floor(observer, step, signal, integrator, metrics["vv_floor"],
                                                              metrics["va_floor"], metrics["aa_floor"])
         if hasattr(observer, "error_matrix"):
             A_obs = observer.error_matrix()
@@ -387,18 +401,19 @@ class _Theory:
         if integrator == "euler" and hasattr(observer, "design_poles"):
             out["theory_euler_limit"] = theory.euler_step_limit(observer.design_poles())
         if self.loop is not None:
-            out["theory_rho"] = self.loop.spectral_radius(step, ordering, integrator, self.jacobians)
-            if ordering not in self.boundaries:
-                self.boundaries[ordering] = self.loop.stability_boundary(ordering, integrator, H_min=1e-4,
-                                                                          H_max=1.0, points=120)
-            out["theory_boundary"] = self.boundaries[ordering]
+            out["theory_rho"] = self.loop.spectral_radius(step, ordering, integrator, self.jacobians, hold)
+            if (ordering, hold) not in self.boundaries:
+                self.boundaries[(ordering, hold)] = self.loop.stability_boundary(ordering, integrator, H_min=1e-4,
+                                                                                  H_max=1.0, points=120, hold=hold)
+            out["theory_boundary"] = self.boundaries[(ordering, hold)]
         return out
 
 
 def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, fmu_dir=None,
-         options=None):
+         options=None, holds=None, note=None):
     """Tasks of a sweep, the FMU bundle, and per configuration (scenario x varied values) its
-    loaded scenario and observer description."""
+    loaded scenario and observer description. ``holds``: None (each scenario's own) or hold
+    names; ``note`` receives the one line about left-out combinations."""
     import itertools
 
     from ..cosim.scenario import load_scenario, with_overrides
@@ -410,6 +425,7 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
     tasks: list[Task] = []
     configs: list[dict] = []
     seen = set()
+    left_out: set[str] = set()
     combos = list(itertools.product(*vary.values())) if vary else [()]
     from ..build import content_hash
     from ..cosim.scenario import read_scenario_text
@@ -435,19 +451,27 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
             info = describe_observer(scenario).row()
             configs.append({"scenario": scenario, "info": info, "path": str(path)})
             config = len(configs) - 1
-            for ordering in (orderings or [base.ordering]):
+            for ordering, hold in itertools.product(orderings or [base.ordering], holds or [None]):
+                if hold == "interpolate" and ordering == "jacobi":
+                    left_out.add(path.stem)
+                    continue
                 for requested in steps:
                     step = rounded_step(requested, span)
-                    with_overrides(scenario, step=step, ordering=ordering)   # checks now, not in a worker
-                    key = run_key(text, overrides, run_stop, step, ordering, contents)
+                    with_overrides(scenario, step=step, ordering=ordering, hold=hold)   # checks now
+                    # a hold the scenario already has everywhere is the same run as none given
+                    same = hold is None or all(scenario.hold_of(c) == hold for c in scenario.connections)
+                    key = run_key(text, overrides, run_stop, step, ordering, contents, None if same else hold)
                     if key in seen:
                         continue
                     seen.add(key)
                     payload = {"scenario_text": text, "scenario_path": str(path), "fmu_files": fmu_files,
                                "settings": overrides, "step": step, "ordering": ordering, "stop": run_stop,
-                               "options": options or {}}
+                               "options": options or {}, "hold": hold}
                     tasks.append(Task(key, str(path), path.stem, step, requested, ordering, run_stop,
-                                      overrides, varied, config, payload))
+                                      overrides, varied, config, payload, hold))
+    if left_out and note:
+        note(f"robofmu sweep: note: hold interpolate under jacobi is extrapolation (no source has stepped "
+             f"when its target steps): left out for {', '.join(sorted(left_out))}")
     return tasks, bundle, configs
 
 
@@ -457,10 +481,11 @@ def _settings_text(settings: dict) -> str:
 
 def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep",
           workers: int | None = None, scheduler=None, fmu_dir=None, progress: bool = False,
-          options: dict | None = None, log=None, on_run=None) -> SweepResult:
+          options: dict | None = None, log=None, on_run=None, holds=None) -> SweepResult:
     """Run (or resume) a sweep; see the module docstring. ``scheduler`` is a Dask address or a
     ``distributed.Client``; ``log`` receives one line per run that failed other than by
-    diverging (default: stderr); ``on_run(row)`` is called after each run's row is written."""
+    diverging, and the notes (default: stderr); ``on_run(row)`` is called after each run's row is
+    written; ``holds``: hold names (default: each scenario's own)."""
     started = time.perf_counter()
     out = check_folder(out, "--out")
     runs_dir = check_folder(out / RUNS_DIR)
@@ -468,7 +493,8 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
         raise RobofmuError(f"--workers {workers}: expected a whole number >= 1")
     if scheduler is not None:
         check_scheduler(scheduler)
-    tasks, bundle, configs = plan(scenarios, steps, orderings, settings, vary, stop, fmu_dir, options)
+    emit = log or (lambda line: print(line, file=sys.stderr))
+    tasks, bundle, configs = plan(scenarios, steps, orderings, settings, vary, stop, fmu_dir, options, holds, emit)
     inputs = sorted({p for c in configs for p in c["scenario"].input_files})
     for name in (METRICS_FILE, f"{RUNS_DIR}/{TIMINGS_FILE}"):
         check_output(out / name, inputs=inputs)
@@ -498,7 +524,6 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
     ordered = lambda: [rows[t.key] for t in tasks if t.key in rows]  # noqa: E731
     write_metrics(ordered(), metrics_path, inputs) if rows else None
 
-    emit = log or (lambda line: print(line, file=sys.stderr))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -529,7 +554,7 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
                 if row["status"] != "ok":
                     failed += 1
                     if row["status"] == "error" or not row["diverged"]:   # divergences go to the summary
-                        emit_line(f"robofmu sweep: {task.stem} {task.ordering} H={task.step:.4g} "
+                        emit_line(f"robofmu sweep: {task.stem} {task.ordering} {task.hold or ''} H={task.step:.4g} "
                                   f"{_settings_text(task.varied)}: {row['status']}: {row['reason']}".replace("  ", " "))
                 if bar is not None:
                     bar.update(1)
@@ -553,7 +578,8 @@ def _finish(task: Task, outcome: RunOutcome, configs, theory_for, runs_dir: Path
         target = csv_path if outcome.status == "ok" else failed_path(csv_path)
         write_result(outcome.frame, target)
         run_csv = f"{RUNS_DIR}/{target.name}"
-    row = {"scenario": task.stem, **info, "ordering": task.ordering, "step": task.step,
+    row = {"scenario": task.stem, **info, "ordering": task.ordering,
+           "hold": task.hold or hold_label(configs[task.config]["scenario"]), "step": task.step,
            "step_requested": task.step_requested, "stop": task.stop,
            "settings": _settings_text(task.settings), "status": outcome.status, "reason": outcome.reason}
     for k, v in task.varied.items():
@@ -564,7 +590,8 @@ def _finish(task: Task, outcome: RunOutcome, configs, theory_for, runs_dir: Path
     row.update(metrics)
     if outcome.status != "error":
         try:
-            row.update(theory_for(task.config).columns(task.step, task.ordering, metrics, outcome.n_steps))
+            row.update(theory_for(task.config).columns(task.step, task.ordering, metrics, outcome.n_steps,
+                                                       task.hold))
         except Exception as error:  # the theory must never cost a finished run
             row["theory_error"] = f"{type(error).__name__}: {error}"
     row.update({"n_steps": outcome.n_steps, "wall_time": outcome.wall_time, "host": outcome.host,

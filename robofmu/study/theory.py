@@ -17,10 +17,14 @@ Three predictions, unit-tested in tests/test_theory.py, each asked of the models
    matrix; its rate -ln(rho)/H (:func:`observer_rate`) is the continuous-time rate for exact
    integration.
 3. **Eigenvalues of the sampled linearized closed loop** (:class:`SampledLoop`): every block
-   (plant, observer, controller, reference) linearized at the set-point, discretized the way the
-   FMUs integrate (RK4 substeps or one Euler step), composed by executing the coupling
-   algorithm's own call plan (:mod:`robofmu.study.model_loop`); the largest H with spectral
-   radius < 1 is the predicted stability boundary.
+   (plant, observer, controller, reference) linearized at the set-point (for a moving reference:
+   at rest at its initial point, the reference's ``frozen_at``), discretized the way the FMUs
+   integrate (RK4 substeps or one Euler step), composed by executing the coupling algorithm's
+   own call plan with its holds (:mod:`robofmu.study.model_loop`); the largest H with spectral
+   radius < 1 is the predicted stability boundary. A first-order hold extrapolates some signal
+   in every loop (at least the controller's torque, which is sampled last), and extrapolation
+   amplifies the loop's fast modes (the line through y_k, y_{k-1} doubles a sample-to-sample
+   oscillation): the boundary moves to smaller H than the zero-order hold's.
 
 The hold (:func:`measurement_hold`): what the observer's measurement q is over [t_k, t_k + H],
 as the coupling algorithm's plan gives it (:mod:`robomodels.holds`): under a zero-order hold
@@ -33,7 +37,7 @@ scenario's own, a name of :data:`robomodels.holds.HOLDS` replaces every connecti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -46,6 +50,7 @@ from .model_loop import LinearLoop, ModelLoop
 from .models import StudyModel, study_models, with_role
 
 INTEGRATORS = METHODS
+NEUTRAL = 1e-9      # |eigenvalue - 1| below which a mode of the sampled loop does not move at all
 
 
 def _check(ordering: str, integrator: str) -> None:
@@ -165,6 +170,10 @@ class SampledLoop:
                                  "(initial_state, equilibrium_state, rate, outputs, integrator)")
         reference = with_role(scenario, "reference", models)
         set_point = reference.study.set_point() if reference.offers("set_point") else None
+        if set_point is None and reference.offers("frozen_at"):
+            # a moving reference: the loop at rest at the trajectory's initial point
+            models[reference.instance] = replace(reference, study=reference.study.frozen_at(scenario.start))
+            set_point = models[reference.instance].study.set_point()
         if set_point is None:
             raise ValueError(f"{scenario.label}: the reference moves: no set-point to linearize at")
         observer = with_role(scenario, "observer", models)
@@ -238,7 +247,13 @@ class SampledLoop:
 
     def spectral_radius(self, H: float, ordering: str, integrator: str | None = None,
                         jacobians: LinearLoop | None = None, hold: str | None = None) -> float:
-        return float(max(abs(np.linalg.eigvals(self.matrix(H, ordering, integrator, jacobians, hold)))))
+        """The largest |eigenvalue| of :meth:`matrix` over the modes that move: eigenvalues within
+        :data:`NEUTRAL` of 1 are left out (states nothing feeds back, e.g. the VDC plant's
+        quasi-coordinates ^{B_i}P and the link observers' P_hat - P offset, Humaloja Remark 6.4:
+        exactly 1 at every H; a Khelfi loop has none)."""
+        eigenvalues = np.linalg.eigvals(self.matrix(H, ordering, integrator, jacobians, hold))
+        moving = eigenvalues[np.abs(eigenvalues - 1.0) > NEUTRAL]
+        return float(max(abs(moving))) if len(moving) else 0.0
 
     def stability_boundary(self, ordering: str, integrator: str | None = None, H_min: float = 1e-4,
                            H_max: float = 1.0, points: int = 200, rtol: float = 1e-4,
