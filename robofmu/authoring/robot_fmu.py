@@ -123,6 +123,7 @@ class RobotFmu(Fmi2Slave):
         self._derived_inputs: set[int] = set()
         self._ended: dict[int, float] = {}
         self._to_advance: set[int] = set()
+        self._moving = False        # either set non-empty: the one test on the zero-order hot paths
         self._end_step = 0.0
         self._base_of: dict[int, int] = {}                  # hidden -> input vr
         self._hidden_of: dict[int, tuple[int, ...]] = {}    # input vr -> its hidden vrs, orders 1 ..
@@ -263,7 +264,7 @@ class RobotFmu(Fmi2Slave):
         derivatives for this step (they are held: read them as they are), else a function of the
         time s returning a list per name of its values at s (:func:`robomodels.holds.taylor`; one
         element for a scalar input). Values are cached per s (an RK4 substep asks for three)."""
-        if not self._derived_inputs:
+        if not self._moving or not self._derived_inputs:
             return None
         layout = self._step_input_layouts.get(names)
         if layout is None:
@@ -305,6 +306,7 @@ class RobotFmu(Fmi2Slave):
             self._derivative_failure(hidden, f"= {value}: must be finite")
         self._derivatives.update(zip(vrs, values))
         self._derived_inputs.update(map(self._base_of.__getitem__, vrs))
+        self._moving = True
         self._outputs_stale = True
 
     def _derivative_failure(self, hidden: int, problem: str) -> None:
@@ -325,6 +327,7 @@ class RobotFmu(Fmi2Slave):
                     self._derivatives.pop(hidden, None)
             derived.difference_update(vrs)
         self._to_advance.difference_update(vrs)
+        self._moving = bool(derived or self._to_advance)
 
     def _end_input_polynomials(self, only: frozenset[int] | None = None) -> None:
         """After a step with input derivatives each such input takes its value at the step's end
@@ -340,6 +343,7 @@ class RobotFmu(Fmi2Slave):
             first, second = self._hidden_of[vr]
             setters[vr](taylor(getters[vr](), get(first, 0.0), get(second, 0.0), h))
         self._to_advance.difference_update(todo)
+        self._moving = bool(self._derived_inputs or self._to_advance)
 
     @property
     def _feedthrough_inputs(self) -> frozenset[int]:
@@ -399,7 +403,7 @@ class RobotFmu(Fmi2Slave):
         self._outputs_stale = False
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._to_advance:
+        if self._moving and self._to_advance:
             self._end_input_polynomials()
         try:
             try:
@@ -415,16 +419,17 @@ class RobotFmu(Fmi2Slave):
             # the call fail; robofmu's binary shim reports it as fmi2Error.
             self._fail(error)
             raise
-        if self._derived_inputs:
+        if self._moving:
             self._ended, self._to_advance = self._derivatives, self._derived_inputs
             self._derivatives, self._derived_inputs = {}, set()
             self._end_step = step_size
+            self._moving = bool(self._to_advance)
         self.time = current_time + step_size
         self._outputs_stale = True
         return True
 
     def _refresh_outputs(self) -> None:
-        if self._to_advance:
+        if self._moving and self._to_advance:
             self._end_input_polynomials(self._feedthrough_inputs)
         if self._in_initialization:
             try:
@@ -440,22 +445,28 @@ class RobotFmu(Fmi2Slave):
         self._outputs_stale = False
 
     def get_real(self, vrs: Sequence[int]) -> list[float]:
-        if vrs and vrs[0] >= PLAIN_VR_LIMIT:      # the shim never mixes them with plain ones
-            return self._output_derivative_values(vrs)
         if self._outputs_stale:
             self._refresh_outputs()
-        if self._to_advance and not self._to_advance.isdisjoint(vrs):   # a host reading an input
+        if self._moving and not self._to_advance.isdisjoint(vrs):   # a host reading an input
             self._end_input_polynomials()
         getters = self._getters
-        return [getters[vr]() for vr in vrs]
+        try:
+            return [getters[vr]() for vr in vrs]
+        except KeyError:        # the shim's fmi2GetRealOutputDerivatives: only hidden references
+            if vrs[0] >= PLAIN_VR_LIMIT:
+                return self._output_derivative_values(vrs)
+            raise
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
-        if vrs and vrs[0] >= PLAIN_VR_LIMIT:      # the shim never mixes them with plain ones
-            self._take_input_derivatives(vrs, values)
-            return
         setters = self._setters
-        for vr, value in zip(vrs, values):
-            setters[vr](value)
-        if self._derived_inputs or self._to_advance:
+        try:
+            for vr, value in zip(vrs, values):
+                setters[vr](value)
+        except KeyError:        # the shim's fmi2SetRealInputDerivatives: only hidden references
+            if vrs[0] >= PLAIN_VR_LIMIT:
+                self._take_input_derivatives(vrs, values)
+                return
+            raise
+        if self._moving:
             self._reset_input_derivatives(vrs)
         self._outputs_stale = True

@@ -198,7 +198,7 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
     out(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
     out(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
     for (hold, ordering), seconds in held.items():
-        out(f"  khelfi_p2p_roo, {hold:11s} ({ordering[:5]}) {seconds:8.3f} s  {seconds * us:8.1f} us/step")
+        out(f"  khelfi_p2p_roo, hold {hold}, {ordering}: {seconds:.3f} s  {seconds * us:.1f} us/step")
     out(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
     out(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
     out(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
@@ -214,7 +214,7 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
     out(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
     for (hold, ordering), seconds in held.items():
         base = real if ordering == scenario.ordering else zero_jacobi
-        out(f"  {hold} / zero-order ({ordering[:5]})  {seconds / base:8.2f}")
+        out(f"  hold {hold} / zero-order ({ordering}): {seconds / base:.2f}")
     if libcosim is not None:
         out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
     out("numerics:")
