@@ -139,7 +139,7 @@ def test_the_vdc_exports_run_in_libcosim_from_the_ssp_alone_and_track_below_1e3_
     step late there); the export declares the step of their [export] table, which libcosim reads
     from the SSP. Its run equals robofmu's emulation of the exchange at every recorded point (the
     first 0.3 s compared) and tracks within section 7's 1e-3 rad after 1 s (measured: vdc2
-    4.6e-4, vdc4 2.2e-4)."""
+    6.0e-4, vdc4 6.4e-4: libcosim holds every input, the scenarios' [holds] do not reach it)."""
     scenario = with_overrides(load_scenario(path, fmu_dir), stop=1.2)
     ssp = export_ssp(scenario, tmp_path / f"{path.stem}.ssp")
     exported = export_scenario(scenario)
@@ -163,7 +163,7 @@ def test_an_export_at_a_step_the_exchange_does_not_survive_is_refused(fmu_dir, t
     message = capsys.readouterr().err.strip()
     assert len(message.splitlines()) == 1 and not out.exists()
     assert "exchange values once per step" in message and "H = 0.002 s" in message
-    assert "x_hat" in message and "export at a smaller step (--step)" in message
+    assert "the integration diverged" in message and "export at a smaller step (--step)" in message
 
 
 def declared_step(ssp) -> float:

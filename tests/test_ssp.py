@@ -134,20 +134,20 @@ def test_the_export_declares_the_scenarios_export_step_and_keeps_its_record_grid
     from robofmu.engines.ssp import export_scenario, system_structure
 
     vdc2 = scenario("humaloja_vdc2", fmu_dir)
-    assert (vdc2.step, vdc2.record_every, vdc2.export_step, vdc2.ordering) == (2e-3, 5, 5e-4, "gauss-seidel")
+    assert (vdc2.step, vdc2.record_every, vdc2.export_step, vdc2.ordering) == (2e-3, 5, 1e-4, "gauss-seidel")
     exported = export_scenario(vdc2)
-    assert (exported.step, exported.record_every, exported.ordering) == (5e-4, 20, "jacobi")
+    assert (exported.step, exported.record_every, exported.ordering) == (1e-4, 100, "jacobi")
     assert export_scenario(exported) == exported                       # applying it twice changes nothing
     step = system_structure(exported).find(f".//{{{NS['osp']}}}FixedStepAlgorithm").get("baseStepSize")
-    assert float(step) == 5e-4
+    assert float(step) == 1e-4
     # --step is the step of every engine, the export's too; a scenario without [export] keeps its own
     assert export_scenario(with_overrides(vdc2, step=1e-3)).step == 1e-3
     assert export_scenario(scenario("khelfi_p2p_roo", fmu_dir)).step == 1e-3
 
 
 def test_fmpy_simulates_the_vdc2_export_at_its_declared_step(fmu_dir, tmp_path):
-    """fmpy's simulate_ssp cannot set Strings: the VDC observer's measurement_hold is bound at its
-    FMU default and left out; a String that is not the default stays an error."""
+    """fmpy's simulate_ssp cannot set Strings: a String parameter bound at its FMU default is left
+    out; a String that is not the default (the observer's integrator here) stays an error."""
     from robofmu.engines.ssp import export_scenario
     from robofmu.errors import RobofmuError
 
@@ -159,7 +159,7 @@ def test_fmpy_simulates_the_vdc2_export_at_its_declared_step(fmu_dir, tmp_path):
     rows = theirs.iloc[s.record_every - 1::s.record_every]   # fmpy: every step, row k holds t_k+1
     assert len(rows) == len(ours) - 1
     assert np.abs(rows[columns].to_numpy() - ours[columns].to_numpy()[1:]).max() <= 1e-9
-    other = export_ssp(with_overrides(s, settings={"observer.measurement_hold": "extrapolate"}), tmp_path / "x.ssp",
+    other = export_ssp(with_overrides(s, settings={"observer.integrator": "euler"}), tmp_path / "x.ssp",
                        check=False)
-    with pytest.raises(RobofmuError, match="measurement_hold is a String parameter"):
+    with pytest.raises(RobofmuError, match="integrator is a String parameter"):
         fmpy_parameter_set(other)

@@ -398,7 +398,7 @@ class OncePerStep:
             step = sets + steps + tuple(gets) + transfer
         nanoseconds = self.initial_exchange if self.nanosecond_time is None else self.nanosecond_time
         held = sorted({scenario.hold_of(c) for c in scenario.connections} - {"zero-order"})
-        warnings = [f"once-per-step (libcosim's and fmpy.ssp's exchange) holds every input constant: the "
+        warnings = [f"once-per-step (libcosim's, ecos' and fmpy.ssp's exchange) holds every input constant: the "
                     f"scenario's hold {', '.join(held)} is not applied"] if held else []
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(scenario.connections),
                         initialize=initialize, after_initialize=after_initialize,
