@@ -114,14 +114,6 @@ def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None
 
 
 # -------------------------------------------------------------------- runs
-def coupling_warnings(scenario: Scenario, engine: str = "robofmu") -> list[str]:
-    """What the models say about the coupling they are run in (e.g. an observer whose own input
-    hold is meant for another ordering; libcosim exchanges Jacobi style)."""
-    from .study.theory import hold_notes
-
-    return hold_notes(scenario, "jacobi" if engine == "libcosim" else scenario.ordering)
-
-
 def default_result_path(scenario, step=None, ordering=None, stop=None, settings: list[str] | None = None,
                         every=None, engine: str = "robofmu", hold: str | None = None) -> Path:
     """``results/<scenario>.csv``, with what the command line changes in the name, so that runs

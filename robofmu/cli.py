@@ -127,8 +127,6 @@ def _run(args) -> int:
         for kind in ("FAILED", "INTERRUPTED") if args.keep_partial else ("FAILED",):
             check_output(partial_path(out, kind), inputs=inputs)
     report = sys.stderr if to_stdout else sys.stdout
-    for warning in api.coupling_warnings(scenario, args.engine):
-        print(f"robofmu: warning: {warning}", file=sys.stderr)
     started = time.perf_counter()
     try:
         frame = api.run(scenario, loop=args.loop, engine=args.engine, profile=args.profile,

@@ -45,7 +45,6 @@ from robomodels.integrate import METHODS
 
 from ..cosim.coupling import for_ordering
 from ..cosim.scenario import ORDERINGS, Scenario, with_overrides
-from ..errors import RobofmuError
 from .model_loop import LinearLoop, ModelLoop
 from .models import StudyModel, study_models, with_role
 
@@ -77,17 +76,6 @@ def measurement_hold(scenario: Scenario, ordering: str, hold: str | None = None)
     if len(signals) != 1:
         raise ValueError(f"{scenario.label}: the observer's q sees {sorted(signals) or 'no'} signals, expected one")
     return signals.pop()
-
-
-def hold_notes(scenario: Scenario, ordering: str) -> list[str]:
-    """Warnings for an observer whose own input hold assumes another coupling than ``ordering``
-    gives it (it says so through ``hold_note(given)``, given "start" or "end")."""
-    try:
-        observer = with_role(scenario, "observer")
-        note = observer.study.hold_note(measurement_hold(scenario, ordering)) if observer.offers("hold_note") else None
-    except (ValueError, RobofmuError):      # no single observer, or its parameters are bad: nothing to say
-        return []
-    return [f"{observer.instance}: {note}"] if note else []
 
 
 # --------------------------------------------------------------------------- 1. bias
