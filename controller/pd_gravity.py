@@ -13,5 +13,5 @@ class PDGravity(ControllerFmu):
         super().__init__(tau_depends_on=("q", "dq_hat", "q_ref"), **kwargs)
 
     def compute_outputs(self):
-        self.tau[:] = control_laws.pd_gravity_of(self.model, self.gains_p, self.gains_v, self.q.tolist(),
-                                                 self.dq_hat.tolist(), self.q_ref.tolist())
+        self.tau[:] = control_laws.pd_gravity_of(self.model, self.gains_p, self.gains_v, self.q,
+                                                 self.dq_hat, self.q_ref)

@@ -8,8 +8,9 @@ from robofmu.authoring.robot_fmu import RobotFmu
 from robomodels import control_laws
 from robomodels.errors import require
 
-# The 2-joint reference of both papers, and one for the 4-link VDC chain.
-FMU_VARIANTS = {"Reference": {}, "Reference4": {"n_joints": 4}}
+# The 2-joint reference of both papers, and ones for the 4-, 8- and 16-link VDC chains.
+FMU_VARIANTS = {"Reference": {}, "Reference4": {"n_joints": 4}, "Reference8": {"n_joints": 8},
+                "Reference16": {"n_joints": 16}}
 
 
 class Reference(RobotFmu):

@@ -14,5 +14,5 @@ class TrajectoryTracking(ControllerFmu):
 
     def compute_outputs(self):
         self.tau[:] = control_laws.trajectory_tracking_of(
-            self.model, self.gains_p, self.gains_v, self.q.tolist(), self.dq_hat.tolist(),
-            self.q_ref.tolist(), self.dq_ref.tolist(), self.ddq_ref.tolist())
+            self.model, self.gains_p, self.gains_v, self.q, self.dq_hat,
+            self.q_ref, self.dq_ref, self.ddq_ref)

@@ -21,7 +21,10 @@ from robofmu.authoring.robot_fmu import RobotFmu
 from robofmu.authoring.vdc_fmu import chain_of, check_gains, declare_robot_model
 from robomodels import vdc
 
-FMU_VARIANTS = {"VDCController2": {"n_joints": 2}, "VDCController4": {"n_joints": 4}}
+# Built sizes: the paper's 2 links, and 4, 8, 16 links for the chain-length study (one code
+# path for every n; the FMI variables are vectors of n, so n is fixed when the FMU is built).
+FMU_VARIANTS = {"VDCController2": {"n_joints": 2}, "VDCController4": {"n_joints": 4},
+                "VDCController8": {"n_joints": 8}, "VDCController16": {"n_joints": 16}}
 
 REFERENCE = ("q_ref", "dq_ref", "ddq_ref")
 INPUTS = REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_x", "V_hat_y", "V_hat_omega")
@@ -72,21 +75,19 @@ class VDCController(RobotFmu):
         self.output("V_r_omega", "rad/s", "Required link angular velocity (30): dq_r,1 + ... + dq_r,i",
                     size=n, depends_on=("q_ref", "dq_ref", "q_hat"))
         self.warnings: list[str] = []
-        self._inputs = [getattr(self, name) for name in INPUTS]
-        self._outputs_of = None   # the inputs the outputs were last computed for
 
     def setup(self):
-        self._outputs_of = None
         self.chain = chain = chain_of(self)
         check_gains(lam=self.lam, K_B=self.K_B, k=self.k, L_B=self.L_B, ell=self.ell,
                         V_bound=self.V_bound)
         warnings = vdc.gain_condition_violations(chain, self.L_B, self.K_B, self.ell, self.k,
                                                  self.lam, self.V_bound)
         if self._in_initialization:
-            for i in np.flatnonzero(np.abs(self.q_hat - self.q_ref) > 1e-9):
+            for i in np.flatnonzero(np.abs(np.subtract(self.q_hat, self.q_ref)) > 1e-9):
                 warnings.append(f"Theorem 6.3, joint {i + 1}: q_hat(0) = {self.q_hat[i]:g} != "
                                 f"q_d(0) = {self.q_ref[i]:g} (the theorem assumes q_hat(0) = q_d(0))")
         self.warnings = warnings
+        self._gains = (self.lam.tolist(), self.K_B.tolist(), self.k.tolist())
 
     def exit_initialization_mode(self):
         super().exit_initialization_mode()
@@ -94,14 +95,11 @@ class VDCController(RobotFmu):
             self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
 
     def compute_outputs(self):
-        # A static law: the master reads tau twice per step with the same inputs; compute once.
-        key = b"".join(x.tobytes() for x in self._inputs)
-        if key == self._outputs_of:
-            return
-        self._outputs_of = key
-        V_hat = np.stack([self.V_hat_x, self.V_hat_y, self.V_hat_omega], axis=1)
-        out = vdc.control(self.chain, self.lam, self.K_B, self.k, self.q, self.q_hat, self.dq_hat, V_hat,
-                          self.q_ref, self.dq_ref, self.ddq_ref)
-        self.tau[:] = out.tau
-        self.dq_r[:] = out.dq_r
-        self.V_r_x[:], self.V_r_y[:], self.V_r_omega[:] = out.V_r[:, 0], out.V_r[:, 1], out.V_r[:, 2]
+        # A static law, computed whenever its inputs were set (the authoring layer calls this
+        # only then, and after a step).
+        tau, dq_r, _, V_r, *_ = self.chain.control_of(
+            *self._gains, self.q, self.q_hat, self.dq_hat, (self.V_hat_x, self.V_hat_y, self.V_hat_omega),
+            self.q_ref, self.dq_ref, self.ddq_ref)
+        self.tau[:] = tau
+        self.dq_r[:] = dq_r
+        self.V_r_x[:], self.V_r_y[:], self.V_r_omega[:] = zip(*V_r)

@@ -31,7 +31,7 @@ class ReducedOrderObserver(ObserverFmu):
     def compute_outputs(self):
         # (15): q_hat = q (E_i1 = 1, M_i1 = 0), dq_hat = z/R2 - N q
         self.q_hat[:] = self.q
-        self.dq_hat[:] = reduced_order.velocity_estimate_of(self.design, self.state, self.q.tolist())
+        self.dq_hat[:] = reduced_order.velocity_estimate_of(self.design, self.state, self.q)
 
     def rate(self, t, z):
         return reduced_order.z_rate_of(self.design, self.model, z, self.held_q, self.held_tau)

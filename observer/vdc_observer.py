@@ -21,9 +21,14 @@ they are a staircase that leads or lags the true signal by H/2 on average, and t
 estimates get a bias of about L H/2 qdot (10 % at H = 1 ms; the theory is in
 :mod:`robomodels.vdc_study`). The remedy is the master's: a hold that gives the FMU input
 derivatives (``experiment.hold`` of a scenario, e.g. ``interpolate``), with which every input
-(q, P, tau, tau_a, F*) follows its polynomial over the step (:meth:`RobotFmu.step_inputs`).
-G_B of (17b) is evaluated once per step, at the angles of the step's midpoint.
+(q, P, tau, tau_a, F*) follows its polynomial over the step (:meth:`RobotFmu.input_polynomials`).
+Held inputs, or q and P linear with the others held (the shipped scenarios' interpolate), run
+the float kernel :meth:`robomodels.vdc.Chain.observer_advance` (G_B of (17b) once per step, at
+the angles of the step's midpoint); any other polynomial the generic integrator over the
+observers' right-hand side at each stage's inputs (G_B from q there).
 """
+import math
+
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
@@ -34,7 +39,10 @@ from robomodels import vdc
 from robomodels.errors import require_finite
 from robomodels.integrate import check_method, check_step, integrate
 
-FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4}}
+# Built sizes: the paper's 2 links, and 4, 8, 16 links for the chain-length study (one code
+# path for every n; the FMI variables are vectors of n, so n is fixed when the FMU is built).
+FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4},
+                "VDCObserver8": {"n_joints": 8}, "VDCObserver16": {"n_joints": 16}}
 
 MEASUREMENTS = ("q", "P_x", "P_y", "P_phi", "tau", "tau_a", "Fstar_x", "Fstar_y", "Fstar_m")
 
@@ -81,27 +89,35 @@ class VDCObserver(RobotFmu):
                     size=n, depends_on=("P_y", "P_phi"))
         self.output("V_hat_omega", "rad/s", "Estimated link angular velocity omega_hat_i (17a)",
                     size=n, depends_on=("P_y", "P_phi"))
-        self.state = np.zeros(8 * n)
+        self.state = tuple([0.0] * n for _ in range(8))   # (q_hat, z, P_hat_x/y/phi, Z_x/y/omega)
+        self._state_names = [f"{base}[{i + 1}]" for base in ("q_hat", "z", "P_hat_x", "P_hat_y", "P_hat_phi",
+                                                              "Z_x", "Z_y", "Z_omega") for i in range(n)]
         self.warnings: list[str] = []
-        self._outputs_of = None   # (time, q, P) the outputs were last computed for
 
-    def _measured_P(self):
-        return np.stack([self.P_x, self.P_y, self.P_phi], axis=1)
+    def _measured(self):
+        """Copies of the measured q and P = (P_x, P_y, P_phi)."""
+        return self.q[:], (self.P_x[:], self.P_y[:], self.P_phi[:])
 
     def setup(self):
-        self._outputs_of = None
         self.chain = chain = chain_of(self)
         check_step(self.h_int)
         check_method(self.integrator)
         check_gains(ell=self.ell, L_B=self.L_B, V_bound=self.V_bound)
-        self.L = chain.joint_observer_gain(self.ell)
-        self._gains = (self.L.tolist(), self.ell.tolist(), self.L_B.tolist())
+        self._gains = chain.observer_gains(self.ell, self.L_B)
         self.warnings = vdc.observer_condition_violations(chain, self.L_B, self.ell, self.V_bound)
+        if self.integrator == "rk4":
+            self.warnings += vdc.observer_integration_violations(chain, self.L_B, self.ell, self.h_int)
         if self._in_initialization:
-            z0 = self.dq_hat0 + self.L * (self.q_hat0 - self.q)
+            measured = self._measured()
+            z0 = self.dq_hat0 + chain.joint_observer_gain(self.ell) * (self.q_hat0 - np.array(self.q))
             V0 = chain.outward(self.q, self.dq_hat0)
-            self.state = np.concatenate([self.q_hat0, z0, self._measured_P().ravel(), V0.ravel()])
-            require_finite("initial state (q_hat, z, P_hat, Z)", self.state, self.time)
+            self.state = (self.q_hat0.tolist(), z0.tolist(), *(p[:] for p in measured[1]),
+                          *(V0[:, k].tolist() for k in range(3)))
+            self._check_state(self.time)
+
+    def _check_state(self, time):
+        if not math.isfinite(sum(map(sum, self.state))):   # nan and inf propagate through the sums
+            require_finite("x_hat", [v for part in self.state for v in part], time, self._state_names)
 
     def exit_initialization_mode(self):
         super().exit_initialization_mode()
@@ -109,38 +125,40 @@ class VDCObserver(RobotFmu):
             self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
 
     def compute_outputs(self):
-        key = (self.time, self.q.tobytes(), self.P_x.tobytes(), self.P_y.tobytes(), self.P_phi.tobytes())
-        if key == self._outputs_of:
-            return
-        self._outputs_of = key
-        L, _, L_B = self._gains
-        q_hat, dq_hat, V_hat = self.chain.observer_outputs(self.state, self.q, self._measured_P(), L, L_B)
-        self.q_hat[:] = q_hat
+        dq_hat, V_hat = self.chain.observer_outputs_of(self.state, self.q, (self.P_x, self.P_y, self.P_phi),
+                                                       self._gains)
+        self.q_hat[:] = self.state[0]
         self.dq_hat[:] = dq_hat
-        self.V_hat_x[:], self.V_hat_y[:], self.V_hat_omega[:] = V_hat[:, 0], V_hat[:, 1], V_hat[:, 2]
+        self.V_hat_x[:], self.V_hat_y[:], self.V_hat_omega[:] = V_hat
 
     def advance(self, t, h):
-        chain = self.chain
-        L, ell, L_B = self._gains
-        n = self.n_joints
-        inputs = self.step_inputs(MEASUREMENTS, t)
-        if inputs is None:
-            q, P = self.q.tolist(), self._measured_P().ravel().tolist()
-            tau, tau_a = self.tau.tolist(), self.tau_a.tolist()
-            F_star = np.stack([self.Fstar_x, self.Fstar_y, self.Fstar_m], axis=1).ravel().tolist()
-            G = chain.gravity(self.q).ravel().tolist()   # G_B of (17b) from the measured q
-
-            def rhs(_, x):
-                return np.array(chain.observer_rates(x.tolist(), q, tau, tau_a, F_star, P, G, L, ell, L_B)[0])
+        polynomials = self.input_polynomials(MEASUREMENTS)
+        tau, tau_a, F_star = self.tau, self.tau_a, (self.Fstar_x, self.Fstar_y, self.Fstar_m)
+        if polynomials is None:                     # every input held
+            zero = [0.0] * self.n_joints
+            rates = (zero, (zero, zero, zero))
+        elif not any(map(any, (half_d2 for _, _, half_d2 in polynomials))) and \
+                not any(any(d1) for _, d1, _ in polynomials[4:]):
+            # q and P linear over the step (e.g. the master's interpolate), tau, tau_a, F* held
+            rates = (polynomials[0][1], tuple(d1 for _, d1, _ in polynomials[1:4]))
         else:
-            G = chain.gravity(inputs(t + 0.5 * h)[0]).ravel().tolist()   # at the step's midpoint
+            # any other polynomial: the observers' right-hand side at the inputs of each stage
+            # (G_B from q there), through the array API; slower, and no shipped scenario needs it
+            self._advance_on_polynomials(t, h)
+            return
+        q, P = self._measured()
+        self.state = self.chain.observer_advance(self.state, self.integrator, h, self.h_int, q, rates[0], P,
+                                                 rates[1], tau, tau_a, F_star, self._gains)
+        self._check_state(t + h)
 
-            def rhs(s, x):
-                q, P_x, P_y, P_phi, tau, tau_a, F_x, F_y, F_m = inputs(s)
-                P = [c for link in zip(P_x, P_y, P_phi) for c in link]
-                F_star = [c for link in zip(F_x, F_y, F_m) for c in link]
-                return np.array(chain.observer_rates(x.tolist(), q, tau, tau_a, F_star, P, G, L, ell, L_B)[0])
-        self._outputs_of = None
+    def _advance_on_polynomials(self, t, h):
+        chain, n, inputs = self.chain, self.n_joints, self.step_inputs(MEASUREMENTS, t)
 
-        self.state = integrate(self.integrator, rhs, t, self.state, h, self.h_int)
-        require_finite("x_hat = (q_hat, z, P_hat, Z)", self.state, t + h)
+        def rhs(s, x):
+            q, P_x, P_y, P_phi, tau, tau_a, F_x, F_y, F_m = inputs(s)
+            return chain.observer_rates(x, q, tau, tau_a, np.array([F_x, F_y, F_m]).T, np.array([P_x, P_y, P_phi]).T,
+                                        self.ell, self.L_B)
+
+        x = integrate(self.integrator, rhs, t, vdc.flat_observer_state(self.state), h, self.h_int)
+        self.state = vdc.observer_state(x, n)
+        self._check_state(t + h)

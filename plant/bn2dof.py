@@ -55,7 +55,7 @@ class BN2DoF(RobotFmu):
 
     def output_derivatives(self, order):
         q1, q2, dq1, dq2 = self.state
-        return {"q": [dq1, dq2], "dq": bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.tau.tolist())}
+        return {"q": [dq1, dq2], "dq": bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.tau)}
 
     def rhs(self, t, x):
         q1, q2, dq1, dq2 = x
@@ -64,7 +64,7 @@ class BN2DoF(RobotFmu):
     def advance(self, t, h):
         torque = self.step_inputs(("tau",), t)
         if torque is None:
-            self.held_tau = self.tau.tolist()
+            self.held_tau = self.tau[:]
             rhs = self.rhs
         else:
             def rhs(s, x):

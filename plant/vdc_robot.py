@@ -4,11 +4,11 @@ modelled link by link as in virtual decomposition control (Humaloja et al., sect
 Links (11) with M_B, C_B of (47) and the gravity wrench of each link from its absolute
 orientation; joints (15) with inertia I_m and friction f_c = Fc tanh(qdot / dq_c).
 The link and joint models are coupled through (8), (12)-(14); the plant solves them
-for qddot (see :meth:`robomodels.vdc.Chain._dynamics`).
+for qddot link by link, O(n) (see :meth:`robomodels.vdc.Chain._articulated`).
 
 State x = (q, qdot, ^{B_i}P), integrated with fixed-step RK4 in ceil(H/h_int) equal
-substeps per communication step, torque held over the step (or following the input
-derivatives the master gives for the step).
+substeps per communication step, torque held over the step or following the input
+derivatives the master gives for the step (:meth:`robomodels.vdc.Chain.plant_step`).
 
 Virtual sensors (what the observer design assumes, Assumption 4.1 and (17)): besides the
 joint angles q, the plant outputs
@@ -31,15 +31,20 @@ involve the jerk, which the model does not have in closed form) a central differ
 output function along the state's own rate, over +-1e-6 s. dq and the link velocities V are true values for
 evaluation; no observer or controller may use them.
 """
+import math
+
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from robofmu.authoring.robot_fmu import RobotFmu
 from robofmu.authoring.vdc_fmu import chain_of, declare_robot_model
 from robomodels.errors import require_finite
-from robomodels.integrate import check_step, rk4
+from robomodels.integrate import check_step
 
-FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4}}
+# Built sizes: the paper's 2 links, and 4, 8, 16 links for the chain-length study (one code
+# path for every n; the FMI variables are vectors of n, so n is fixed when the FMU is built).
+FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4},
+                "VDCRobot8": {"n_joints": 8}, "VDCRobot16": {"n_joints": 16}}
 
 
 class VDCRobot(RobotFmu):
@@ -85,40 +90,51 @@ class VDCRobot(RobotFmu):
                     "to link i (not measured; for evaluation only)", size=n)
         self.output("V_omega", "rad/s", "True link angular velocity omega_i = dq_1 + ... + dq_i "
                     "(not measured; for evaluation only)", size=n)
-        self.state = np.zeros(5 * n)
-        self._outputs_of = None   # (time, tau) the outputs were last computed for
+        self.state = ([0.0] * n, [0.0] * n, ([0.0] * n, [0.0] * n, [0.0] * n))   # (q, dq, (P_x, P_y, P_phi))
+        self._state_names = [f"{base}[{i + 1}]" for base in ("q", "dq", "P_x", "P_y", "P_phi") for i in range(n)]
+        self._outputs_of = None   # (state, tau) the outputs were last computed for
+        self._rates_at = (None, None, None)   # (state, tau, rates) of the last output computation
 
     def setup(self):
         self._outputs_of = None
+        self._rates_at = (None, None, None)
         self.chain = chain_of(self)
         check_step(self.h_int)
-        n = self.n_joints
-        P0 = np.zeros((n, 3))
-        P0[:, 2] = np.cumsum(self.q0)
-        self.state = np.concatenate([self.q0, self.dq0, P0.ravel()])
-        require_finite("q0/dq0", self.state, self.time)
+        q0 = self.q0.tolist()
+        n = len(q0)
+        self.state = (q0, self.dq0.tolist(), ([0.0] * n, [0.0] * n, np.cumsum(q0).tolist()))
+        self._check_state(self.time)
+
+    def _check_state(self, time):
+        q, dq, (Px, Py, Pw) = self.state
+        if not math.isfinite(sum(q) + sum(dq) + sum(Px) + sum(Py)):   # nan, inf propagate (P_phi sums q)
+            require_finite("x", q + dq + Px + Py + Pw, time, self._state_names)
 
     def compute_outputs(self):
-        # The master reads the outputs twice per step with the same inputs: compute once.
-        key = (self.time, self.tau.tobytes())
-        if key == self._outputs_of:
+        # The master reads the outputs after each step and again once the new tau is set
+        # (tau_a and F* feed tau through): the state's own outputs are written once per state.
+        state, tau = self.state, self.tau
+        written = self._outputs_of
+        if written is not None and written[0] is state and written[1] == tau:
             return
-        self._outputs_of = key
-        n = self.n_joints
-        x = self.state
-        signals = self.chain.plant_signals(x[:n], x[n:2 * n], self.tau)
-        self.q[:] = x[:n]
-        self.dq[:] = x[n:2 * n]
-        P = x[2 * n:].reshape(n, 3)
-        self.P_x[:], self.P_y[:], self.P_phi[:] = P[:, 0], P[:, 1], P[:, 2]
-        V, F = signals["V"], signals["F_star"]
-        self.V_x[:], self.V_y[:], self.V_omega[:] = V[:, 0], V[:, 1], V[:, 2]
-        self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F[:, 0], F[:, 1], F[:, 2]
-        self.tau_a[:] = signals["tau_a"]
+        tau = tau[:]   # a copy: kept in _outputs_of
+        q, dq, P = state
+        if written is None or written[0] is not state:
+            ddq, V, F, tau_a, self._at_state = self.chain.plant_outputs(q, dq, tau)
+            self.q[:], self.dq[:] = q, dq
+            self.P_x[:], self.P_y[:], self.P_phi[:] = P
+            self.V_x[:], self.V_y[:], self.V_omega[:] = V
+        else:   # a new tau at the same state: only tau's effect is computed anew
+            ddq, V, F, tau_a, self._at_state = self.chain.plant_outputs_at(self._at_state, tau)
+        self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F
+        self.tau_a[:] = tau_a
+        self._outputs_of = (state, tau)
+        # the rates at (state, tau): the first RK4 stage of the next step when tau stays
+        self._rates_at = (state, tau, (ddq, V[0], V[1]))
 
     def output_derivatives(self, order):
-        n, x, tau = self.n_joints, self.state, self.tau
-        q, dq = x[:n], x[n:2 * n]
+        q, dq, _ = self.state
+        q, dq, tau = np.array(q), np.array(dq), self.tau
         now = self.chain.plant_signals(q, dq, tau)
         ddq, eps = now["ddq"], 1e-6
         ahead, behind = (self.chain.plant_signals(q + sign * eps * dq, dq + sign * eps * ddq, tau) for sign in (1, -1))
@@ -130,21 +146,12 @@ class VDCRobot(RobotFmu):
                 "Fstar_x": dF[:, 0], "Fstar_y": dF[:, 1], "Fstar_m": dF[:, 2]}
 
     def advance(self, t, h):
-        n = self.n_joints
-        chain = self.chain
+        state, tau = self.state, self.tau
+        at, tau_at, rates = self._rates_at
+        q, dq, P = state
         torque = self.step_inputs(("tau",), t)
-        tau = self.tau.tolist()
-
-        def rhs(s, x):
-            tau_s = tau if torque is None else torque(s)[0]
-            x = x.tolist()
-            dq = x[n:2 * n]
-            ddq, V = chain.plant_rates(x[:n], dq, tau_s)
-            rates = dq + ddq
-            for v in V:
-                rates.extend(v)          # d/dt B_iP = B_iV
-            return np.array(rates)
-
-        self.state = rk4(rhs, t, self.state, h, self.h_int)
+        self.state = self.chain.plant_step(q, dq, P, tau, h, self.h_int,
+                                           rates if at is state and tau_at == tau else None,
+                                           None if torque is None else (lambda s: torque(s)[0]), t)
         self._outputs_of = None
-        require_finite("x = (q, dq, P)", self.state, t + h)
+        self._check_state(t + h)

@@ -134,6 +134,9 @@ def _run(args) -> int:
     except api.InvalidParameter as failure:
         raise RobofmuError(f"{scenario.label}: {failure}") from None
     except api.RunFailed as failure:
+        # the design conditions the FMUs logged at initialisation often say why a run diverged
+        for warning in failure.warnings:
+            print(f"robofmu: warning: {warning}", file=sys.stderr)
         message = f"{scenario.label}: run failed: {failure}"
         if failure.partial is not None and len(failure.partial) and not to_stdout:
             target = partial_path(out, "FAILED")
@@ -252,7 +255,7 @@ def _bench(args) -> int:
 
     with Progress("bench", STAGES, unit="measurement") as progress:
         lines = []
-        bench(args.fmus, args.stop, out=lines.append, progress=progress.advance)
+        bench(args.fmus, args.stop, args.vdc_stop, out=lines.append, progress=progress.advance)
     print("\n".join(lines))
     return 0
 
@@ -422,6 +425,8 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--fmus", metavar="DIR", help=FMUS_HELP)
     bench.add_argument("--stop", type=float, default=10.0, metavar="T",
                        help="simulated time of the scenario runs in s (default: 10)")
+    bench.add_argument("--vdc-stop", type=float, default=None, metavar="T",
+                       help="simulated time of the VDC chain runs in s (default: each scenario's, 20 s)")
 
     sweep = command("sweep", _sweep)
     sweep.add_argument("scenarios", nargs="+", metavar="SCENARIO", help=SCENARIO_HELP + " (one or more)")

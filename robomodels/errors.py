@@ -29,8 +29,10 @@ def require_finite(name: str, values, time: float, element_names=None) -> None:
     ``element_names`` (e.g. ``["q[1]", "q[2]", "dq[1]", "dq[2]"]``) names the elements
     as the FMU's variables; otherwise they are ``name[i]``.
     """
-    if all(map(math.isfinite, values)):
+    if math.isfinite(sum(values)):   # nan and inf propagate through the sum (one pass in C)
         return
-    index = next(i for i, v in enumerate(values) if not math.isfinite(v))
+    index = next((i for i, v in enumerate(values) if not math.isfinite(v)), None)
+    if index is None:                # finite values whose sum overflowed
+        return
     element = element_names[index] if element_names else f"{name}[{index + 1}]"
     raise ModelError(f"state {element} = {values[index]} at t = {time:.6g} s: the integration diverged")

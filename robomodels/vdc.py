@@ -63,15 +63,19 @@ Modelling decisions (the paper is silent or the OCR is garbled)
   functions); which estimate stands in for which unmeasured signal is said
   where it happens (:func:`control`).
 
-Everything here is plain numpy on small arrays: per-link vectors are arrays
-of shape (n, 3), per-link matrices (n, 3, 3). It runs inside the FMUs.
+It runs inside the FMUs. The public API is numpy (per-link vectors of shape (n, 3),
+per-link matrices (n, 3, 3)); the kernels the FMUs call are on Python floats, one link at
+a time and O(n) in the number of links (see the comment above :class:`Chain`).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import accumulate
 
 import numpy as np
+
+from .integrate import substeps
 
 Z_TAU = np.array([0.0, 0.0, 1.0])  # z_tau of (8), (14): the joint axis component
 
@@ -110,25 +114,6 @@ def chain_transform(l_prev: float, q: float) -> np.ndarray:
     return transform(l_prev, 0.0, q)
 
 
-# The recursions apply ^{B_{i-1}}U_{B_i} = [[c, -s, 0], [s, c, 0], [l s, l c, 1]]
-# (c, s = cos q_i, sin q_i; l = l_{i-1}) in closed form: on 3-vectors these are a
-# handful of multiplications, much cheaper than 3x3 numpy products in the FMUs'
-# right-hand sides. tests/test_vdc_model.py checks them against chain_transform().
-
-
-def velocity_through(c: float, s: float, l: float, v) -> tuple[float, float, float]:
-    """^{B_{i-1}}U_{B_i}^T v: a velocity of {B_{i-1}} seen at {B_i} ((8) without the joint rate)."""
-    a, b, w = v
-    return (c * a + s * b + l * s * w, -s * a + c * b + l * c * w, w)
-
-
-def force_through(c: float, s: float, l: float, f) -> tuple[float, float, float]:
-    """^{B_{i-1}}U_{B_i} f: a force/moment at {B_i} seen at {B_{i-1}} ((12)-(13), (33))."""
-    fx, fy, mz = f
-    x, y = c * fx - s * fy, s * fx + c * fy
-    return (x, y, l * y + mz)
-
-
 # ------------------------------------------------------------- one link (47)
 
 
@@ -158,46 +143,38 @@ def gravity_vector(m: float, l: float, g: float, theta: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ the chain
+#
+# The kernels below (plant: plant_step / plant_outputs(_at); observers:
+# observer_advance / observer_outputs_of; controller: control_of) run inside the FMUs several
+# times per communication step. They are written on Python floats in local variables, one
+# link at a time, O(n), one code path for every n; the matrices U of (3) and M_B of (47)
+# appear only as their closed forms (tests/test_vdc_model.py checks those against the 3x3
+# matrices above). Why floats, measured on the project's machine (CPython 3.11):
+# * a float operation on local variables costs 9-11 ns; one numpy operation on a 3- or
+#   4-element array 280 ns (the per-call overhead), so a link step of ~100 operations is
+#   ~1 us on floats and would be ~30 us on numpy arrays;
+# * complex numbers for the planar (x, y) parts: rotating a 2-vector is 94 ns as one
+#   complex product against 148 ns on floats, but every component read back (.real,
+#   .imag) costs 31 ns, and the symmetric articulated inertias and the (y, omega) blocks of
+#   M_B do not map onto complex products, so the recursions would gain little and read
+#   far from the paper; not used;
+# * tuples of floats carry what one pass of a recursion hands to the next (packing and
+#   unpacking a tuple costs less than indexing lists); flat lists hold states and signals.
 
 
-def _solve_spd(A: list, b: list) -> list:
-    """Solve A x = b for a small symmetric positive definite A given by its lower triangle (Cholesky)."""
-    n = len(b)
-    L = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        Li, Ai = L[i], A[i]
-        for j in range(i + 1):
-            Lj = L[j]
-            acc = Ai[j]
-            for k in range(j):
-                acc -= Li[k] * Lj[k]
-            if i == j:
-                if not acc > 0.0:
-                    raise ValueError("joint-space inertia matrix is not positive definite")
-                Li[i] = math.sqrt(acc)
-            else:
-                Li[j] = acc / Lj[j]
-    y = [0.0] * n
-    for i in range(n):
-        acc = b[i]
-        for k in range(i):
-            acc -= L[i][k] * y[k]
-        y[i] = acc / L[i][i]
-    x = [0.0] * n
-    for i in range(n - 1, -1, -1):
-        acc = y[i]
-        for k in range(i + 1, n):
-            acc -= L[k][i] * x[k]
-        x[i] = acc / L[i][i]
-    return x
+def _joint_failure(i: int) -> ValueError:
+    # The pivot D_i of the articulated-body recursion is positive exactly when M(q) + I_m is
+    # positive definite (it is a pivot of an LDL^T factorisation of it); with finite states it
+    # always is, so a failure means the state left the finite range (nan, inf).
+    return ValueError(f"joint-space inertia matrix is not positive definite (pivot of joint {i + 1})")
 
 
 class Chain:
     """The robot model of an open planar chain and its link-level algebra.
 
-    Per-link vectors are numpy arrays of shape (n, 3) at the public methods; the
-    right-hand-side kernels (``plant_rates``, ``observer_rates``) work on Python
-    floats because that is several times faster for n of a few links.
+    The public methods take and return numpy arrays (per-link vectors of shape (n, 3)) for
+    the tests and the study; the ``*_of`` / kernel methods that the FMUs call take and
+    return lists of floats (see the comment above this class for why).
     """
 
     def __init__(self, l, m, I, I_m, Fc, dq_c, g):
@@ -208,18 +185,20 @@ class Chain:
         self.M = np.array([mass_matrix(self.m[i], self.l[i], self.I[i]) for i in range(n)])
         self.M_inv = np.linalg.inv(self.M)
         self.S = np.array([coriolis_factor(self.m[i], self.l[i]) for i in range(n)])
-        # floats for the scalar kernels
+        # per-link constants of the float kernels
         l, m, I = self.l.tolist(), self.m.tolist(), self.I.tolist()
-        self._l_prev = [0.0] + l[:-1]
-        self._m = m
-        self._ml = [m[i] * l[i] for i in range(n)]
-        self._J = [I[i] + m[i] * l[i] ** 2 for i in range(n)]      # M_B[2, 2]
-        self._mI = [m[i] * I[i] for i in range(n)]                 # det of the (y, omega) block
-        self._mg = [m[i] * self.g for i in range(n)]
-        self._mgl = [m[i] * self.g * l[i] for i in range(n)]
-        self._I_m = self.I_m.tolist()
-        self._Fc = self.Fc.tolist()
-        self._dq_c = self.dq_c.tolist()
+        J = [I[i] + m[i] * l[i] ** 2 for i in range(n)]            # M_B[3, 3] of (47)
+        self._l_prev = tuple([0.0] + l[:-1])                       # l_{i-1}: ^{B_{i-1}}U_{B_i}
+        # (m, m l, M_B[3,3], I_m, Fc, 1/dq_c) for the link (11) and joint (15) dynamics
+        self._dynamics = tuple(zip(m, [m[i] * l[i] for i in range(n)], J, self.I_m.tolist(),
+                                   self.Fc.tolist(), (1.0 / self.dq_c).tolist()))
+        # the same and l_i, for the plant's recursion (_articulated)
+        self._plant_links = tuple(d + (li,) for d, li in zip(self._dynamics, l))
+        self._inertias = tuple((d[0], d[2], d[3]) for d in self._dynamics)   # (m, M_B[3,3], I_m)
+        # M_B^-1 of (47): block diagonal x | (y, omega), the 2x2 block's determinant is m I:
+        # (1/m, J/(m I), -l/I, 1/I) = (M^-1[1,1], M^-1[2,2], M^-1[2,3], M^-1[3,3])
+        self._mass_inverse = tuple((1.0 / m[i], J[i] / (m[i] * I[i]), -l[i] / I[i], 1.0 / I[i])
+                                   for i in range(n))
 
     @property
     def M_c(self) -> np.ndarray:
@@ -238,9 +217,19 @@ class Chain:
 
     def gravity(self, q) -> np.ndarray:
         """G_B,i for all links, shape (n, 3) (see module docstring)."""
-        theta = np.cumsum(q)
-        mg = self.m * self.g
-        return np.stack([mg * np.sin(theta), mg * np.cos(theta), mg * self.l * np.cos(theta)], axis=1)
+        return np.array(self.gravity_of(np.asarray(q, dtype=float).tolist())).reshape(self.n, 3)
+
+    def gravity_of(self, q) -> list:
+        """G_B,i = m_i g [sin theta_i, cos theta_i, l_i cos theta_i], theta_i = q_1 + ... + q_i;
+        flat list (x, y, m per link)."""
+        G = []
+        theta = 0.0
+        g = self.g
+        for qi, (m, ml, _, _, _, _) in zip(q, self._dynamics):
+            theta += qi
+            s, c = math.sin(theta), math.cos(theta)
+            G += (m * g * s, m * g * c, ml * g * c)
+        return G
 
     def coriolis_times(self, omega, V) -> np.ndarray:
         """C_B,i(omega_i) V_i for all links, shape (n, 3): (47) written out."""
@@ -253,9 +242,36 @@ class Chain:
         """M_B,i x_i for all links, shape (n, 3)."""
         return np.einsum("iab,ib->ia", self.M, x)
 
+    def minv_times(self, x) -> np.ndarray:
+        """M_B,i^-1 x_i for all links, shape (n, 3)."""
+        return np.einsum("iab,ib->ia", self.M_inv, x)
+
     # ------------------------------------------------------ recursions
-    def _cs(self, q):
-        return [(math.cos(qi), math.sin(qi)) for qi in q]
+    def _outward(self, cs, rates, rates_dot=None, joint_rates=None, base=(0.0, 0.0, 0.0)):
+        """The outward recursion (8) / (30)-(31) on floats; ``cs`` = [(cos q_i, sin q_i)].
+
+        ^{B_i}V = z_tau w_i + ^{B_{i-1}}U_{B_i}^T ^{B_{i-1}}V with ^{B_0}V = 0, and with
+        ``rates_dot`` its time derivative d/dt ^{B_i}V = z_tau w_i' + U_i^T d/dt ^{B_{i-1}}V +
+        (dU_i/dq_i)^T qdot_i ^{B_{i-1}}V, where ``joint_rates`` is the qdot_i that turns
+        U_i (d/dq (U^T v) = (y, -x, 0) for U^T v = (x, y, w)); the derivative starts from
+        ``base`` = d/dt ^{B_0}V. Returns V (and dV/dt) as lists of 3-tuples.
+        """
+        vx = vy = w = 0.0
+        ax, ay, aw = base
+        V, A = [], []
+        for i, (c, s) in enumerate(cs):
+            lp = self._l_prev[i]
+            x = c * vx + s * vy + lp * s * w
+            y = c * vy - s * vx + lp * c * w
+            if rates_dot is not None:
+                r = joint_rates[i]
+                ax, ay = (c * ax + s * ay + lp * s * aw + r * y,
+                          c * ay - s * ax + lp * c * aw - r * x)
+                aw += rates_dot[i]
+                A.append((ax, ay, aw))
+            vx, vy, w = x, y, w + rates[i]
+            V.append((vx, vy, w))
+        return V, A
 
     def outward(self, q, rates, rates_dot=None, joint_rates=None):
         """The outward recursion (8) (joint rates qdot) or (30)-(31) (required rates qdot_r).
@@ -263,28 +279,30 @@ class Chain:
         ^{B_i}V = z_tau w_i + ^{B_{i-1}}U_{B_i}^T ^{B_{i-1}}V, ^{B_0}V = 0. (9)/(31),
         ^{T_i}V = ^{B_i}U_{T_i}^T ^{B_i}V, are folded into ^{B_{i-1}}U_{B_i} =
         ^{B_{i-1}}U_{T_{i-1}} ^{T_{i-1}}U_{B_i}, so (10)/(37) are the same recursion.
-        With ``rates_dot`` also returns the time derivative
-        d/dt ^{B_i}V = z_tau w_i' + U_i^T d/dt ^{B_{i-1}}V + (dU_i/dq_i)^T qdot_i ^{B_{i-1}}V,
-        where ``joint_rates`` is the qdot_i that turns ^{B_{i-1}}U_{B_i}(q_i)
-        (d/dq (U^T v) = (y, -x, 0) for U^T v = (x, y, w)).
+        With ``rates_dot`` also returns the time derivative (see :meth:`_outward`).
         Returns V, shape (n, 3) (and dV/dt).
         """
-        lp = self._l_prev
-        v = (0.0, 0.0, 0.0)
-        a = (0.0, 0.0, 0.0)
-        V, A = [], []
-        for i, (c, s) in enumerate(self._cs(q)):
-            x, y, w = velocity_through(c, s, lp[i], v)
-            if rates_dot is not None:
-                ax, ay, aw = velocity_through(c, s, lp[i], a)
-                r = joint_rates[i]
-                a = (ax + r * y, ay - r * x, aw + rates_dot[i])
-                A.append(a)
-            v = (x, y, w + rates[i])
-            V.append(v)
+        floats = [np.asarray(x, dtype=float).tolist() if x is not None else None
+                  for x in (rates, rates_dot, joint_rates)]
+        V, A = self._outward(_cos_sin(np.asarray(q, dtype=float).tolist()), *floats)
         if rates_dot is None:
             return np.array(V)
         return np.array(V), np.array(A)
+
+    def _backward(self, cs, F_star):
+        """The backward recursion (12)-(13) on floats: ^{B_i}F = ^{B_i}F* + ^{B_i}U_{B_{i+1}}
+        ^{B_{i+1}}F, ^{T_n}F = 0; ``F_star`` a list of 3-tuples, returns one."""
+        n = self.n
+        F = [None] * n
+        fx = fy = mz = 0.0
+        for i in range(n - 1, -1, -1):
+            sx, sy, sz = F_star[i]
+            fx, fy, mz = sx + fx, sy + fy, sz + mz
+            F[i] = (fx, fy, mz)
+            c, s = cs[i]
+            fx, fy = c * fx - s * fy, s * fx + c * fy     # ^{B_{i-1}}U_{B_i} F_i ...
+            mz += self._l_prev[i] * fy                   # ... with the moment about joint i-1
+        return F
 
     def backward(self, q, F_star) -> np.ndarray:
         """The backward recursion (12)-(13) for net forces F*, (33) for required ones.
@@ -293,195 +311,453 @@ class Chain:
         i.e. ^{B_i}F = ^{B_i}F* + ^{B_i}U_{B_{i+1}} ^{B_{i+1}}F, and ^{T_n}F = 0.
         Returns ^{B_i}F, shape (n, 3); ^{B_0}F = ^{B_0}U_{B_1} ^{B_1}F (13), (38c).
         """
-        return np.array(self._backward(self._cs(q), np.asarray(F_star, dtype=float).tolist()))
-
-    def _backward(self, cs, F_star):
-        lp = self._l_prev
-        n = self.n
-        F = [None] * n
-        nxt = None
-        for i in range(n - 1, -1, -1):
-            fx, fy, mz = F_star[i]
-            if nxt is not None:
-                c, s = cs[i + 1]
-                tx, ty, tz = force_through(c, s, lp[i + 1], nxt)
-                fx, fy, mz = fx + tx, fy + ty, mz + tz
-            nxt = F[i] = (fx, fy, mz)
-        return F
+        F_star = [tuple(f) for f in np.asarray(F_star, dtype=float).tolist()]
+        return np.array(self._backward(_cos_sin(np.asarray(q, dtype=float).tolist()), F_star))
 
     # ------------------------------------------------- the plant's model
-    def _dynamics(self, q, dq):
-        """Outward pass for the plant: per link the Jacobian columns, V, d/dt V at qddot = 0 and
-        the net force at qddot = 0; accumulates M(q) (lower triangle) and c(q, qdot) + g(q).
+    def _articulated(self, q, dq, tau, signals=True, stage=None):
+        """Joint accelerations of the link-level model by the articulated-body recursion, O(n).
 
-        With ^{B_i}V = J_i qdot (8), d/dt ^{B_i}V = J_i qddot + A0_i and (11),
-        ^{B_i}F* = M_B,i J_i qddot + b_i with b_i = M_B,i A0_i + C_B,i(omega_i) V_i + G_B,i, and
-        tau_a = sum_i J_i^T F*_i (the backward recursion (12)-(14) in closed form), so
-        M(q) = sum_i J_i^T M_B,i J_i and c + g = sum_i J_i^T b_i. The angular components of
-        the Jacobian columns are 1 (k <= i), of A0 zero.
+        The plant is the links (11) with (47), coupled by (8), (12)-(14), and the joints (15).
+        Eliminating link by link from the tip is Featherstone's articulated-body algorithm;
+        it runs in frames {W_i} at joint i (the origin of {B_i}) with the axes of the base
+        {B_0}, where carrying a quantity from joint i to joint i-1 is a shift by
+        r_i = l_{i-1} (cos theta_{i-1}, sin theta_{i-1}) and no rotation (measured: 11 % cheaper
+        than the same recursion in the rotating {B_i}). In {W_i} link i has the inertia
+        M_W,i = M_B,i turned by theta_i: m I_2, coupling m l (-sin theta, cos theta), M_B[3,3]
+        (47), and C_B,i(omega) V_i becomes the centripetal force -m l omega_i^2 (cos, sin)
+        with no moment. Outward: the joint velocities v_i = v_{i-1} + omega_{i-1} z x r_i (8)
+        and c_i = -omega_{i-1}^2 r_i, the velocity part of the acceleration of joint i;
+        inward: the articulated inertia IA_i and bias pA_i, ^{W_i}F = IA_i a_i + pA_i for link
+        i and all beyond it (a_i = (acceleration of joint i, alpha_i)):
+        IA_i = M_W,i + S_{i+1} Ia_{i+1} S_{i+1}^T, pA_i = b_i + S_{i+1} pa_{i+1}
+        (S the shift, m' = m + r x f (12)-(13)), where with h = IA_i z_tau,
+        D_i = z_tau^T h + I_m,i and u_i = tau_i - f_c,i - z_tau^T pA_i (joint (15), tau_a =
+        z_tau^T F (14)): Ia_i = IA_i - h h^T / D_i, pa_i = pA_i + Ia_i c_i + h u_i / D_i;
+        outward again: w_i = S_i^T a_{i-1} + c_i, qddot_i = (u_i - h^T w_i) / D_i,
+        a_i = w_i + z_tau qddot_i.
+        Gravity enters as an upward acceleration g of the base: M_B,i times it, seen in {B_i},
+        is G_B,i (module docstring), so the recursion carries a_i + (0, g, 0).
+        ``stage`` = (kq, ka, c) evaluates it at the RK4 stage (q + c kq, qdot + c ka) instead,
+        formed link by link in the first pass (measured: the four list comprehensions a
+        step spent on forming its stages cost more than the rest of its RK4 arithmetic).
+        Returns (qddot, V_x, V_y, the stage's qdot) (the rates the plant's RK4 needs), or with ``signals``
+        (qddot, ^{B_i}V, ^{B_i}F*, tau_a, per link a_i + gravity, the recursion's factors for
+        :meth:`plant_outputs_at`), V and F* as three lists each (x, y, omega / x, y, m).
         """
+        cos, sin, tanh = math.cos, math.sin, math.tanh
+        # outward: velocities of the joints, the centripetal terms
+        kin, Vx, Vy, Vw, dq_stage = [], [], [], [], []
+        vx = vy = w = theta = rx = ry = 0.0
+        kq, ka, step = stage if stage is not None else (dq, dq, 0.0)   # x + 0.0 y = x for finite y
+        for (m, ml, J, Im, Fc, idqc, l), qi, d, dqi, dai, ti in zip(self._plant_links, q, dq, kq, ka, tau):
+            qi, d = qi + step * dqi, d + step * dai
+            dq_stage.append(d)
+            vx, vy = vx - w * ry, vy + w * rx
+            w2 = w * w
+            w += d
+            theta += qi
+            c, s = cos(theta), sin(theta)
+            Vx.append(c * vx + s * vy)                                 # ^{B_i}V (8)
+            Vy.append(c * vy - s * vx)
+            if signals:
+                Vw.append(w)
+            b = -ml * w * w
+            friction = Fc * tanh(d * idqc)                             # f_c,i (15)
+            kin.append((rx, ry, -w2 * rx, -w2 * ry, ml * s, ml * c, b * c, b * s,
+                        ti - friction, c, s, friction))
+            rx, ry = l * c, l * s
+        # inward: t.. is the child's S Ia S^T, p. its S pa
+        t11 = t12 = t13 = t22 = t23 = t33 = px = py = pz = 0.0
+        inertias = self._inertias
+        inward = [None] * self.n
+        for i in range(self.n - 1, -1, -1):
+            rx, ry, cx, cy, mls, mlc, bx, by, u0, _, _, _ = kin[i]
+            m, J, Im = inertias[i]
+            A11 = m + t11
+            A13 = t13 - mls
+            A22 = m + t22
+            A23 = mlc + t23
+            A33 = J + t33
+            D = A33 + Im
+            if not D > 0.0:
+                raise _joint_failure(i)
+            k1, k2, k3 = A13 / D, A23 / D, A33 / D              # h / D_i
+            ud = (u0 - pz) / D                                  # u_i / D_i
+            inward[i] = (k1, k2, k3, ud, D)
+            if not i:
+                break
+            # Ia = IA - h h^T / D (its last column is h (1 - A33 / D) = h I_m / D; the upper
+            # 2x2 block is the shifted t11, t12, t22 as it stands) and pa = pA + Ia c + h u / D,
+            # then both shifted to joint i-1, S = [[1, 0, 0], [0, 1, 0], [-r_y, r_x, 1]]
+            t11 = A11 - k1 * A13
+            t12 = t12 - k1 * A23
+            t22 = A22 - k2 * A23
+            r = Im / D
+            e13, e23, f = A13 * r, A23 * r, A33 * r
+            px = bx + px + t11 * cx + t12 * cy + A13 * ud
+            py = by + py + t12 * cx + t22 * cy + A23 * ud
+            pz = pz + e13 * cx + e23 * cy + A33 * ud + rx * py - ry * px
+            t13 = e13 - ry * t11 + rx * t12
+            t23 = e23 - ry * t12 + rx * t22
+            t33 = f - ry * (e13 + t13) + rx * (e23 + t23)
+        # outward: accelerations from the base's (0, g, 0)
+        ddq = []
+        ax, ay, aw = 0.0, self.g, 0.0
+        if not signals:
+            for (rx, ry, cx, cy, _, _, _, _, _, _, _, _), (k1, k2, k3, ud, _) in zip(kin, inward):
+                ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+                dd = ud - (k1 * ax + k2 * ay + k3 * aw)
+                aw += dd
+                ddq.append(dd)
+            return ddq, Vx, Vy, dq_stage
+        # ... and the virtual sensors: F*_i = M_B,i d/dt V_i + C_B,i V_i + G_B,i (11), i.e.
+        # M_W,i a_i + b_i (gravity carried in a_i) turned into {B_i}; tau_a,i from the joint
+        # (15): tau_i - I_m,i qddot_i - f_c,i(qdot_i), which is z_tau^T ^{B_i}F (14)
+        Fx, Fy, Fm, tau_a, accelerations = [], [], [], [], []
+        for (rx, ry, cx, cy, mls, mlc, bx, by, _, c, s, friction), (k1, k2, k3, ud, _), (m, _, J, Im, _, _, _), t in zip(
+                kin, inward, self._plant_links, tau):
+            ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+            dd = ud - (k1 * ax + k2 * ay + k3 * aw)
+            aw += dd
+            ddq.append(dd)
+            accelerations.append((ax, ay, aw))
+            fx = m * ax - mls * aw + bx
+            fy = m * ay + mlc * aw + by
+            Fx.append(c * fx + s * fy)
+            Fy.append(c * fy - s * fx)
+            Fm.append(mlc * ay - mls * ax + J * aw)
+            tau_a.append(t - Im * dd - friction)
+        return ddq, (Vx, Vy, Vw), (Fx, Fy, Fm), tau_a, accelerations, (kin, inward)
+
+    def plant_rates(self, q, dq, tau, stage=None):
+        """(qddot, V_x, V_y, qdot) of the plant: the right-hand side of its RK4 (see
+        _articulated), d/dt (q, qdot, ^{B_i}P_x, ^{B_i}P_y) = (qdot, qddot, V_x, V_y), at (q,
+        qdot) or at the RK4 ``stage`` = (kq, ka, c): (q + c kq, qdot + c ka)."""
+        return self._articulated(q, dq, tau, signals=False, stage=stage)
+
+    def plant_step(self, q, dq, P, tau, step, h_max, rates=None, torque=None, t=0.0):
+        """The plant's state (q, qdot, ^{B_i}P as three lists) after ``step`` with tau held, or
+        with ``torque(s)`` the torque at time s in [t, t + step] (the input derivatives a master
+        gave; torque(t) is tau): classical RK4 in ceil(step/h_max) substeps on
+        :meth:`plant_rates` (stage times as :func:`robomodels.integrate.rk4`'s); ``rates`` are the
+        rates at (q, qdot, tau) if known (the first stage). The same arithmetic as
+        :func:`robomodels.integrate.rk4` on the flat state (q, qdot, P_x, P_y), written out
+        here because P is needed by no stage, only its rate V is summed, and the stages hand
+        lists of n from one recursion to the next (measured: the generic rk4 with its list
+        comprehensions over the whole state and the flat state's slicing cost 1.4 us a link
+        and step, this 0.6). The angular component P_phi integrates omega_i = qdot_1 + ... +
+        qdot_i from theta_i(0), so it is theta_i = q_1 + ... + q_i (RK4 is linear in the
+        rates): the running sum of q, not a fifth RK4 sum."""
+        Px, Py, _ = P
+        n_sub = substeps(step, h_max)
+        h = step / n_sub
+        half, sixth = 0.5 * h, h / 6.0
+        f = self.plant_rates
+        tau_1 = tau_2 = tau_4 = tau
+        for k in range(n_sub):
+            if torque is not None:
+                tk = t + k * h
+                tau_1, tau_2, tau_4 = torque(tk), torque(tk + half), torque(tk + h)
+            a1, X1, Y1 = rates[:3] if (rates is not None and k == 0) else f(q, dq, tau_1)[:3]
+            a2, X2, Y2, v2 = f(q, dq, tau_2, (dq, a1, half))
+            a3, X3, Y3, v3 = f(q, dq, tau_2, (v2, a2, half))
+            a4, X4, Y4, v4 = f(q, dq, tau_4, (v3, a3, h))
+            q = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(q, dq, v2, v3, v4)]
+            dq = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(dq, a1, a2, a3, a4)]
+            Px = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(Px, X1, X2, X3, X4)]
+            Py = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(Py, Y1, Y2, Y3, Y4)]
+        return q, dq, (Px, Py, list(accumulate(q)))
+
+    def plant_outputs(self, q, dq, tau):
+        """(qddot, V, F*, tau_a, state) of the plant on floats (V, F* as three lists each:
+        x, y, omega / x, y, m); ``state`` serves :meth:`plant_outputs_at` for another tau at
+        the same (q, dq)."""
+        ddq, V, F_star, tau_a, _, factors = self._articulated(q, dq, tau)
+        return ddq, V, F_star, tau_a, (tau, ddq, V, F_star, factors)
+
+    def plant_outputs_at(self, state, tau):
+        """:meth:`plant_outputs` for a new tau at the (q, dq) of ``state`` (an earlier result):
+        qddot and F* are affine in tau, so they are the earlier ones plus the response to the
+        change of tau alone, (M(q) + I_m)^-1 dtau by the recursion of _articulated at zero
+        velocities and gravity with its articulated inertias (``factors``, which depend on q
+        only): a third of the cost of a new recursion."""
+        tau_0, ddq_0, V, (Fx_0, Fy_0, Fm_0), factors = state
+        kin, inward = factors
         n = self.n
-        lp, m, ml, J, mg, mgl = self._l_prev, self._m, self._ml, self._J, self._mg, self._mgl
-        Mq = [[0.0] * n for _ in range(n)]
-        bias = [0.0] * n
-        cols = []
-        vx = vy = w = 0.0
-        ax = ay = 0.0
-        th = 0.0
-        V, links = [], []
-        for i in range(n):
-            qi = q[i]
-            c, s = math.cos(qi), math.sin(qi)
-            ls, lc = lp[i] * s, lp[i] * c
-            cols = [(c * jx + s * jy + ls, -s * jx + c * jy + lc) for jx, jy in cols]
-            cols.append((0.0, 0.0))
-            x = c * vx + s * vy + ls * w
-            y = -s * vx + c * vy + lc * w
-            d = dq[i]
-            ax, ay = c * ax + s * ay + d * y, -s * ax + c * ay - d * x
-            vx, vy, w = x, y, w + d
-            th += qi
-            ct, st = math.cos(th), math.sin(th)
-            mi, mli, Ji = m[i], ml[i], J[i]
-            bx = mi * ax - w * (mi * vy + mli * w) + mg[i] * st
-            by = mi * ay + w * mi * vx + mg[i] * ct
-            bz = mli * ay + w * mli * vx + mgl[i] * ct
-            MJ = [(mi * jx, mi * jy + mli, mli * jy + Ji) for jx, jy in cols]
-            for j in range(i + 1):
-                jx, jy = cols[j]
-                bias[j] += jx * bx + jy * by + bz
-                row = Mq[j]
-                for k in range(j + 1):
-                    px, py, pz = MJ[k]
-                    row[k] += jx * px + jy * py + pz
-            V.append((vx, vy, w))
-            links.append((cols, MJ, (ax, ay), (bx, by, bz)))
-        return Mq, bias, V, links
-
-    def joint_space_model(self, q, dq):
-        """(M(q), c(q, qdot), g(q)) of the link-level model, as numpy arrays (see _dynamics)."""
-        q, dq = np.asarray(q, dtype=float).tolist(), np.asarray(dq, dtype=float).tolist()
-        Mq, bias, _, _ = self._dynamics(q, dq)
-        _, g, _, _ = self._dynamics(q, [0.0] * self.n)
-        Mq = np.array(Mq)
-        Mq = np.tril(Mq) + np.tril(Mq, -1).T
-        return Mq, np.array(bias) - np.array(g), np.array(g)
-
-    def _acceleration(self, q, dq, tau, Mq, bias):
-        """qddot from (15) with (14): (M(q) + I_m) qddot = tau - f_c(qdot) - c - g."""
-        Im, Fc, dqc = self._I_m, self._Fc, self._dq_c
-        for j in range(self.n):
-            Mq[j][j] += Im[j]
-        rhs = [tau[j] - Fc[j] * math.tanh(dq[j] / dqc[j]) - bias[j] for j in range(self.n)]
-        return _solve_spd(Mq, rhs)
-
-    def plant_rates(self, q, dq, tau):
-        """(qddot, ^{B_i}V) for the plant's right-hand side; lists of floats."""
-        Mq, bias, V, _ = self._dynamics(q, dq)
-        return self._acceleration(q, dq, tau, Mq, bias), V
+        us = [0.0] * n
+        px = py = pz = 0.0
+        for i in range(n - 1, -1, -1):
+            k1, k2, k3, _, _ = inward[i]
+            u = us[i] = tau[i] - tau_0[i] - pz
+            if not i:
+                break
+            rx, ry = kin[i][0], kin[i][1]
+            px, py, pz = px + k1 * u, py + k2 * u, pz + k3 * u
+            pz += rx * py - ry * px
+        ddq, Fx, Fy, Fm, tau_a = [], [], [], [], []
+        ax = ay = aw = 0.0
+        for ((rx, ry, _, _, mls, mlc, _, _, _, c, s, friction), (k1, k2, k3, _, D), u, dd_0, (m, _, J, Im, _, _, _), t,
+             fx_0, fy_0, fm_0) in zip(kin, inward, us, ddq_0, self._plant_links, tau, Fx_0, Fy_0, Fm_0):
+            ax, ay = ax - aw * ry, ay + aw * rx
+            d = u / D - (k1 * ax + k2 * ay + k3 * aw)
+            aw += d
+            dd = dd_0 + d
+            ddq.append(dd)
+            fx = m * ax - mls * aw           # M_W,i times the change of a_i (no velocity terms)
+            fy = m * ay + mlc * aw
+            Fx.append(fx_0 + (c * fx + s * fy))
+            Fy.append(fy_0 + (c * fy - s * fx))
+            Fm.append(fm_0 + (mlc * ay - mls * ax + J * aw))
+            tau_a.append(t - Im * dd - friction)
+        F_star = (Fx, Fy, Fm)
+        return ddq, V, F_star, tau_a, (tau, ddq, V, F_star, factors)
 
     def plant_signals(self, q, dq, tau) -> dict:
         """Everything the plant outputs at one instant, as numpy arrays.
 
-        ``ddq``; link velocities ``V`` and accelerations ``dV``; the virtual sensors: net
-        force/moment ``F_star`` (11) and joint actuation torques ``tau_a`` (12)-(14)
-        (by the backward recursion, not the closed form used for qddot).
+        ``ddq``; link velocities ``V`` and their time derivatives ``dV`` (of the {B_i}
+        components, as in (11)); the virtual sensors: net force/moment ``F_star`` (11) and
+        joint actuation torques ``tau_a`` (14).
         """
         q, dq, tau = (np.asarray(x, dtype=float).tolist() for x in (q, dq, tau))
-        Mq, bias, V, links = self._dynamics(q, dq)
-        ddq = self._acceleration(q, dq, tau, Mq, bias)
-        dV, F_star = [], []
-        total = 0.0
-        for i, (cols, MJ, (ax, ay), (bx, by, bz)) in enumerate(links):
-            total += ddq[i]
-            dx, dy = ax, ay
-            fx, fy, fz = bx, by, bz
-            for k in range(i + 1):
-                jx, jy = cols[k]
-                px, py, pz = MJ[k]
-                a = ddq[k]
-                dx += jx * a
-                dy += jy * a
-                fx += px * a
-                fy += py * a
-                fz += pz * a
-            dV.append((dx, dy, total))
-            F_star.append((fx, fy, fz))
-        F = self._backward(self._cs(q), F_star)
-        return {"ddq": np.array(ddq), "V": np.array(V), "dV": np.array(dV),
-                "F_star": np.array(F_star), "tau_a": np.array([f[2] for f in F])}
+        ddq, V, F_star, tau_a, accelerations, (kin, _) = self._articulated(q, dq, tau)
+        # d/dt of the {B_i} components: R^T (a_i - (0, g)) + omega_i (v_y, -v_x)
+        dV = []
+        for (*_, c, s, _), (ax, ay, aw), vx, vy, w in zip(kin, accelerations, *V):
+            ay -= self.g
+            dV.append((c * ax + s * ay + w * vy, c * ay - s * ax - w * vx, aw))
+        return {"ddq": np.array(ddq), "V": np.array(V).T, "dV": np.array(dV),
+                "F_star": np.array(F_star).T, "tau_a": np.array(tau_a)}
+
+    def joint_space_model(self, q, dq):
+        """(M(q), c(q, qdot), g(q)) of the link-level model, by inverse dynamics through the
+        recursions (8), (11), (12)-(14): tau_a(qddot) = M(q) qddot + c(q, qdot) + g(q)."""
+        q = np.asarray(q, dtype=float)
+        n = self.n
+
+        def tau_a(dq, ddq, gravity):
+            V, dV = self.outward(q, dq, ddq, dq)
+            F_star = self.mass_times(dV) + self.coriolis_times(V[:, 2], V) + gravity * self.gravity(q)
+            return self.backward(q, F_star)[:, 2]
+
+        zero = np.zeros(n)
+        g = tau_a(zero, zero, 1.0)
+        c = tau_a(np.asarray(dq, dtype=float), zero, 0.0)
+        M = np.stack([tau_a(zero, e, 0.0) for e in np.eye(n)], axis=1)
+        return M, c, g
 
     # ------------------------------------------------------ observers
     def joint_observer_gain(self, ell) -> np.ndarray:
         """L_i = ell_i + I_m,i^-1, set before (26)."""
         return np.asarray(ell, dtype=float) + 1.0 / self.I_m
 
-    def minv_times(self, x) -> np.ndarray:
-        """M_B,i^-1 x_i for all links, shape (n, 3)."""
-        return np.einsum("iab,ib->ia", self.M_inv, x)
+    def observer_gains(self, ell, L_B):
+        """The observers' constants for the float kernels: per joint (L_i, ell_i / I_m,i,
+        Fc_i / I_m,i, 1/dq_c,i, 1/I_m,i) of (25); per link K = M_B^-1 L_B (x | (y, omega)
+        blocks: K_x, K_yy, K_yw, K_ww), the entries of M_B^-1 (1/m, M^-1[2,2], M^-1[2,3],
+        M^-1[3,3]) and l of (17), (47)."""
+        ell, L_B = np.asarray(ell, dtype=float).tolist(), np.asarray(L_B, dtype=float).tolist()
+        L = self.joint_observer_gain(ell).tolist()
+        joints = tuple((L[i], ell[i] / Im, Fc / Im, idqc, 1.0 / Im)
+                       for i, (_, _, _, Im, Fc, idqc) in enumerate(self._dynamics))
+        links = tuple((L_B[i] * ix, L_B[i] * iy, L_B[i] * iyw, L_B[i] * iw, ix, iy, iyw, iw, l)
+                      for i, ((ix, iy, iyw, iw), l) in enumerate(zip(self._mass_inverse, self.l.tolist())))
+        return joints, links
 
-    def observer_rates(self, x, q, tau, tau_a, F_star, P, G, L, ell, L_B):
-        """Right-hand side of the joint observers (25) and the link observers (17), lists of floats.
+    def observer_advance(self, x, method, step, h_max, q, q_rate, P, P_rate, tau, tau_a, F_star, gains):
+        """Integrate the joint observers (25) and the link observers (17) over one step.
 
-        State x = [q_hat (n), z (n), P_hat (3n), Z (3n)], per link (x, y, phi) / (x, y, omega);
-        inputs held over the step: q, tau, tau_a (n), F_star, P, G (3n; G_B from the measured q).
-        Returns (dx/dt, qdot_hat, V_hat).
+        State x = (q_hat, z, P_hat_x, P_hat_y, P_hat_phi, Z_x, Z_y, Z_omega), eight lists of
+        n; ``method`` "rk4" (ceil(step/h_max) substeps) or "euler" (one step). The
+        measurements q and P = (P_x, P_y, P_phi) are linear in time over the step: at time
+        t + s they are q + s q_rate (P alike, P_rate three lists; zero rates hold them, e.g.
+        the first-order hold a master gives as input derivatives). tau, tau_a, F* = (x, y, m
+        lists) are held; G_B of (17b) is taken from the measured q at the step's mid-point.
+        Returns the new state.
+
+        The observers are decentralized (section 4): given the measurements each joint's and
+        each link's observer is an ODE of its own, so the method runs over one joint or link
+        at a time with its state in local floats. It integrates them in the coordinates of
+        their estimates, (q_hat - q, qdot_hat) for (25) and (P_hat, V_hat) for (17):
+          (q_hat - q)' = qdot_hat - qdot_m,
+          qdot_hat' = z' - L (qdot_hat - qdot_m)   (from (25a), z' of (25b)),
+          P_hat' = V_hat,
+          V_hat' = Z' - K (V_hat - P')            (from (17a), K = M_B^-1 L_B),
+                 = M_B^-1 (F* - G_B) + K P' - M_B^-1 C_B(omega_hat) V_hat - K V_hat  (17b),
+        where M_B^-1 C_B(omega) V = omega (-(v_y + l omega), v_x, 0) and M_B^-1 G_B =
+        g (sin theta, cos theta, 0) for (47). The change of coordinates is affine with a shift
+        linear in time (the measurement), under which RK4 and Euler give the same steps (in
+        exact arithmetic) as on (q_hat, z, P_hat, Z); the right-hand side then needs neither
+        P_hat nor the measurements at the stages.
+
+        RK4 is written out stage by stage, each stage's rate in place (measured on a link:
+        2.4 us a step of two substeps, against 3.3 us for a loop over a table of stage
+        coefficients and 3.5 us with the rate as a local function), the same method as
+        :func:`robomodels.integrate.rk4` (tests/test_vdc_model.py compares them).
         """
-        n = self.n
-        Im, Fc, dqc = self._I_m, self._Fc, self._dq_c
-        out = [0.0] * (8 * n)
-        dq_hat = [0.0] * n
-        for i in range(n):
-            e = x[i] - q[i]
-            v = x[n + i] - L[i] * e                                            # (25a)
-            dq_hat[i] = v
-            out[i] = v
-            out[n + i] = (tau[i] - tau_a[i] - Fc[i] * math.tanh(v / dqc[i]) - ell[i] * e) / Im[i]  # (25b)
-        V_hat = self._link_observer_velocity(x, P, L_B)
-        m, ml, J, mI = self._m, self._ml, self._J, self._mI
-        p, zo = 2 * n, 5 * n
-        for i in range(n):
-            vx, vy, w = V_hat[i]
-            k = 3 * i
-            out[p + k], out[p + k + 1], out[p + k + 2] = vx, vy, w                    # (17a)
-            mi, mli = m[i], ml[i]
-            # F* - C_B(omega_hat) V_hat - G_B, then M_B^-1 (17b)
-            rx = F_star[k] + w * (mi * vy + mli * w) - G[k]
-            ry = F_star[k + 1] - w * mi * vx - G[k + 1]
-            rz = F_star[k + 2] - w * mli * vx - G[k + 2]
-            out[zo + k] = rx / mi
-            out[zo + k + 1] = (J[i] * ry - mli * rz) / mI[i]
-            out[zo + k + 2] = (mi * rz - mli * ry) / mI[i]
-        return out, dq_hat, V_hat
+        joints, links = gains
+        mid = 0.5 * step
+        tanh, sin, cos, g = math.tanh, math.sin, math.cos, self.g
+        rk4 = method == "rk4"
+        n_sub = substeps(step, h_max) if rk4 else 1
+        h = step / n_sub
+        half, sixth = 0.5 * h, h / 6.0
+        q_hat_0, z_0, Phx_0, Phy_0, Phw_0, Zx_0, Zy_0, Zw_0 = x
+        q_hat, z = [], []
+        for (L, ell, fc, idqc, iIm), qh, zi, qm, vm, ti, tai in zip(joints, q_hat_0, z_0, q, q_rate, tau, tau_a):
+            e = qh - qm                                     # vm: qdot of the measurement
+            v = zi - L * e                                  # (25a)
+            c0 = (ti - tai) * iIm + L * vm                  # (25b) with (25a): v' = c0 - fc tanh(v/dq_c) - ell e - L v
+            if rk4:
+                for _ in range(n_sub):
+                    a1 = c0 - fc * tanh(v * idqc) - ell * e - L * v
+                    e2, v2 = e + half * (v - vm), v + half * a1
+                    a2 = c0 - fc * tanh(v2 * idqc) - ell * e2 - L * v2
+                    e3, v3 = e + half * (v2 - vm), v + half * a2
+                    a3 = c0 - fc * tanh(v3 * idqc) - ell * e3 - L * v3
+                    e4, v4 = e + h * (v3 - vm), v + h * a3
+                    a4 = c0 - fc * tanh(v4 * idqc) - ell * e4 - L * v4
+                    e += sixth * (v + 2.0 * (v2 + v3) + v4 - 6.0 * vm)
+                    v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            else:
+                e, v = e + h * (v - vm), v + h * (c0 - fc * tanh(v * idqc) - ell * e - L * v)
+            q_hat.append(e + (qm + step * vm))
+            z.append(v + L * e)
+        Phx, Phy, Phw, Zx, Zy, Zw = [], [], [], [], [], []
+        theta = 0.0
+        for ((Kx, Kyy, Kyw, Kww, ix, iy, iyw, iw, l), qm, vm, px, py, pw, zx, zy, zw, Px, Py, Pw, ux, uy, uw,
+             Fx, Fy, Fw) in zip(links, q, q_rate, Phx_0, Phy_0, Phw_0, Zx_0, Zy_0, Zw_0, *P, *P_rate, *F_star):
+            theta += qm + mid * vm
+            ex, ey, ew = px - Px, py - Py, pw - Pw          # u.: P' of the measurement
+            vx = zx - Kx * ex                               # (17a)
+            vy = zy - (Kyy * ey + Kyw * ew)
+            vw = zw - (Kyw * ey + Kww * ew)
+            cx = ix * Fx - g * sin(theta) + Kx * ux         # M_B^-1 (F* - G_B) + K P'
+            cy = iy * Fy + iyw * Fw - g * cos(theta) + (Kyy * uy + Kyw * uw)
+            cw = iyw * Fy + iw * Fw + (Kyw * uy + Kww * uw)
+            if rk4:                                         # V_hat' = c + omega (v_y + l omega, -v_x, 0) - K V_hat
+                for _ in range(n_sub):
+                    ax1 = cx + vw * (vy + l * vw) - Kx * vx
+                    ay1 = cy - vw * vx - (Kyy * vy + Kyw * vw)
+                    aw1 = cw - (Kyw * vy + Kww * vw)
+                    x2, y2, w2 = vx + half * ax1, vy + half * ay1, vw + half * aw1
+                    ax2 = cx + w2 * (y2 + l * w2) - Kx * x2
+                    ay2 = cy - w2 * x2 - (Kyy * y2 + Kyw * w2)
+                    aw2 = cw - (Kyw * y2 + Kww * w2)
+                    x3, y3, w3 = vx + half * ax2, vy + half * ay2, vw + half * aw2
+                    ax3 = cx + w3 * (y3 + l * w3) - Kx * x3
+                    ay3 = cy - w3 * x3 - (Kyy * y3 + Kyw * w3)
+                    aw3 = cw - (Kyw * y3 + Kww * w3)
+                    x4, y4, w4 = vx + h * ax3, vy + h * ay3, vw + h * aw3
+                    ax4 = cx + w4 * (y4 + l * w4) - Kx * x4
+                    ay4 = cy - w4 * x4 - (Kyy * y4 + Kyw * w4)
+                    aw4 = cw - (Kyw * y4 + Kww * w4)
+                    px += sixth * (vx + 2.0 * (x2 + x3) + x4)
+                    py += sixth * (vy + 2.0 * (y2 + y3) + y4)
+                    pw += sixth * (vw + 2.0 * (w2 + w3) + w4)
+                    vx += sixth * (ax1 + 2.0 * (ax2 + ax3) + ax4)
+                    vy += sixth * (ay1 + 2.0 * (ay2 + ay3) + ay4)
+                    vw += sixth * (aw1 + 2.0 * (aw2 + aw3) + aw4)
+            else:
+                px, py, pw, vx, vy, vw = (px + h * vx, py + h * vy, pw + h * vw,
+                                          vx + h * (cx + vw * (vy + l * vw) - Kx * vx),
+                                          vy + h * (cy - vw * vx - (Kyy * vy + Kyw * vw)),
+                                          vw + h * (cw - (Kyw * vy + Kww * vw)))
+            ex, ey, ew = px - (Px + step * ux), py - (Py + step * uy), pw - (Pw + step * uw)
+            Phx.append(px)
+            Phy.append(py)
+            Phw.append(pw)
+            Zx.append(vx + Kx * ex)
+            Zy.append(vy + (Kyy * ey + Kyw * ew))
+            Zw.append(vw + (Kyw * ey + Kww * ew))
+        return q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw
 
-    def _link_observer_velocity(self, x, P, L_B):
-        """^{B_i}V_hat = Z_i - M_B^-1 L_B (P_hat_i - P_i), the right side of (17a); list of 3-tuples.
+    def observer_outputs_of(self, x, q, P, gains):
+        """(qdot_hat (25a), V_hat (17a) as three lists) from the observer state and the
+        measured q, P (three lists)."""
+        joints, links = gains
+        q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw = x
+        dq_hat = [zi - joint[0] * (qh - qm) for joint, qh, zi, qm in zip(joints, q_hat, z, q)]
+        Vx, Vy, Vw = [], [], []
+        for (Kx, Kyy, Kyw, Kww, *_), px, py, pw, zx, zy, zw, Px, Py, Pw in zip(links, Phx, Phy, Phw, Zx, Zy, Zw, *P):
+            ex, ey, ew = px - Px, py - Py, pw - Pw
+            Vx.append(zx - Kx * ex)
+            Vy.append(zy - (Kyy * ey + Kyw * ew))
+            Vw.append(zw - (Kyw * ey + Kww * ew))
+        return dq_hat, (Vx, Vy, Vw)
 
-        M_B of (47) is block diagonal: x | (y, omega) with det m I of the 2x2 block.
+    def observer_rates(self, x, q, tau, tau_a, F_star, P, ell, L_B) -> np.ndarray:
+        """The observers' right-hand side (25), (17) at state x for held measurements q, P
+        (G_B from q), as one forward-Euler step of unit length through
+        :meth:`observer_advance` minus x. Arrays in, array out: the flat state
+        (q_hat, z, P_hat, Z), P_hat and Z, F* and P per link (x, y, phi/m)."""
+        x = np.asarray(x, dtype=float)
+        q, tau, tau_a = (np.asarray(v, dtype=float).tolist() for v in (q, tau, tau_a))
+        P, F_star = (_link_lists(v) for v in (P, F_star))
+        zero = [0.0] * self.n
+        new = self.observer_advance(observer_state(x, self.n), "euler", 1.0, 1.0, q, zero, P, (zero, zero, zero),
+                                    tau, tau_a, F_star, self.observer_gains(ell, L_B))
+        return flat_observer_state(new) - x
+
+    def observer_outputs(self, x, q, P, ell, L_B):
+        """(q_hat, qdot_hat (25a), V_hat (17a), shape (n, 3)) as numpy arrays from the flat
+        observer state (see :meth:`observer_rates`)."""
+        state = observer_state(x, self.n)
+        dq_hat, V_hat = self.observer_outputs_of(state, np.asarray(q, dtype=float).tolist(), _link_lists(P),
+                                                 self.observer_gains(ell, L_B))
+        return np.array(state[0]), np.array(dq_hat), np.array(V_hat).T
+
+    # ------------------------------------------------------ controller
+    def control_of(self, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d):
+        """The control law (29)-(33), (37)-(38) on floats (V_hat as three lists x, y, omega);
+        see :func:`control`.
+
+        Returns (tau, qdot_r, qddot_r, V_r, d/dt V_r + a_g, F_r*, F_r, tau_a_r), V_r and the
+        link quantities as lists of 3-tuples. Gravity: d/dt ^{B_0}V_r starts from the base's
+        upward acceleration g (see _articulated), so M_B times the carried acceleration is
+        M_B d/dt V_r + G_B of (32).
         """
-        n = self.n
-        m, ml, J, mI = self._m, self._ml, self._J, self._mI
-        p, zo = 2 * n, 5 * n
-        V_hat = []
-        for i in range(n):
-            k = 3 * i
-            ex = L_B[i] * (x[p + k] - P[k])
-            ey = L_B[i] * (x[p + k + 1] - P[k + 1])
-            ez = L_B[i] * (x[p + k + 2] - P[k + 2])
-            V_hat.append((x[zo + k] - ex / m[i],
-                          x[zo + k + 1] - (J[i] * ey - ml[i] * ez) / mI[i],
-                          x[zo + k + 2] - (m[i] * ez - ml[i] * ey) / mI[i]))
-        return V_hat
+        cs = _cos_sin(q)
+        dq_r = [a + l * (b - c) for a, l, b, c in zip(dq_d, lam, q_d, q_hat)]        # (29)
+        ddq_r = [a + l * (b - c) for a, l, b, c in zip(ddq_d, lam, dq_d, dq_hat)]
+        V_r, A_r = self._outward(cs, dq_r, ddq_r, dq_hat, (0.0, self.g, 0.0))          # (30), (31)
+        F_r_star = []
+        for (vx, vy, w), (ax, ay, aw), (m, ml, J, _, _, _), hx, hy, hw, K in zip(V_r, A_r, self._dynamics, *V_hat, K_B):
+            hwvx = hw * vx                             # C_B(omega_hat) V_r
+            F_r_star.append((m * ax - hw * (m * vy + ml * w) + K * (vx - hx),              # (32)
+                             m * ay + ml * aw + m * hwvx + K * (vy - hy),
+                             ml * ay + J * aw + ml * hwvx + K * (w - hw)))
+        F_r = self._backward(cs, F_r_star)                                              # (33)
+        tau_a_r = [f[2] for f in F_r]                                                  # (38a)
+        tau = [Im * ddr + Fc * math.tanh(dr * idqc) + ta + kk * (dr - dh)                # (38b)
+               for (_, _, _, Im, Fc, idqc), ddr, dr, ta, kk, dh in zip(self._dynamics, ddq_r, dq_r,
+                                                                       tau_a_r, k, dq_hat)]
+        return tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r
 
-    def observer_outputs(self, x, q, P, L, L_B):
-        """(q_hat, qdot_hat (25a), V_hat (17a)) as numpy arrays from the observer state."""
-        n = self.n
-        x = np.asarray(x, dtype=float).tolist()
-        q = np.asarray(q, dtype=float).tolist()
-        q_hat = x[:n]
-        dq_hat = [x[n + i] - L[i] * (x[i] - q[i]) for i in range(n)]
-        V_hat = self._link_observer_velocity(x, np.asarray(P, dtype=float).ravel().tolist(), L_B)
-        return np.array(q_hat), np.array(dq_hat), np.array(V_hat)
+
+def _cos_sin(q) -> list:
+    return [(math.cos(qi), math.sin(qi)) for qi in q]
+
+
+def _link_lists(values) -> tuple:
+    """Per-link 3-vectors (shape (n, 3) or flat x_1, y_1, z_1, x_2, ...) as three lists."""
+    values = np.asarray(values, dtype=float).reshape(-1, 3)
+    return tuple(values[:, k].tolist() for k in range(3))
+
+
+def observer_state(x, n: int) -> tuple:
+    """The flat observer state [q_hat, z, P_hat (per link x, y, phi), Z (per link)] as the
+    kernels' eight lists (q_hat, z, P_hat_x, P_hat_y, P_hat_phi, Z_x, Z_y, Z_omega)."""
+    x = np.asarray(x, dtype=float)
+    return (x[:n].tolist(), x[n:2 * n].tolist(), *_link_lists(x[2 * n:5 * n]), *_link_lists(x[5 * n:]))
+
+
+def flat_observer_state(state) -> np.ndarray:
+    """The kernels' eight lists as the flat observer state (the inverse of observer_state)."""
+    q_hat, z, *links = state
+    P_hat, Z = np.array(links[:3]).T.ravel(), np.array(links[3:]).T.ravel()
+    return np.concatenate([q_hat, z, P_hat, Z])
 
 
 def make_chain(l, m, I, I_m, Fc=1.0, dq_c=1.0, g=9.81) -> Chain:
@@ -530,20 +806,16 @@ def control(chain: Chain, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d
     * (32): C_B(omega_hat) and K_B (V_r - V_hat) use the link observer's V_hat (17), as the
       paper says; G_B uses the measured q.
     * (38b): k (qdot_r - qdot_hat) uses the joint observer's qdot_hat.
+    Arrays in and out; the FMU calls :meth:`Chain.control_of` on floats.
     """
-    q, q_hat, dq_hat, q_d, dq_d, ddq_d = (np.asarray(x, dtype=float)
-                                          for x in (q, q_hat, dq_hat, q_d, dq_d, ddq_d))
-    V_hat = np.asarray(V_hat, dtype=float)
-    lam, K_B, k = (np.asarray(x, dtype=float) for x in (lam, K_B, k))
-    dq_r = dq_d + lam * (q_d - q_hat)                                          # (29)
-    ddq_r = ddq_d + lam * (dq_d - dq_hat)
-    V_r, dV_r = chain.outward(q, dq_r, ddq_r, dq_hat)                            # (30), (31)
-    F_r_star = (chain.mass_times(dV_r) + chain.coriolis_times(V_hat[:, 2], V_r)
-                + chain.gravity(q) + K_B[:, None] * (V_r - V_hat))                # (32)
-    F_r = chain.backward(q, F_r_star)                                          # (33)
-    tau_a_r = F_r[:, 2].copy()                                                 # (38a)
-    tau = chain.I_m * ddq_r + chain.friction(dq_r) + tau_a_r + k * (dq_r - dq_hat)  # (38b)
-    return ControlOutput(tau, dq_r, ddq_r, V_r, dV_r, F_r_star, F_r, tau_a_r)
+    floats = [np.asarray(x, dtype=float).ravel().tolist()
+              for x in (lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d)]
+    floats[6] = _link_lists(floats[6])
+    tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r = chain.control_of(*floats)
+    a_g = chain.gravity(floats[3]) / chain.m[:, None]      # the base's gravity acceleration in {B_i}
+    a_g[:, 2] = 0.0
+    return ControlOutput(*(np.array(x) for x in (tau, dq_r, ddq_r, V_r)), np.array(A_r) - a_g,
+                         *(np.array(x) for x in (F_r_star, F_r, tau_a_r)))
 
 
 # ------------------------------------------------------------ gain conditions
@@ -560,6 +832,49 @@ def velocity_limit(L_B, K_B, M_c):
     with np.errstate(invalid="ignore"):
         limit = (np.sqrt(np.where(root > 0, root, np.nan)) - 1.0) / M_c
     return np.where(2.0 * L_B > K_B, limit, np.nan)
+
+
+def condition_44(chain: Chain, L_B, K_B, V) -> np.ndarray:
+    """(44) along a run: L_B,i - [M_c,i ||V_i|| (1 + M_c,i ||V_i|| / 2) + K_B,i / 2] for link
+    velocities V of shape (T, n, 3); positive where (44) (Lemma 5.1 under Assumption 6.2) holds."""
+    L_B, K_B = (np.asarray(x, dtype=float) for x in (L_B, K_B))
+    x = chain.M_c * np.linalg.norm(np.asarray(V, dtype=float), axis=-1)
+    return L_B - (x * (1.0 + 0.5 * x) + 0.5 * K_B)
+
+
+RK4_REAL_AXIS_LIMIT = 2.785293563405282   # |1 + z + z^2/2 + z^3/6 + z^4/24| = 1 at z = -2.785...
+
+
+def rk4_growth(z) -> np.ndarray:
+    """|R(z)| of classical RK4, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24: one step multiplies the
+    mode of an eigenvalue lambda of a linear ODE by R(h lambda)."""
+    z = np.asarray(z, dtype=complex)
+    return np.abs(1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))))
+
+
+def observer_integration_violations(chain: Chain, L_B, ell, h) -> list[str]:
+    """RK4 steps h (the observer's h_int, an upper bound on its substep) under which the
+    linear part of an observer's error dynamics grows: the link observer (17), (18) decays
+    with the eigenvalues of -M_B^-1 L_B, the joint observer (25), (26) with those of
+    [[0, 1], [-ell / I_m, -L]]; stable needs |R(h lambda)| <= 1 for each (the quadratic
+    C_B term and the friction are left out)."""
+    L_B, ell = np.asarray(L_B, dtype=float), np.asarray(ell, dtype=float)
+    L = chain.joint_observer_gain(ell)
+    problems = []
+    for i in range(chain.n):
+        j = i + 1
+        lam = -L_B[i] * np.linalg.eigvalsh(chain.M_inv[i])
+        fastest = float(lam.min())
+        if not rk4_growth(h * lam).max() <= 1.0:
+            problems.append(
+                f"link observer (17), link {j}: RK4 with h_int = {h:g} s is unstable for L_B[{j}] = "
+                f"{L_B[i]:g}: the fastest mode of -M_B^-1 L_B is {fastest:.5g} 1/s, stable needs "
+                f"h_int < {RK4_REAL_AXIS_LIMIT / -fastest:.4g} s")
+        lam = np.linalg.eigvals([[0.0, 1.0], [-ell[i] / chain.I_m[i], -L[i]]])
+        if not rk4_growth(h * lam).max() <= 1.0:
+            problems.append(f"joint observer (25), joint {j}: RK4 with h_int = {h:g} s is unstable for "
+                            f"ell[{j}] = {ell[i]:g} (modes {', '.join(f'{v:.5g}' for v in lam)} 1/s)")
+    return problems
 
 
 def observer_condition_violations(chain: Chain, L_B, ell, V_bound) -> list[str]:

@@ -28,6 +28,8 @@ paper's numbers). F*'s hold is left out (it enters through M_B^-1, not the gain)
 """
 from __future__ import annotations
 
+from itertools import accumulate
+
 import numpy as np
 
 from . import control_laws, vdc
@@ -70,8 +72,10 @@ class VDCRobotStudy:
     def rate(self, t, x, inputs) -> np.ndarray:
         n = self.chain.n
         x = np.asarray(x, dtype=float).tolist()
-        ddq, V = self.chain.plant_rates(x[:n], x[n:2 * n], np.asarray(inputs["tau"], dtype=float).tolist())
-        return np.array(x[n:2 * n] + list(ddq) + [c for v in V for c in v])
+        dq = x[n:2 * n]
+        ddq, Vx, Vy, _ = self.chain.plant_rates(x[:n], dq, np.asarray(inputs["tau"], dtype=float).tolist())
+        # d/dt ^{B_i}P = ^{B_i}V = (V_x, V_y, omega_i = qdot_1 + ... + qdot_i), per link
+        return np.array(dq + ddq + [c for v in zip(Vx, Vy, accumulate(dq)) for c in v])
 
     def outputs(self, t, x, inputs) -> dict:
         n = self.chain.n
@@ -169,15 +173,11 @@ class VDCObserverStudy:
 
     def rate(self, t, x, inputs) -> np.ndarray:
         q, tau, tau_a, F_star, P = self._measurements(inputs)
-        G = self.chain.gravity(q).ravel().tolist()
-        L, ell, L_B = self.gains
-        return np.array(self.chain.observer_rates(np.asarray(x, dtype=float).tolist(), q, tau, tau_a, F_star,
-                                                  P.ravel().tolist(), G, L, ell, L_B)[0])
+        return self.chain.observer_rates(x, q, tau, tau_a, F_star, P, self.ell, self.L_B)   # G_B from q
 
     def outputs(self, t, x, inputs) -> dict:
         q, _, _, _, P = self._measurements(inputs)
-        L, _, L_B = self.gains
-        q_hat, dq_hat, V_hat = self.chain.observer_outputs(x, q, P, L, L_B)
+        q_hat, dq_hat, V_hat = self.chain.observer_outputs(x, q, P, self.ell, self.L_B)
         return {"q_hat": q_hat, "dq_hat": dq_hat, "V_hat_x": V_hat[:, 0], "V_hat_y": V_hat[:, 1],
                 "V_hat_omega": V_hat[:, 2]}
 

@@ -332,6 +332,29 @@ def test_friction_dissipates_energy_at_the_rate_dq_Fv_dq(fmu_path):
     np.testing.assert_allclose(total - total[0], dissipated, atol=1e-5)
 
 
+# ------------------------------------------------------------ value access
+def test_get_and_set_real_in_any_order_and_mix(instance):
+    """fmi2GetReal/fmi2SetReal with vector elements in any order, repeated, and mixed with
+    scalars (the authoring layer batches a repeated request) give each variable's own value."""
+    p = instance("BN2DoF")
+    vr = p.vr
+    p.fmu.setupExperiment(startTime=0.0)
+    p.fmu.setReal([vr["phi11"], vr["q0[2]"], vr["q0[1]"]], [8.5, -0.2, 0.1])      # scalar and vector
+    p.fmu.enterInitializationMode()
+    p.fmu.exitInitializationMode()
+    assert p.fmu.getReal([vr[n] for n in ("q0[2]", "phi11", "q0[1]", "q0[2]", "dq0[1]")]) == [
+        -0.2, 8.5, 0.1, -0.2, 0.0]
+    for _ in range(2):     # the second call runs the plan made by the first
+        assert p.fmu.getReal([vr["dq[2]"], vr["q[2]"], vr["q[1]"], vr["q[2]"]]) == [0.0, -0.2, 0.1, -0.2]
+        p.fmu.setReal([vr["tau[2]"], vr["tau[1]"]], [3.0, -1.0])
+        assert p.fmu.getReal([vr["tau[1]"], vr["tau[2]"]]) == [-1.0, 3.0]
+        # whole vectors in order (one run each), then a run that is part of a vector
+        p.fmu.setReal([vr["tau[1]"], vr["tau[2]"]], [5.0, 6.0])
+        assert p.fmu.getReal([vr[n] for n in ("q[1]", "q[2]", "tau[1]", "tau[2]", "dq[1]")]) == [
+            0.1, -0.2, 5.0, 6.0, 0.0]
+        assert p.fmu.getReal([vr["tau[2]"]]) == [6.0]
+
+
 # ----------------------------------------------------------------- feedthrough
 def test_reduced_order_observer_feedthrough_right_after_set(instance):
     R1, R2, N = np.array([0.5, -1.0]), np.array([2.0, -0.5]), np.array([-30.0, -12.0])

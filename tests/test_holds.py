@@ -204,7 +204,7 @@ def test_model_descriptions_declare_what_the_fmus_can(fmu_dir):
         md = read_model_description(str(path))
         has_inputs = any(v.causality == "input" for v in md.modelVariables)
         assert declared["canInterpolateInputs"] == ("true" if has_inputs else "false"), path.name
-        order = {"BN2DoF": "1", "VDCRobot2": "1", "VDCRobot4": "1", "Reference": "2", "Reference4": "2"}.get(path.stem)
+        order = {"BN2DoF": "1", "VDCRobot": "1", "Reference": "2"}.get(path.stem.rstrip("0123456789"))
         assert declared.get("maxOutputDerivativeOrder") == order, path.name
 
 

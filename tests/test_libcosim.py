@@ -8,6 +8,7 @@ robofmu's master run with libcosim's exchange (``simulate_once_per_step``);
 the test also measures that the plain jacobi run differs by the delay.
 """
 import subprocess
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -123,7 +124,13 @@ def test_a_failing_fmu_in_libcosim_is_a_clear_error(fmu_dir, tmp_path):
 
 
 # ------------------------------------------------- every shipped scenario, as exported
-VDC = sorted((ROOT / "scenarios").glob("humaloja_vdc*.toml"))
+def declares_an_export(path: Path) -> bool:
+    return "export" in tomllib.loads(path.read_text())
+
+
+# humaloja_vdc8 and humaloja_vdc16 declare no [export] step (their files say why; export-ssp
+# refuses them, tests/test_ssp.py): the other VDC scenarios, and every other shipped one
+VDC = sorted(p for p in (ROOT / "scenarios").glob("humaloja_vdc*.toml") if declares_an_export(p))
 
 
 def tracking_error_after(frame, seconds: float) -> float:
@@ -178,7 +185,8 @@ def declared_step(ssp) -> float:
 
 
 # ------------------------------------------------------------------------- ecos
-SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
+SHIPPED = sorted(p for p in (ROOT / "scenarios").glob("*.toml")
+                 if not p.stem.startswith("humaloja_vdc") or declares_an_export(p))
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from robofmu.cosim.scenario import load_scenario, parse_scenario, with_overrides
 from robofmu.study.bench import build_trivial
 
 SCENARIOS = sorted((Path(__file__).resolve().parent.parent / "scenarios").glob("*.toml"))
+VDC2 = next(p for p in SCENARIOS if p.stem == "humaloja_vdc2")
 ALGORITHMS = {"jacobi": Jacobi(), "gauss-seidel": GaussSeidel(), "once-per-step": OncePerStep(),
               "once-per-step-fmpy": OncePerStep(initial_exchange=False)}
 
@@ -47,10 +48,30 @@ def test_both_loops_give_the_same_bits(fmu_dir, path, algorithm):
 def test_skipping_fresh_gets_changes_no_bit(fmu_dir):
     """The gauss-seidel feedthrough pass skips gets of outputs that cannot have changed; the
     FMUs see the same values either way."""
-    scenario = with_overrides(load_scenario(SCENARIOS[0], fmu_dir), stop=1.0)        # humaloja_vdc2
+    scenario = with_overrides(load_scenario(VDC2, fmu_dir), stop=1.0)
     with_skip = simulate(scenario, coupling=GaussSeidel(skip_fresh_gets=True))
     without = simulate(scenario, coupling=GaussSeidel(skip_fresh_gets=False))
     assert with_skip.to_numpy().tobytes() == without.to_numpy().tobytes()
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_outputs_only_recorded_are_got_at_recorded_points_with_the_same_bits(fmu_dir, algorithm):
+    """humaloja_vdc2 records every 5th point: the outputs no FMU reads (plant.dq, plant.V_*,
+    controller.dq_r, controller.V_r_*) are got at those points only, in the plan's record phase,
+    and equal to the last bit what a run recording every point (which gets them in the
+    exchange) has there, in both loops."""
+    scenario = with_overrides(load_scenario(VDC2, fmu_dir), stop=0.5)
+    every_point = with_overrides(scenario, every=1)
+    coupling = ALGORITHMS[algorithm]
+    recorded_apart = {scenario.instances[list(scenario.instances)[a.instance]].fmu.path.stem
+                      for a in coupling.plan(scenario).record}
+    assert scenario.record_every == 5 and recorded_apart == {"VDCRobot2", "VDCController2"}
+    assert coupling.plan(every_point).record == ()
+    for loop in ("c", "python"):
+        sparse = simulate(scenario, coupling=coupling, loop=loop)
+        dense = simulate(every_point, coupling=coupling, loop=loop)
+        assert len(sparse) == 51 and len(dense) == 251
+        assert sparse.to_numpy().tobytes() == dense.iloc[::5].to_numpy().tobytes()
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,8 @@ import robofmu
 from robofmu.study.bench import build_trivial
 from robofmu.errors import RobofmuError
 from robofmu.cosim.master import CoSimulation, RunFailed, simulate
-from robofmu.cosim.schedule import AlgebraicLoop, stepping_order
+from robofmu.cosim.plan import Kind
+from robofmu.cosim.schedule import AlgebraicLoop, feedthrough_schedule, stepping_order
 from robofmu.cosim.results import failed_path, read_result, write_result
 from robofmu.cosim.scenario import load_scenario, parse_scenario, with_overrides
 from robomodels import bn2dof, control_laws
@@ -87,6 +88,22 @@ def test_feedthrough_chain_consistent_at_every_point(fmu_dir, ordering):
         assert row["controller.tau[2]"] == pytest.approx(tau[1], abs=1e-9)
         # the reduced-order observer passes the measurement through: q_hat = q at every point
         assert row["observer.q_hat[1]"] == row["plant.q[1]"]
+
+
+def test_feedthrough_pass_batches_vector_exchanges(fmu_dir):
+    """A vector output feeding a vector input (controller.tau -> plant.tau) is one set and one
+    get per FMU in the feedthrough pass, whatever the number of links: the FMI calls per step
+    do not grow with n."""
+    calls = {}
+    for n in (2, 4):
+        scenario = load_scenario(SCENARIOS / f"humaloja_vdc{n}.toml", fmu_dir)
+        names = list(scenario.instances)
+        calls[n] = [(a.kind, names[a.instance], len(a.vrs)) for a in feedthrough_schedule(scenario).feedthrough]
+    set_, get = Kind.SET_REAL, Kind.GET_REAL
+    assert [c[:2] for c in calls[4]] == [c[:2] for c in calls[2]] == [
+        (set_, "observer"), (get, "observer"), (set_, "controller"), (get, "controller"),
+        (set_, "plant"), (get, "plant")]
+    assert [c[2] for c in calls[4]] == [2 * c[2] for c in calls[2]]
 
 
 def test_algebraic_loop_names_variables(fmu_dir, tmp_path):

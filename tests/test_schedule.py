@@ -135,6 +135,21 @@ def test_recorded_variables_get_their_slots():
     assert all(a.kind == Kind.GET_REAL for a in ops.record)
 
 
+def test_outputs_only_recorded_are_got_at_recorded_points_when_points_are_apart():
+    s = loop_of_three()
+    s.instances["plant"] = Instance("plant", fmu("P", ["u"], ["q", "dq"]))
+    s.record = [("plant", "dq"), ("plant", "q")]
+    for algorithm in (Jacobi(), GaussSeidel()):
+        s.record_every = 1                  # every point: dq is got in the exchange, with q
+        plan = algorithm.plan(s)
+        assert plan.record == () and "get plant.dq+q" in names_of(plan.step, s)
+        s.record_every = 10                 # every 10th point: dq at those points only
+        plan = algorithm.plan(s)
+        assert names_of(plan.record, s) == ["get plant.dq"]
+        assert "get plant.q" in names_of(plan.step, s) and not any("dq" in a for a in names_of(plan.step, s))
+        assert [plan.slot_names[i] for i in plan.record_slots] == ["plant.dq", "plant.q"]
+
+
 @pytest.mark.parametrize("bad, message", [
     (Action(Kind.GET_REAL, 0, (1, 2), (0, 2)), "contiguous"),
     (Action(Kind.SET_REAL, 0, (1,), (0,)), "sent-values index"),

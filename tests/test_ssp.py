@@ -163,3 +163,17 @@ def test_fmpy_simulates_the_vdc2_export_at_its_declared_step(fmu_dir, tmp_path):
                        check=False)
     with pytest.raises(RobofmuError, match="integrator is a String parameter"):
         fmpy_parameter_set(other)
+
+
+@pytest.mark.parametrize("links", [8, 16])
+def test_the_long_vdc_chains_are_not_exported(links, fmu_dir, tmp_path, capsys):
+    """humaloja_vdc8 and vdc16 declare no [export] step: in the once-per-step exchange they
+    diverge in the first 15 ms at every step measured (vdc8 down to 2.5e-5 s, vdc16 to 5e-5 s;
+    see their files), so export-ssp refuses them with the one-line reason."""
+    path = Path(__file__).parent.parent / "scenarios" / f"humaloja_vdc{links}.toml"
+    out = tmp_path / f"vdc{links}.ssp"
+    assert main(["export-ssp", str(path), "--out", str(out), "--fmus", str(fmu_dir)]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1 and not out.exists()
+    assert "exchange values once per step" in message and "H = 0.002 s" in message
+    assert "diverged" in message and "export at a smaller step (--step)" in message

@@ -4,6 +4,7 @@ Runs the shipped scenarios with the FMUs built once per session (``fmu_dir``, te
 the 2-link case at a fine communication step (1 ms, half the scenario's), the 4-link case at
 its own step; every communication point recorded.
 """
+import re
 from ctypes import byref
 from pathlib import Path
 
@@ -26,6 +27,8 @@ REPO = Path(__file__).resolve().parent.parent
 
 VDC2 = REPO / "scenarios" / "humaloja_vdc2.toml"
 VDC4 = REPO / "scenarios" / "humaloja_vdc4.toml"
+VDC8 = REPO / "scenarios" / "humaloja_vdc8.toml"
+VDC16 = REPO / "scenarios" / "humaloja_vdc16.toml"
 FMI_WARNING = 1
 
 
@@ -55,13 +58,14 @@ def link_signal(frame, base):
 
 
 # ---------------------------------------------------------------- the FMUs
-@pytest.mark.parametrize("name", ["VDCRobot2", "VDCRobot4", "VDCObserver2", "VDCObserver4",
-                                  "VDCController2", "VDCController4"])
+@pytest.mark.parametrize("name", ["VDCRobot2", "VDCRobot4", "VDCRobot16", "VDCObserver2", "VDCObserver4",
+                                  "VDCObserver16", "VDCController2", "VDCController4", "VDCController16"])
 def test_vdc_fmus_validate_and_declare_true_feedthrough(fmu_dir, name):
     path = str(fmu_dir / f"{name}.fmu")
     assert validate_fmu(path) == []
     md = read_model_description(path)
-    n = int(name[-1])
+    base, n = re.fullmatch(r"(\D+)(\d+)", name).groups()
+    n = int(n)
     deps = {o.variable.name: {d.name.split("[")[0] for d in o.dependencies} for o in md.outputs}
     expected = {
         "VDCRobot": {"q": set(), "dq": set(), "tau_a": {"tau"}, "Fstar_x": {"tau"}, "Fstar_y": {"tau"},
@@ -73,7 +77,7 @@ def test_vdc_fmus_validate_and_declare_true_feedthrough(fmu_dir, name):
                                   "V_hat_y", "V_hat_omega"},
                           "dq_r": {"q_ref", "dq_ref", "q_hat"}, "V_r_x": {"q_ref", "dq_ref", "q", "q_hat"},
                           "V_r_y": {"q_ref", "dq_ref", "q", "q_hat"}, "V_r_omega": {"q_ref", "dq_ref", "q_hat"}},
-    }[name[:-1]]
+    }[base]
     assert set(deps) == {f"{base}[{i}]" for base in expected for i in range(1, n + 1)}
     for output, inputs in deps.items():
         assert inputs == expected[output.split("[")[0]], output
@@ -237,3 +241,50 @@ def test_the_2_link_reference_csv_reproduces(fmu_dir):
     comparison = compare(frame, reference, rtol=1e-7, atol=1e-9)
     assert comparison.within, comparison.table[~comparison.table["within"]]
     assert len(comparison.table) == 34
+
+
+# ------------------------------------------------------------ longer chains
+def condition_44_of(frame, L_B):
+    n = sum(1 for c in frame.columns if c.startswith("plant.q["))
+    chain = vdc.make_chain([1.0] * n, [1.0] * n, [1.0] * n, [0.1] * n)
+    return vdc.condition_44(chain, np.asarray(L_B, dtype=float), 100.0, link_signal(frame, "plant.V"))
+
+
+def test_eight_links_violate_lemma_51_with_the_section_7_gains_and_satisfy_it_with_others(fmu_dir):
+    """humaloja_vdc8 (section 7 gains): (44) fails at link 7 in the initial transient and at link 8
+    in it and again along the reference (||V_8|| up to 14.0 near t = 2 s), nowhere else;
+    L_B = 350, 550 at links 7, 8 satisfy it; both track."""
+    section_7 = run_every_point(VDC8, fmu_dir, stop=3.0)
+    t = section_7["time"].to_numpy()
+    violated = condition_44_of(section_7, 200.0) <= 0
+    assert not violated[:, :6].any()
+
+    def switches(v):   # the times (44) starts and stops failing
+        return t[np.flatnonzero(np.diff(v.astype(int))) + 1]
+
+    np.testing.assert_allclose(switches(violated[:, 6]), [0.048, 0.184], atol=0.003)
+    np.testing.assert_allclose(switches(violated[:, 7]), [0.034, 0.228, 1.350, 2.800], atol=0.003)
+    L_B = [200.0] * 6 + [350.0, 550.0]
+    raised = run_every_point(VDC8, fmu_dir, stop=3.0,
+                             settings={"observer.L_B": L_B, "controller.L_B": L_B})
+    assert condition_44_of(raised, L_B).min() > 0                     # measured: 1.7 (link 8)
+    for frame in (section_7, raised):
+        e = signal(frame, "plant.q") - signal(frame, "reference.q_ref")
+        assert np.abs(e[frame["time"].to_numpy() >= 1.0]).max() < 2e-4   # measured: 1.3e-4, 1.6e-4
+
+
+def test_sixteen_links_track_although_lemma_51_fails_from_link_7(fmu_dir):
+    """humaloja_vdc16: (44) fails at links 7-16 in the initial transient and holds at 1-6; the
+    chain tracks all the same. Gains that would satisfy (44) out to link 16 make RK4 on the
+    link observer unstable at h_int = 1 ms, which the observer's check names."""
+    frame = run_every_point(VDC16, fmu_dir, stop=1.5)
+    t = frame["time"].to_numpy()
+    violated = (condition_44_of(frame, 200.0) <= 0).any(axis=0)
+    assert list(np.flatnonzero(violated) + 1) == list(range(7, 17))
+    e = signal(frame, "plant.q") - signal(frame, "reference.q_ref")
+    assert np.abs(e[t >= 1.0]).max() < 2e-4                            # measured: 1.4e-4
+    chain = vdc.make_chain([1.0] * 16, [1.0] * 16, [1.0] * 16, [0.1] * 16)
+    lemma_gains = [200.0] * 6 + [300.0, 500.0, 800.0, 1150.0, 1650.0, 2350.0, 3200.0, 4300.0, 5700.0, 7450.0]
+    unstable = vdc.observer_integration_violations(chain, lemma_gains, np.full(16, 200.0), 1e-3)
+    assert [p.split(":")[0] for p in unstable] == [f"link observer (17), link {i}" for i in range(10, 17)]
+    assert vdc.observer_integration_violations(chain, lemma_gains, np.full(16, 200.0), 1e-4) == []

@@ -1,7 +1,7 @@
 """The VDC algebra of robomodels.vdc (Humaloja et al., sections 2-6) as pure functions.
 
 * (5a)-(5c) for C_B of (47); the force/moment transformation matrices U of (3);
-* the closed-form U^T v / U f used by the recursions against the 3x3 matrices;
+* the recursions' closed-form U^T v / U f against the 3x3 matrices (through (8), (12)-(13));
 * the link-level plant (8), (11)-(15) against a joint-space Lagrangian model
   M(q) qddot + c(q, qdot) + g(q) + I_m qddot + f_c(qdot) = tau derived independently
   here from the world-frame positions of the point masses (no link frames, no U);
@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from robomodels import vdc
+from robomodels.integrate import euler, rk4
 
 RNG_SEEDS = range(5)
 
@@ -92,11 +93,6 @@ def test_transform_matrices(seed):
     # the chain's transform ^{B_{i-1}}U_{B_i} = ^{B_{i-1}}U_{T_{i-1}} ^{T_{i-1}}U_{B_i}
     np.testing.assert_allclose(vdc.link_transform(r1x) @ vdc.joint_transform(p2),
                                vdc.chain_transform(r1x, p2), atol=1e-15)
-    # the closed forms used by the recursions
-    c, s = math.cos(p2), math.sin(p2)
-    U = vdc.chain_transform(r1x, p2)
-    np.testing.assert_allclose(vdc.velocity_through(c, s, r1x, V_A), U.T @ V_A, atol=1e-12)
-    np.testing.assert_allclose(vdc.force_through(c, s, r1x, F_B), U @ F_B, atol=1e-12)
 
 
 # --------------------------------------------------- the independent Lagrangian
@@ -148,7 +144,7 @@ def test_link_level_model_equals_lagrangian(n, seed):
         np.testing.assert_allclose(g2, [3 * 9.81, 9.81], atol=1e-12)
 
 
-@pytest.mark.parametrize("n", [2, 4])
+@pytest.mark.parametrize("n", [2, 4, 16])
 def test_plant_signals_are_the_vdc_recursions(n):
     """qddot solves (15) with tau_a of (14); F* is (11); tau_a by the backward recursion (12)-(13)."""
     rng = np.random.default_rng(7 + n)
@@ -215,11 +211,8 @@ def test_observer_error_dynamics_18_26(seed):
     plant = chain.plant_signals(q, dq, tau)
     x = rng.normal(size=8 * n)            # arbitrary observer state
     P = rng.normal(size=3 * n)
-    G = chain.gravity(q).ravel().tolist()
-    rates, dq_hat, V_hat = chain.observer_rates(x.tolist(), q.tolist(), tau.tolist(), plant["tau_a"].tolist(),
-                                                plant["F_star"].ravel().tolist(), P.tolist(), G,
-                                                L.tolist(), ell.tolist(), L_B.tolist())
-    rates, dq_hat, V_hat = np.array(rates), np.array(dq_hat), np.array(V_hat)
+    rates = chain.observer_rates(x, q, tau, plant["tau_a"], plant["F_star"], P, ell, L_B)
+    _, dq_hat, V_hat = chain.observer_outputs(x, q, P, ell, L_B)
     q_hat, z = x[:n], x[n:2 * n]
     P_hat, Z = x[2 * n:5 * n].reshape(n, 3), x[5 * n:].reshape(n, 3)
     np.testing.assert_allclose(dq_hat, z - L * (q_hat - q), atol=1e-12)                  # (25a)
@@ -394,3 +387,116 @@ def test_lyapunov_42_is_zero_at_zero_error_and_quadratic():
     v0 = vdc.lyapunov(chain, ell, z, z, z, np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)),
                       np.full((1, 2), -0.2), np.zeros((1, 2)))[0]
     assert v0 == pytest.approx(2 * (100 * 0.04 + 0.05 * 1600))
+
+
+# ------------------------------------------------------- the FMUs' float kernels
+@pytest.mark.parametrize("seed", RNG_SEEDS[:2])
+def test_mass_inverse_identities_of_47(seed):
+    """M_B^-1 C_B(omega) V = omega (-(v_y + l omega), v_x, 0) and M_B^-1 G_B = g (sin, cos, 0):
+    the closed forms of the link observer's kernel."""
+    rng = np.random.default_rng(seed)
+    m, l, I = rng.uniform(0.2, 3.0, 3)
+    V, theta = rng.normal(size=3), rng.uniform(-3, 3)
+    M_inv = np.linalg.inv(vdc.mass_matrix(m, l, I))
+    vx, vy, w = V
+    np.testing.assert_allclose(M_inv @ vdc.coriolis_matrix(m, l, w) @ V, [-w * (vy + l * w), w * vx, 0.0],
+                               atol=1e-12)
+    np.testing.assert_allclose(M_inv @ vdc.gravity_vector(m, l, 9.81, theta),
+                               [9.81 * math.sin(theta), 9.81 * math.cos(theta), 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["rk4", "euler"])
+@pytest.mark.parametrize("moving, g", [(False, 9.81), (True, 0.0)])
+def test_observer_kernel_is_the_integrator_on_the_rates(method, moving, g):
+    """observer_advance (one joint or link at a time, in the coordinates of the estimates)
+    against integrate.rk4 / euler on the whole flat right-hand side (25), (17), with the
+    measurements q, P held or linear in time over the step (as the master's interpolate and
+    extrapolate holds give them). (G_B is taken at the step's mid-point by the kernel and at
+    each stage by the flat rates, so the moving measurements are compared without gravity.)"""
+    n, H, h_int = 3, 2e-3, 1e-3
+    rng = np.random.default_rng(11)
+    chain = random_chain(n, rng, g=g)
+    ell, L_B = rng.uniform(50, 300, n), rng.uniform(50, 300, n)
+    x = rng.normal(size=8 * n)
+    q, P = rng.normal(size=n), rng.normal(size=3 * n)
+    q_rate, P_rate = (5.0 * rng.normal(size=n), 5.0 * rng.normal(size=3 * n)) if moving else (np.zeros(n), np.zeros(3 * n))
+    tau, tau_a, F_star = rng.normal(0, 5, n), rng.normal(0, 5, n), rng.normal(0, 5, 3 * n)
+
+    def rates(s, x):
+        return chain.observer_rates(x, q + s * q_rate, tau, tau_a, F_star, P + s * P_rate, ell, L_B)
+
+    expected = rk4(rates, 0.0, x, H, h_int) if method == "rk4" else euler(rates, 0.0, x, H)
+    links = [vdc._link_lists(v) for v in (P, P_rate, F_star)]
+    new = chain.observer_advance(vdc.observer_state(x, n), method, H, h_int, q.tolist(), q_rate.tolist(),
+                                 links[0], links[1], tau.tolist(), tau_a.tolist(), links[2],
+                                 chain.observer_gains(ell, L_B))
+    new = vdc.flat_observer_state(new)
+    np.testing.assert_allclose(new, expected, rtol=1e-10, atol=1e-12)
+    assert np.abs(np.array(new) - x).max() > 1e-3          # it did integrate
+
+
+def test_plant_torque_response_is_a_new_recursion():
+    """plant_outputs_at (the earlier recursion plus the response to the change of tau) is
+    plant_outputs at the new tau."""
+    n = 6
+    rng = np.random.default_rng(5)
+    chain = random_chain(n, rng)
+    q, dq = rng.uniform(-2, 2, n).tolist(), rng.normal(size=n).tolist()
+    tau_1, tau_2 = rng.normal(0, 10, n).tolist(), rng.normal(0, 10, n).tolist()
+    direct = chain.plant_outputs(q, dq, tau_2)
+    via = chain.plant_outputs_at(chain.plant_outputs(q, dq, tau_1)[4], tau_2)
+    for a, b in zip(direct[:4], via[:4]):
+        np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("h_int", [2e-3, 7e-4])
+def test_plant_step_is_rk4_on_the_flat_state(h_int):
+    """plant_step (RK4 written out over q, qdot, with P only summed) is integrate.rk4 on the
+    flat state (q, qdot, P_x, P_y) with d/dt = (qdot, qddot, V_x, V_y), to the last bit, with
+    and without the first stage's rates given; P_phi is theta = the running sum of q, which
+    is RK4 on omega to rounding."""
+    n, H = 5, 2e-3
+    rng = np.random.default_rng(8)
+    chain = random_chain(n, rng)
+    q, dq, tau = (rng.normal(size=n).tolist() for _ in range(3))
+    P = (rng.normal(size=n).tolist(), rng.normal(size=n).tolist(), np.cumsum(q).tolist())
+
+    def rates(_, x):
+        ddq, Vx, Vy = chain.plant_rates(x[:n], x[n:2 * n], tau)[:3]
+        return x[n:2 * n] + ddq + Vx + Vy
+
+    expected = rk4(rates, 0.0, q + dq + P[0] + P[1], H, h_int)
+    for first in (None, chain.plant_rates(q, dq, tau)):
+        q1, dq1, P1 = chain.plant_step(q, dq, P, tau, H, h_int, first)
+        assert q1 + dq1 + P1[0] + P1[1] == expected
+    assert expected[:n] != q
+    assert P1[2] == np.cumsum(q1).tolist()
+
+    def with_omega(_, x):           # P_phi' = omega_i = qdot_1 + ... + qdot_i, integrated too
+        return rates(_, x[:4 * n]) + np.cumsum(x[n:2 * n]).tolist()
+
+    np.testing.assert_allclose(P1[2], rk4(with_omega, 0.0, q + dq + P[0] + P[1] + P[2], H, h_int)[4 * n:],
+                               rtol=1e-14, atol=1e-14)
+
+
+def test_rk4_stability_check_of_the_observers():
+    """|R(z)| = 1 at the real-axis limit; the section 7 gains at h_int = 1 ms are well inside
+    (fastest link mode -2.618 L_B = -524 1/s), L_B = 1064 is just outside."""
+    assert vdc.rk4_growth(-vdc.RK4_REAL_AXIS_LIMIT) == pytest.approx(1.0, abs=1e-12)
+    assert vdc.rk4_growth(-2.7) < 1 < vdc.rk4_growth(-2.8)
+    chain = paper_chain(2)
+    assert vdc.observer_integration_violations(chain, [200.0, 1063.0], [200.0, 200.0], 1e-3) == []
+    problems = vdc.observer_integration_violations(chain, [200.0, 1064.0], [200.0, 200.0], 1e-3)
+    assert len(problems) == 1 and problems[0].startswith(
+        "link observer (17), link 2: RK4 with h_int = 0.001 s is unstable for L_B[2] = 1064")
+    joint = vdc.observer_integration_violations(chain, [200.0, 200.0], [200.0, 2e5], 1e-3)
+    assert len(joint) == 1 and joint[0].startswith("joint observer (25), joint 2: RK4 with h_int = 0.001 s")
+
+
+def test_condition_44_along_a_run_is_the_velocity_limit():
+    """(44) holds exactly below velocity_limit."""
+    chain = paper_chain(2)
+    limit = float(vdc.velocity_limit(200.0, 100.0, math.sqrt(2)))
+    V = np.array([[[limit * 0.999, 0.0, 0.0], [0.0, limit * 1.001, 0.0]]])
+    margin = vdc.condition_44(chain, [200.0, 200.0], [100.0, 100.0], V)
+    assert margin.shape == (1, 2) and margin[0, 0] > 0 > margin[0, 1]

@@ -76,7 +76,7 @@ class ObserverFmu(RobotFmu):
     def advance(self, t, h):
         inputs = self.step_inputs(("q", "tau"), t)
         if inputs is None:
-            self.held_q, self.held_tau = self.q.tolist(), self.tau.tolist()
+            self.held_q, self.held_tau = self.q[:], self.tau[:]
             rate = self.rate
         else:
             def rate(s, state):

@@ -3,8 +3,10 @@
 Every robofmu FMU is a thin subclass of :class:`RobotFmu`. The layer adds what
 pythonfmu leaves out and what users importing the FMUs into other tools need:
 
-* vector variables with structured names (``q[1]``, ``q[2]``) backed by numpy
-  arrays, each with a unit and a description, and ``UnitDefinitions``;
+* vector variables with structured names (``q[1]``, ``q[2]``), each with a unit and a
+  description, and ``UnitDefinitions``; a vector parameter is a numpy array, a vector
+  input or output a Python list of floats of fixed length (the values the model reads and
+  writes every step: see the comment above :meth:`RobotFmu.get_real`);
 * ``ModelStructure/Outputs`` with each output's real input dependencies and
   ``ModelStructure/InitialUnknowns`` (pythonfmu writes neither);
 * outputs computed from the current state and inputs whenever they are read,
@@ -37,7 +39,8 @@ A model declares its variables in ``__init__`` and implements
 
 * ``setup()``: validate parameters (raise :class:`ModelError`), do the design
   computations and set the initial state;
-* ``compute_outputs()``: fill the output arrays from state, inputs and time;
+* ``compute_outputs()``: fill the outputs from state, inputs and time (``self.y[:] = values``:
+  the lists keep their identity and length);
 * ``advance(t, h)``: integrate the state over ``[t, t+h]``, inputs held or, when the master gave
   input derivatives, as :meth:`RobotFmu.step_inputs` says.
 """
@@ -109,6 +112,9 @@ class RobotFmu(Fmi2Slave):
         self.time = 0.0
         self._getters: dict[int, object] = {}
         self._setters: dict[int, object] = {}
+        self._elements: dict[int, tuple[list, int]] = {}  # vr -> (list, index) of vector inputs/outputs
+        self._get_plans: dict[tuple, object] = {}  # vrs -> batched access, see get_real
+        self._set_plans: dict[tuple, object] = {}
         self._units: dict[int, str] = {}
         self._dependencies: dict[str, tuple[str, ...]] = {}
         self._names_by_base: dict[str, list[str]] = {}
@@ -144,6 +150,8 @@ class RobotFmu(Fmi2Slave):
             setters = [partial(setattr, self, name)]
         else:
             values = np.broadcast_to(np.asarray(start, dtype=float), (size,)).copy()
+            if causality != Fmi2Causality.parameter:
+                values = values.tolist()
             setattr(self, name, values)
             names = [f"{name}[{i + 1}]" for i in range(size)]
             getters = [partial(getitem, values, i) for i in range(size)]
@@ -157,6 +165,8 @@ class RobotFmu(Fmi2Slave):
             vr = var.value_reference
             self._getters[vr] = get
             self._setters[vr] = set_
+            if size is not None and isinstance(values, list):
+                self._elements[vr] = (values, i)
             self._units[vr] = unit
             self._element_of[vr] = (name, None if size is None else i)
             if causality == Fmi2Causality.output:
@@ -259,11 +269,11 @@ class RobotFmu(Fmi2Slave):
         raise NotImplementedError
 
     # ------------------------------------------------------- input derivatives
-    def step_inputs(self, names: tuple[str, ...], t: float):
-        """The inputs ``names`` over the step from ``t``: None when none of them was given
-        derivatives for this step (they are held: read them as they are), else a function of the
-        time s returning a list per name of its values at s (:func:`robomodels.holds.taylor`; one
-        element for a scalar input). Values are cached per s (an RK4 substep asks for three)."""
+    def input_polynomials(self, names: tuple[str, ...]):
+        """The inputs ``names`` over the next step as polynomials (:func:`robomodels.holds.taylor`):
+        None when none of them was given derivatives for this step (they are held: read them as
+        they are), else per name (values as set, first derivatives, half second derivatives),
+        three lists (of one element for a scalar input)."""
         if not self._moving or not self._derived_inputs:
             return None
         layout = self._step_input_layouts.get(names)
@@ -273,9 +283,18 @@ class RobotFmu(Fmi2Slave):
         if members.isdisjoint(self._derived_inputs):
             return None
         get, zeros, half = self._derivatives.get, repeat(0.0), (0.5).__mul__
-        groups = [(getattr(self, name).tolist() if vector else [getattr(self, name)], list(map(get, first, zeros)),
-                   list(map(half, map(get, second, zeros))))
-                  for name, vector, first, second in groups_of]
+        return [(getattr(self, name)[:] if vector else [getattr(self, name)], list(map(get, first, zeros)),
+                 list(map(half, map(get, second, zeros))))
+                for name, vector, first, second in groups_of]
+
+    def step_inputs(self, names: tuple[str, ...], t: float):
+        """The inputs ``names`` over the step from ``t``: None when none of them was given
+        derivatives for this step (they are held: read them as they are), else a function of the
+        time s returning a list per name of its values at s (:func:`robomodels.holds.taylor`; one
+        element for a scalar input). Values are cached per s (an RK4 substep asks for three)."""
+        groups = self.input_polynomials(names)
+        if groups is None:
+            return None
         cache: dict[float, list] = {t: [u for u, _, _ in groups]}     # w = 0: the values as set
 
         def at(s: float) -> list:
@@ -444,29 +463,80 @@ class RobotFmu(Fmi2Slave):
             raise
         self._outputs_stale = False
 
+    # A host asks for the same value references step after step (a master's batched
+    # exchanges), and mostly whole vectors in order. For a request of vector inputs/outputs
+    # only, the plan made at the first call cuts it into runs of consecutive elements of one
+    # list: a get concatenates the runs' slices, a set assigns them (one list slice per run).
+    # Measured on CPython 3.11: ~10 ns a value for the runs of a VDC FMU, against 40-60 ns
+    # element by element on numpy arrays (scalar boxing, item stores) and 250-500 ns for
+    # each numpy slice assignment a model made to fill an array; the values themselves are
+    # lists of floats because that is what the models compute (robomodels works on floats).
+    # Requests with a scalar or a parameter go through pythonfmu's getters and setters.
+    def _new_plan(self, plans: dict, key: tuple[int, ...]):
+        """The runs of a request, cached in ``plans``: [(list, first, stop, position in the
+        request)] for maximal runs of consecutive elements of one list (a whole list: first =
+        None), or False when an element is a scalar or a parameter."""
+        if len(plans) > 1000:   # a host that never asks the same twice: do not grow without bound
+            plans.clear()
+        runs: list[list] = []
+        for position, vr in enumerate(key):
+            element = self._elements.get(vr)
+            if element is None:
+                plans[key] = False
+                return False
+            values, index = element
+            last = runs[-1] if runs else None
+            if last is not None and last[0] is values and last[2] == index:
+                last[2] += 1
+            else:
+                runs.append([values, index, index + 1, position])
+        plan = plans[key] = [(values, None, stop, position) if first == 0 and stop == len(values)
+                             else (values, first, stop, position) for values, first, stop, position in runs]
+        return plan
+
     def get_real(self, vrs: Sequence[int]) -> list[float]:
         if self._outputs_stale:
             self._refresh_outputs()
         if self._moving and not self._to_advance.isdisjoint(vrs):   # a host reading an input
             self._end_input_polynomials()
-        getters = self._getters
-        try:
-            return [getters[vr]() for vr in vrs]
-        except KeyError:        # the shim's fmi2GetRealOutputDerivatives: only hidden references
-            if vrs[0] >= PLAIN_VR_LIMIT:
-                return self._output_derivative_values(vrs)
-            raise
+        key = tuple(vrs)
+        plan = self._get_plans.get(key)
+        if plan is None:
+            plan = self._new_plan(self._get_plans, key)
+        if plan is False:
+            getters = self._getters
+            try:
+                return [getters[vr]() for vr in vrs]
+            except KeyError:    # the shim's fmi2GetRealOutputDerivatives: only hidden references
+                if vrs[0] >= PLAIN_VR_LIMIT:
+                    return self._output_derivative_values(vrs)
+                raise
+        out: list[float] = []
+        for values, first, stop, _ in plan:
+            out += values if first is None else values[first:stop]
+        return out
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
-        setters = self._setters
-        try:
-            for vr, value in zip(vrs, values):
-                setters[vr](value)
-        except KeyError:        # the shim's fmi2SetRealInputDerivatives: only hidden references
-            if vrs[0] >= PLAIN_VR_LIMIT:
-                self._take_input_derivatives(vrs, values)
-                return
-            raise
+        key = tuple(vrs)
+        plan = self._set_plans.get(key)
+        if plan is None:
+            plan = self._new_plan(self._set_plans, key)
+        if plan is False:
+            setters = self._setters
+            try:
+                for vr, value in zip(vrs, values):
+                    setters[vr](value)
+            except KeyError:    # the shim's fmi2SetRealInputDerivatives: only hidden references
+                if vrs[0] >= PLAIN_VR_LIMIT:
+                    self._take_input_derivatives(vrs, values)
+                    return
+                raise
+        else:
+            for target, first, stop, position in plan:
+                if first is None:
+                    target[:] = values[position:position + stop]
+                else:
+                    target[first:stop] = values[position:position + stop - first]
         if self._moving:
             self._reset_input_derivatives(vrs)
         self._outputs_stale = True

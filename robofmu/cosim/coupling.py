@@ -11,7 +11,8 @@ FMUs' feedthrough dependencies (:mod:`robofmu.cosim.schedule`).
   stepped, and the outputs that later FMUs read (or that the feedthrough pass does not get
   again) are got right after its step. Then the feedthrough part of the resolution at t_k + H,
   where a set whose values equal those last sent is skipped, and so is a get of outputs got
-  after the FMU's step with nothing sent to it since.
+  after the FMU's step with nothing sent to it since. A set before a step is skipped by the
+  same rule (a plant's torques, sent in the previous step's feedthrough pass, usually are).
 * :class:`OncePerStep`: libcosim's (and fmpy.ssp's) exchange, which holds every input constant
   (a scenario's holds are not applied: one warning says so). Each step sets every connected
   input from the values transferred at the previous point, steps every FMU, reads every
@@ -24,7 +25,8 @@ FMUs' feedthrough dependencies (:mod:`robofmu.cosim.schedule`).
 
 In Jacobi and Gauss-Seidel the same resolution runs in initialisation mode (so that FMUs
 whose initial state follows an input start consistent) and right after it; recorded
-parameters and unconnected inputs are read once after initialisation.
+parameters and unconnected inputs are read once after initialisation, and outputs that only
+the record reads at each recorded point (the plan's ``record`` phase), not every step.
 
 **Holds** (the scenario's ``experiment.hold`` and ``[holds]``; :mod:`robomodels.holds` defines
 each one). Under the default ``zero-order`` the plans are the ones above. Any other hold is the
@@ -273,7 +275,8 @@ class Jacobi:
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
                         after_initialize=schedule.full + tuple(constants) + holds.after_initialize(),
-                        step=step, record=(), record_slots=tuple(record_slots), notes=holds.notes).check()
+                        step=step, record=schedule.record, record_slots=tuple(record_slots),
+                        notes=holds.notes).check()
 
 
 @dataclass(frozen=True)
@@ -311,9 +314,9 @@ class GaussSeidel:
                 after_step[action.instance].append(action)
         step: list[Action] = []
         for i in order:
-            if inputs[i]:
+            if inputs[i]:   # unchanged since the last pass (e.g. a plant's torques): nothing to send
                 vrs, slots, indices = zip(*inputs[i])
-                step.append(Action(Kind.SET_REAL, i, vrs, slots, inputs=indices))
+                step.append(Action(Kind.SET_REAL, i, vrs, slots, skip=Skip.UNCHANGED_INPUTS, inputs=indices))
             step.append(Action(Kind.DO_STEP, i))
             step += after_step[i]
         for a in schedule.feedthrough:
@@ -327,7 +330,7 @@ class GaussSeidel:
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
                         after_initialize=schedule.full + tuple(constants) + holds.after_initialize(),
-                        step=step, record=(), record_slots=tuple(record_slots),
+                        step=step, record=schedule.record, record_slots=tuple(record_slots),
                         notes={"order": [names[i] for i in order], **holds.notes}).check()
 
 

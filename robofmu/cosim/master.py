@@ -44,7 +44,8 @@ INVALID_PARAMETER = "invalid parameter: "
 
 
 class RunFailed(RobofmuError):
-    """A run that diverged or whose FMU failed; ``partial`` holds what was recorded until then.
+    """A run that diverged or whose FMU failed; ``partial`` holds what was recorded until then,
+    ``warnings`` the FMUs' logged warnings (design conditions often say why a run diverged).
     ``diverged``: a value or state left the finite range (the master's check, or an FMU that
     says "diverged", as robofmu's do), rather than some other FMU error."""
 
@@ -52,6 +53,7 @@ class RunFailed(RobofmuError):
         super().__init__(message)
         self.time = time
         self.partial = partial
+        self.warnings: list[str] = []
 
     @property
     def diverged(self) -> bool:
@@ -284,6 +286,7 @@ class CoSimulation:
                 if signum is not None:        # the FMU failed because of the interrupt
                     raise RunInterrupted(signum, reached, s.stop, self._frame(times[:rows], data[:rows])) from None
                 failure.partial = self._frame(times[:rows], data[:rows])
+                failure.warnings = self.log.warnings()
                 raise
             except KeyboardInterrupt as interrupt:
                 lifetime.take()

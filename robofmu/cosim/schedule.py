@@ -6,9 +6,11 @@ testable on their own.
 
 * :func:`feedthrough_schedule`: the order in which to get outputs and set inputs so that every
   output that depends directly on inputs is evaluated after those inputs are set. Nodes are
-  the outputs the run needs (connected or recorded) and the connected inputs; edges go from an
-  output to the inputs it feeds and from an input to the outputs of the same FMU that depend
-  on it directly. A cycle is a real algebraic loop: an error naming its variables.
+  the outputs the exchange gets and the connected inputs; edges go from an output to the
+  inputs it feeds and from an input to the outputs of the same FMU that depend on it directly.
+  A cycle is a real algebraic loop: an error naming its variables. Outputs that are only
+  recorded (connected to nothing) are got in the exchange too, unless points are recorded
+  every m > 1 steps: then they are got when a point is recorded (``record``).
 * :func:`stepping_order`: the order in which gauss-seidel steps the FMUs.
 """
 from __future__ import annotations
@@ -29,15 +31,19 @@ class AlgebraicLoop(RobofmuError):
 class Schedule:
     """The exchange of a scenario at a communication point, as plan actions.
 
-    ``full``: every needed output got and every connected input set, in topological order of
-    the feedthrough graph (batched: consecutive gets of one FMU into contiguous slots, sets of
-    one FMU). ``feedthrough``: only the part whose values change when inputs change (inputs
-    some output depends on, and outputs that depend on inputs).
+    ``full``: every connected output got and every connected input set, in topological order
+    of the feedthrough graph (batched: consecutive gets of one FMU into contiguous slots, sets
+    of one FMU). ``feedthrough``: only the part whose values change when inputs change (inputs
+    some output depends on, and outputs that depend on inputs). ``record``: one get per FMU of
+    the outputs that only the record reads, for the moment a point is recorded: after the
+    exchange no input changes, so they read what a get in the exchange would have read, and
+    between recorded points nothing reads them.
     """
 
     instances: tuple[str, ...]
     full: tuple[Action, ...]
     feedthrough: tuple[Action, ...]
+    record: tuple[Action, ...]
     slot_of: dict[tuple[str, str], int]               # (instance, output) -> slot in the value bus
     source_of: dict[tuple[str, str], tuple[str, str]]  # connected input -> its output
     input_index: dict[tuple[str, str], int]            # connected input -> index in the sent-values memory
@@ -60,9 +66,14 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
     for c in scenario.connections:
         if (c.source, c.output) not in outputs:
             outputs.append((c.source, c.output))
+    # Outputs that only the record reads: with a point recorded every m > 1 steps they are got
+    # at those points only (m - 1 of m gets of their values saved, for one more call per FMU at
+    # a point: measured ~1 us a call, ~60 ns a value); with m = 1 they stay in the exchange.
+    recorded_only: list[tuple[str, str]] = []
     for inst, var in scenario.record:
-        if scenario.instances[inst].fmu.variables[var].causality == "output" and (inst, var) not in outputs:
-            outputs.append((inst, var))
+        if scenario.instances[inst].fmu.variables[var].causality == "output" and \
+                (inst, var) not in outputs and (inst, var) not in recorded_only:
+            (recorded_only if scenario.record_every > 1 else outputs).append((inst, var))
 
     def depends_on(inst, var):
         return [i for i in scenario.instances[inst].fmu.output_dependencies.get(var, ())
@@ -82,8 +93,10 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
         for input_ in depends_on(inst, var):
             edge(("in", inst, input_), ("out", inst, var))
 
-    # Kahn's algorithm; ties go to the earliest instance, sets before gets, so that
-    # exchanges with one FMU batch into few calls.
+    # Kahn's algorithm; ties go first to the FMU and kind (set or get) of the node just
+    # taken, then to the earliest instance, sets before gets, so that exchanges with one
+    # FMU batch into few calls (else a vector output feeding a vector input alternates
+    # get, set, get, ... element by element: two FMI calls per element).
     def key(node):
         return (index[node[1]], 0 if node[0] == "in" else 1, node[2])
 
@@ -91,7 +104,11 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
     heapq.heapify(ready)
     order = []
     while ready:
-        _, node = heapq.heappop(ready)
+        same = [item for item in ready if order and item[1][:2] == order[-1][:2]]
+        item = min(same) if same else ready[0]
+        ready.remove(item)
+        heapq.heapify(ready)
+        node = item[1]
         order.append(node)
         for succ in successors[node]:
             indegree[succ] -= 1
@@ -101,9 +118,19 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
         raise AlgebraicLoop(f"{scenario.label}: algebraic loop through direct feedthrough: "
                             f"{_describe_cycle([n for n in nodes if indegree[n] > 0], successors)}")
 
-    # Slots in the order the outputs are got, so each get action fills a contiguous run.
+    # Slots in the order the outputs are got, so each get action fills a contiguous run; then
+    # the recorded-only outputs, grouped by FMU.
     slot_of = {(inst, var): k for k, (inst, var) in
                enumerate((inst, var) for kind, inst, var in order if kind == "out")}
+    record: list[Action] = []
+    for inst in names:
+        variables = [var for i, var in recorded_only if i == inst]
+        if variables:
+            first = len(slot_of)
+            slot_of.update({(inst, var): first + k for k, var in enumerate(variables)})
+            record.append(Action(Kind.GET_REAL, index[inst],
+                                 tuple(scenario.instances[inst].fmu.variables[v].value_reference for v in variables),
+                                 tuple(range(first, first + len(variables)))))
     feeds_through = {(inst, i) for inst, var in outputs for i in depends_on(inst, var)}
 
     def actions_of(selected) -> tuple[Action, ...]:
@@ -127,8 +154,8 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
 
     feedthrough_nodes = [n for n in order if (n[0] == "in" and (n[1], n[2]) in feeds_through)
                          or (n[0] == "out" and depends_on(n[1], n[2]))]
-    return Schedule(tuple(names), actions_of(order), actions_of(feedthrough_nodes), slot_of, source_of,
-                    input_index)
+    return Schedule(tuple(names), actions_of(order), actions_of(feedthrough_nodes), tuple(record), slot_of,
+                    source_of, input_index)
 
 
 def _describe_cycle(remaining: list[tuple], successors: dict) -> str:

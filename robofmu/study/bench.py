@@ -8,7 +8,11 @@ Prints, measured in one run:
   for the same number of steps, a plain fmpy loop over the same three FMUs
   (one get, one set, one doStep each per step), and fmpy's native container
   FMU running them: the cost floor;
-and the ratios between them. A benchmark, not a test: it asserts nothing.
+and the ratios between them; then the VDC chains humaloja_vdc2, 4, 8, 16 (each to its
+stop time): their per-step cost, a least-squares fit a + b n over the number of links n
+(b: the cost per added link), the ratio humaloja_vdc2 / khelfi_p2p_roo per step, and the
+check of the 2- and 4-link runs against their shipped reference CSVs. A benchmark, not a
+test: it asserts nothing.
 """
 from __future__ import annotations
 
@@ -135,16 +139,68 @@ def plain_fmpy_loop(fmu: Path, n_steps: int, step: float, unzip_dir: Path) -> fl
     return elapsed
 
 
+VDC_LINKS = (2, 4, 8, 16)
+
+
+def loop_cost(scenario):
+    """(end-to-end seconds, us per step in the stepping loop (the FMI calls with the models
+    inside them and the master, as ``robofmu run --profile`` counts them), the frame)."""
+    from ..cosim.master import CoSimulation
+
+    cosimulation = CoSimulation(scenario, profile=True)
+    seconds, frame = timed(cosimulation.run)
+    return seconds, cosimulation.seconds_in_loop / scenario.n_steps * 1e6, frame
+
+
+def vdc_chains(fmu_dir: Path, stop: float | None, progress=nothing):
+    """Run humaloja_vdc<n> for n in VDC_LINKS: per n (end-to-end seconds, us per step in the
+    loop, steps, stop, the time reached or the failure, the check against the shipped
+    reference CSV where there is one)."""
+    from ..cosim.compare import compare
+    from ..cosim.master import RunFailed
+    from ..cosim.results import read_result
+    from ..cosim.scenario import load_scenario, with_overrides
+
+    runs = {}
+    for n in VDC_LINKS:
+        scenario = with_overrides(load_scenario(shipped("scenarios") / f"humaloja_vdc{n}.toml", fmu_dir), stop=stop)
+        try:
+            seconds, per_step, frame = loop_cost(scenario)
+            outcome = f"ran to t = {frame['time'].iloc[-1]:g} s"
+        except RunFailed as failure:
+            seconds = per_step = frame = None
+            outcome = f"stopped: {failure}; " + "; ".join(failure.warnings)
+        check = None
+        reference_path = shipped("scenarios") / "reference" / f"humaloja_vdc{n}.csv"
+        if frame is not None and reference_path.is_file():
+            reference = read_result(reference_path)
+            check = compare(frame, reference[reference["time"] <= scenario.stop + 1e-12], rtol=1e-7, atol=1e-9)
+        runs[n] = (seconds, per_step, scenario.n_steps, scenario.stop, outcome, check)
+        progress(f"humaloja_vdc{n}, profiled loop")
+    return runs
+
+
+def linear_fit(ns, costs):
+    """(a, b, largest relative residual) of the least-squares cost = a + b n."""
+    import numpy as np
+
+    ns, costs = np.asarray(ns, dtype=float), np.asarray(costs, dtype=float)
+    b, a = np.polyfit(ns, costs, 1)
+    return float(a), float(b), float(np.max(np.abs(costs - (a + b * ns)) / costs))
+
+
 def timed(function, *args):
     started = time.perf_counter()
     value = function(*args)
     return time.perf_counter() - started, value
 
 
-STAGES = 8 + len(HELD) + 1   # the measurements bench() reports progress of (with libcosimpy installed)
+STAGES = 8 + len(HELD) + 1 + 5   # the measurements bench() reports progress of (with libcosimpy
+                                 # installed; the last 5: khelfi_p2p_roo profiled, four VDC chains)
 
 
-def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None:
+def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=print,
+          progress=nothing) -> None:
     """Run the benchmark and ``out`` its report lines (``robofmu bench``); ``progress(label)``
     after each measurement."""
     import importlib.util
@@ -186,6 +242,9 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
         container = build_container(trivial, tmp, scenario.step)
         floor_container = container_run(container, n, scenario.step)
         progress("3 trivial FMUs, fmpy container FMU")
+    _, khelfi_per_step, _ = loop_cost(scenario)
+    progress("khelfi_p2p_roo, profiled loop")
+    chains = vdc_chains(fmu_dir, vdc_stop, progress)
     # numerics: the internal steps behind these numbers, and the shipped reference
     finer = simulate(with_overrides(scenario, settings={"plant.h_int": 1e-4, "observer.h_int": 1e-4}))
     angles = [c for c in result.columns if c.startswith("plant.q[")]
@@ -217,8 +276,29 @@ def bench(fmu_dir=None, stop: float = 10.0, out=print, progress=nothing) -> None
         out(f"  hold {hold} / zero-order ({ordering}): {seconds / base:.2f}")
     if libcosim is not None:
         out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
+    out("VDC chains (humaloja_vdc<n>, H = 2 ms; us/step of the stepping loop, as run --profile):")
+    per_step = {}
+    for links, (seconds, cost, steps, stop, outcome, _) in chains.items():
+        if seconds is None:
+            out(f"  {links:2d} links  {outcome}")
+            continue
+        per_step[links] = cost
+        out(f"  {links:2d} links, robofmu master         {seconds:8.3f} s  {cost:8.1f} us/step  "
+            f"({steps} steps, {outcome})")
+    if len(per_step) > 2:
+        a, b, residual = linear_fit(list(per_step), list(per_step.values()))
+        out(f"  fit over n = {', '.join(map(str, per_step))}: {a:.1f} + {b:.2f} n us/step, "
+            f"{b:.2f} us per added link (largest residual {100 * residual:.1f} %)")
+    if 2 in per_step:
+        out(f"  humaloja_vdc2 / khelfi_p2p_roo per step  {per_step[2] / khelfi_per_step:6.2f} "
+            f"(khelfi_p2p_roo: {khelfi_per_step:.1f} us/step in the loop)")
     out("numerics:")
     out(f"  max |q - q(h_int = 1e-4)| = {finer_deviation:.2e} rad (default h_int = 1e-3 s)")
     out(f"  against scenarios/reference/khelfi_p2p_roo.csv (rtol 1e-7, atol 1e-9): "
         f"{'within' if reference_check.within else 'NOT within'}, "
         f"max deviation {reference_check.table['max_abs'].max():.2e}")
+    for links, (_, _, _, stop, _, check) in chains.items():
+        if check is not None:
+            out(f"  humaloja_vdc{links} ({stop:g} s) against scenarios/reference/humaloja_vdc{links}.csv (rtol 1e-7, "
+                f"atol 1e-9): {'within' if check.within else 'NOT within'}, "
+                f"max deviation {check.table['max_abs'].max():.2e}")
