@@ -158,6 +158,10 @@ def _run(args) -> int:
     elapsed = time.perf_counter() - started
     for warning in frame.attrs.get("warnings", []):
         print(f"robofmu: warning: {warning}", file=sys.stderr)
+    stopped = frame.attrs.get("stopped")
+    if stopped:
+        print(f"robofmu: note: {stopped[0]} asked to stop at t = {stopped[1]:.6g} s (fmi2Discard with "
+              "fmi2Terminated); the run ends there", file=sys.stderr)
     write_result(frame, out, inputs)
     removed = remove_partials(out)
     ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
@@ -169,9 +173,10 @@ def _run(args) -> int:
 
         scenario = export_scenario(scenario)   # the step libcosim ran at
     where = "standard output" if to_stdout else out
-    print(f"{scenario.label}: {scenario.n_steps} steps of {scenario.step:g} s ({ordering}) "
-          f"to t = {scenario.stop:g} s in {elapsed:.2f} s -> {where} ({len(frame)} rows, "
-          f"{len(frame.columns) - 1} signals)"
+    steps = round((frame["time"].iloc[-1] - scenario.start) / scenario.step) if stopped else scenario.n_steps
+    print(f"{scenario.label}: {steps} steps of {scenario.step:g} s ({ordering}) "
+          f"to t = {frame['time'].iloc[-1] if stopped else scenario.stop:g} s in {elapsed:.2f} s -> {where} "
+          f"({len(frame)} rows, {len(frame.columns) - 1} signals)"
           + (f"; removed the older {', '.join(p.name for p in removed)}" if removed else ""), file=report)
     if args.profile:
         print(f"where a step's time goes ({frame.attrs['loop']} loop; FMI calls with the model inside them, "

@@ -67,7 +67,7 @@ def test_not_toml(tmp_path, fmu_dir):
     (("q0 = [3.0, -2.0]", 'q0 = ["a", "b"]'), "fmus.plant.parameters.q0: expected a finite number"),
     (("q0 = [3.0, -2.0]", "q0 = [3.0, -2.0, 1.0]"), "parameters.q0: expected 2 values"),
     (("q0 = [3.0, -2.0]", "qzero = 1.0"), "BN2DoF has no variable 'qzero'"),
-    (("q0 = [3.0, -2.0]", "q = 1.0"), "'q' is an output of BN2DoF, not a parameter"),
+    (("q0 = [3.0, -2.0]", "q = 1.0"), "'q[1]' is an output (initial=\"calculated\") of BN2DoF, which cannot be set"),
     (("step = 1e-3", "step = 0.0"), "experiment.step = 0.0: must be a positive"),
     (("step = 1e-3", "step = -1e-3"), "experiment.step = -0.001: must be a positive"),
     (("stop = 0.01", "stop = 0.0105"), "is not a whole multiple of the step"),

@@ -29,7 +29,8 @@ parameters and unconnected inputs are read once after initialisation, and output
 the record reads at each recorded point (the plan's ``record`` phase), not every step.
 
 **Holds** (the scenario's ``experiment.hold`` and ``[holds]``; :mod:`robomodels.holds` defines
-each one). Under the default ``zero-order`` the plans are the ones above. Any other hold is the
+each one) apply to Real inputs only (:func:`held`: Integer, Boolean and String inputs keep their
+value over a step). Under the default ``zero-order`` the plans are the ones above. Any other hold is the
 zero-order plan plus (:class:`_Holds`):
 
 * a history of each held source output's samples (bus slots y_k, y_{k-1}, ...), shifted by one
@@ -61,30 +62,81 @@ from dataclasses import dataclass
 
 from robomodels.holds import signal_of
 
-from .plan import Action, CallPlan, Clock, Kind, Skip
+from .plan import GET, GETS, SET, SETS, Action, CallPlan, Clock, Kind, Skip
 from .scenario import ORDERINGS, Scenario
 from .schedule import Schedule, feedthrough_schedule, stepping_order
 
 
+def held(scenario: Scenario, connection) -> str:
+    """The hold a connection gets: its own or the experiment's for a Real input; an Integer,
+    Boolean or String input keeps its value over the step (zero-order: a hold interpolates
+    numbers between samples, which such a value has no meaning for)."""
+    target = scenario.instances[connection.target].fmu.variables[connection.input]
+    return scenario.hold_of(connection) if target.type == "Real" else "zero-order"
+
+
+def _changes(variable) -> bool:
+    """Whether a variable the exchange does not get may change during the run: locals and other
+    continuous or discrete non-inputs (read at every recorded point); parameters, constants and
+    unconnected inputs keep the value they have after initialisation (read once)."""
+    return variable.causality not in ("parameter", "calculatedParameter", "input") \
+        and variable.variability in ("continuous", "discrete")
+
+
+def typed_gets(scenario: Scenario, names: list[str], items: list[tuple[str, str]],
+               slot_names: list[str]) -> tuple[list[Action], dict[tuple[str, str], int]]:
+    """One get per instance and FMI type family of ``items`` ((instance, variable), in their
+    order within a group) into new contiguous slots appended to ``slot_names``; returns the
+    gets and each item's slot."""
+    groups: dict[tuple[str, Kind], list[str]] = {}
+    for inst, var in items:
+        variables = groups.setdefault((inst, GET[scenario.variable(inst, var).type]), [])
+        if var not in variables:
+            variables.append(var)
+    actions, slot_of = [], {}
+    for (inst, kind), variables in groups.items():
+        first = len(slot_names)
+        for var in variables:
+            slot_of[(inst, var)] = len(slot_names)
+            slot_names.append(f"{inst}.{var}")
+        actions.append(Action(kind, names.index(inst),
+                              tuple(scenario.variable(inst, v).value_reference for v in variables),
+                              tuple(range(first, len(slot_names)))))
+    return actions, slot_of
+
+
+def typed_sets(scenario: Scenario, names: list[str], items: list[tuple[str, str, int, int]],
+               skip: Skip = Skip.NEVER) -> list[Action]:
+    """One set per instance and FMI type family of ``items`` ((instance, input, bus slot,
+    sent-values index)), in the order of the items within a group."""
+    groups: dict[tuple[str, Kind], list[tuple[int, int, int]]] = {}
+    for inst, var, slot, index in items:
+        variable = scenario.variable(inst, var)
+        groups.setdefault((inst, SET[variable.type]), []).append((variable.value_reference, slot, index))
+    return [Action(kind, names.index(inst), tuple(v for v, _, _ in group), tuple(s for _, s, _ in group),
+                   skip=skip, inputs=tuple(i for _, _, i in group))
+            for (inst, kind), group in groups.items()]
+
+
 def _record_slots(scenario: Scenario, schedule: Schedule, names: list[str]):
     """Record slots for Jacobi and Gauss-Seidel: outputs from the bus, a connected input as its
-    source output, anything else (parameters, unconnected inputs) read once after
-    initialisation into slots of its own past the outputs. Returns (slot names, record slots,
-    the gets of those constants)."""
+    source output; locals (and other variables that change but the exchange does not get) got
+    at every recorded point into slots of their own past the outputs, the rest (parameters,
+    unconnected inputs) read once after initialisation. Returns (slot names, record slots,
+    the gets after initialisation, the gets at a recorded point)."""
     slot_names = schedule.slot_names
-    record_slots, constants = [], []
-    for inst, var in scenario.record:
-        if (inst, var) in schedule.slot_of:
-            record_slots.append(schedule.slot_of[(inst, var)])
-        elif (inst, var) in schedule.source_of:
-            record_slots.append(schedule.slot_of[schedule.source_of[(inst, var)]])
-        else:
-            slot = len(slot_names)
-            slot_names.append(f"{inst}.{var}")
-            vr = scenario.instances[inst].fmu.variables[var].value_reference
-            constants.append(Action(Kind.GET_REAL, names.index(inst), (vr,), (slot,)))
-            record_slots.append(slot)
-    return slot_names, record_slots, constants
+    record = scenario.fmu_record
+    others = [(inst, var) for inst, var in record
+              if (inst, var) not in schedule.slot_of and (inst, var) not in schedule.source_of]
+    changing, slot_of = typed_gets(scenario, names, [i for i in others if _changes(scenario.variable(*i))],
+                                   slot_names)
+    constants, constant_slot = typed_gets(scenario, names, [i for i in others if not _changes(scenario.variable(*i))],
+                                          slot_names)
+    slot_of.update(constant_slot)
+    record_slots = [schedule.slot_of[item] if item in schedule.slot_of
+                    else schedule.slot_of[schedule.source_of[item]] if item in schedule.source_of
+                    else slot_of[item] for item in record]
+    return slot_names, record_slots, constants, changing
 
 
 class _Holds:
@@ -109,10 +161,12 @@ class _Holds:
         self.inputs: dict[int, list] = {i: [] for i in range(len(names))}
         variables = {n: scenario.instances[n].fmu.variables for n in names}
         for c in scenario.connections:
+            if variables[c.target][c.input].type != "Real":
+                continue                                 # an Integer, Boolean or String is never held
             self.inputs[names.index(c.target)].append(
                 (c, variables[c.target][c.input].value_reference, schedule.slot_of[(c.source, c.output)],
                  schedule.input_index[(c.target, c.input)]))
-        self.active = any(scenario.hold_of(c) != "zero-order" for c in scenario.connections)
+        self.active = any(held(scenario, c) != "zero-order" for c in scenario.connections)
         self._allocate_derivative_slots()
 
     @property
@@ -238,12 +292,16 @@ class _Holds:
                 stencil = (self.derivative_slot[(slot, order)],)
                 derivatives.setdefault((order, (1.0,), 0), []).append((vr, stencil, index))
         if redirect:
-            # gauss-seidel: the set right before this step takes y_k from the history
-            last = out[-1] if out else None
+            # gauss-seidel: the Real set right before this step (among its sets of each type)
+            # takes y_k from the history
+            k = len(out) - 1
+            while k >= 0 and out[k].kind in SETS and out[k].instance == i and out[k].kind != Kind.SET_REAL:
+                k -= 1
+            last = out[k] if k >= 0 else None
             if last is None or last.kind != Kind.SET_REAL or last.instance != i:
                 raise AssertionError("a source can only be ahead of a target that is set right before its step")
-            out[-1] = Action(Kind.SET_REAL, i, last.vrs, tuple(redirect.get(v, s) for v, s in zip(last.vrs, last.slots)),
-                             skip=last.skip, inputs=last.inputs)
+            out[k] = Action(Kind.SET_REAL, i, last.vrs, tuple(redirect.get(v, s) for v, s in zip(last.vrs, last.slots)),
+                            skip=last.skip, inputs=last.inputs)
         before = [Action(Kind.SET_REAL_INPUT_DERIVATIVES, i, tuple(v for v, _, _ in items),
                          tuple(s for _, stencil, _ in items for s in stencil), inputs=tuple(k for _, _, k in items),
                          order=order, weights=weights, power=power)
@@ -268,14 +326,14 @@ class Jacobi:
     def plan(self, scenario: Scenario) -> CallPlan:
         schedule = feedthrough_schedule(scenario)
         names = list(scenario.instances)
-        slot_names, record_slots, constants = _record_slots(scenario, schedule, names)
+        slot_names, record_slots, constants, changing = _record_slots(scenario, schedule, names)
         steps = tuple(Action(Kind.DO_STEP, i) for i in range(len(names)))
         holds = _Holds(scenario, schedule, names, slot_names, self.name)
         step = holds.step(steps + schedule.full)
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
                         after_initialize=schedule.full + tuple(constants) + holds.after_initialize(),
-                        step=step, record=schedule.record, record_slots=tuple(record_slots),
+                        step=step, record=schedule.record + tuple(changing), record_slots=tuple(record_slots),
                         notes=holds.notes).check()
 
 
@@ -294,33 +352,32 @@ class GaussSeidel:
         schedule = feedthrough_schedule(scenario)
         names = list(scenario.instances)
         order = [names.index(n) for n in (self.order or stepping_order(scenario))]
-        slot_names, record_slots, constants = _record_slots(scenario, schedule, names)
-        # An FMU's connected inputs are set right before its step (one call) ...
-        inputs: dict[int, list[tuple[int, int, int]]] = {i: [] for i in range(len(names))}
+        slot_names, record_slots, constants, changing = _record_slots(scenario, schedule, names)
+        # An FMU's connected inputs are set right before its step (one call per type) ...
+        inputs: dict[int, list[tuple[str, str, int, int]]] = {i: [] for i in range(len(names))}
         for (target, input_), source in schedule.source_of.items():
-            vr = scenario.instances[target].fmu.variables[input_].value_reference
-            inputs[names.index(target)].append((vr, schedule.slot_of[source], schedule.input_index[(target, input_)]))
+            inputs[names.index(target)].append((target, input_, schedule.slot_of[source],
+                                                schedule.input_index[(target, input_)]))
         # ... and its outputs got right after, where the feedthrough pass at t_k + H does not get
         # them again or an FMU stepping later reads them first.
-        refreshed = {slot for a in schedule.feedthrough if a.kind == Kind.GET_REAL for slot in a.slots}
+        refreshed = {slot for a in schedule.feedthrough if a.kind in GETS for slot in a.slots}
         position = {i: k for k, i in enumerate(order)}
         after_step: dict[int, list[Action]] = {i: [] for i in range(len(names))}
         for action in schedule.full:
-            if action.kind != Kind.GET_REAL:
+            if action.kind not in GETS:
                 continue
             read_later = {slot for j in order if position[j] > position[action.instance]
-                          for _, slot, _ in inputs[j]}
+                          for _, _, slot, _ in inputs[j]}
             if any(slot not in refreshed or slot in read_later for slot in action.slots):
                 after_step[action.instance].append(action)
         step: list[Action] = []
         for i in order:
-            if inputs[i]:   # unchanged since the last pass (e.g. a plant's torques): nothing to send
-                vrs, slots, indices = zip(*inputs[i])
-                step.append(Action(Kind.SET_REAL, i, vrs, slots, skip=Skip.UNCHANGED_INPUTS, inputs=indices))
+            # one set per type; skipped when unchanged since the last pass (e.g. a plant's torques)
+            step += typed_sets(scenario, names, inputs[i], skip=Skip.UNCHANGED_INPUTS)
             step.append(Action(Kind.DO_STEP, i))
             step += after_step[i]
         for a in schedule.feedthrough:
-            if a.kind == Kind.SET_REAL:
+            if a.kind in SETS:
                 step.append(Action(a.kind, a.instance, a.vrs, a.slots, skip=Skip.UNCHANGED_INPUTS, inputs=a.inputs))
             else:
                 step.append(Action(a.kind, a.instance, a.vrs, a.slots,
@@ -330,7 +387,7 @@ class GaussSeidel:
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
                         after_initialize=schedule.full + tuple(constants) + holds.after_initialize(),
-                        step=step, record=schedule.record, record_slots=tuple(record_slots),
+                        step=step, record=schedule.record + tuple(changing), record_slots=tuple(record_slots),
                         notes={"order": [names[i] for i in order], **holds.notes}).check()
 
 
@@ -346,24 +403,11 @@ class OncePerStep:
 
     def plan(self, scenario: Scenario) -> CallPlan:
         names = list(scenario.instances)
-        index = {n: i for i, n in enumerate(names)}
-        variables = {n: scenario.instances[n].fmu.variables for n in names}
         schedule = feedthrough_schedule(scenario) if self.initial_exchange else None
         slot_names = schedule.slot_names if schedule else []
-        # connected outputs, per instance (in order of first appearance) in contiguous slots
-        per_instance: dict[str, list[str]] = {}
-        for c in scenario.connections:
-            if c.output not in per_instance.setdefault(c.source, []):
-                per_instance[c.source].append(c.output)
-        out_slot: dict[tuple[str, str], int] = {}
-        gets = []
-        for inst, outputs in per_instance.items():
-            first = len(slot_names)
-            for var in outputs:
-                out_slot[(inst, var)] = len(slot_names)
-                slot_names.append(f"{inst}.{var}")
-            gets.append(Action(Kind.GET_REAL, index[inst], tuple(variables[inst][v].value_reference for v in outputs),
-                               tuple(range(first, len(slot_names)))))
+        # connected outputs, per instance and type (in order of first appearance) in contiguous slots
+        gets, out_slot = typed_gets(scenario, names, [(c.source, c.output) for c in scenario.connections],
+                                    slot_names)
         # the values transferred at the last point: what the next step's inputs are set from
         src_slot: dict[tuple[str, str], int] = {}
         for inst, var in out_slot:
@@ -371,26 +415,11 @@ class OncePerStep:
             slot_names.append(f"{inst}.{var} (transferred)")
         transfer = (Action(Kind.COPY, slots=tuple(out_slot.values()), targets=tuple(src_slot.values())),) \
             if out_slot else ()
-        per_target: dict[str, list[tuple[int, int, int]]] = {}
-        for k, c in enumerate(scenario.connections):
-            per_target.setdefault(c.target, []).append(
-                (variables[c.target][c.input].value_reference, src_slot[(c.source, c.output)], k))
-        sets = tuple(Action(Kind.SET_REAL, index[target], tuple(v for v, _, _ in items),
-                            tuple(s for _, s, _ in items), inputs=tuple(k for _, _, k in items))
-                     for target, items in per_target.items())
+        sets = tuple(typed_sets(scenario, names, [(c.target, c.input, src_slot[(c.source, c.output)], k)
+                                                  for k, c in enumerate(scenario.connections)]))
         # recorded variables are read from the FMUs at each recorded point
-        record, record_slots = [], [0] * len(scenario.record)
-        for name in names:
-            columns = [k for k, (inst, _) in enumerate(scenario.record) if inst == name]
-            if not columns:
-                continue
-            first = len(slot_names)
-            for k in columns:
-                record_slots[k] = len(slot_names)
-                slot_names.append(f"{name}.{scenario.record[k][1]}")
-            record.append(Action(Kind.GET_REAL, index[name],
-                                 tuple(variables[name][scenario.record[k][1]].value_reference for k in columns),
-                                 tuple(range(first, len(slot_names)))))
+        record, record_slot = typed_gets(scenario, names, scenario.fmu_record, slot_names)
+        record_slots = [record_slot[item] for item in scenario.fmu_record]
         initialize = schedule.full if schedule else ()
         after_initialize = (schedule.full if schedule else ()) + tuple(gets) + (transfer if schedule else ())
         steps = tuple(Action(Kind.DO_STEP, i) for i in range(len(names)))
@@ -400,9 +429,9 @@ class OncePerStep:
         else:
             step = sets + steps + tuple(gets) + transfer
         nanoseconds = self.initial_exchange if self.nanosecond_time is None else self.nanosecond_time
-        held = sorted({scenario.hold_of(c) for c in scenario.connections} - {"zero-order"})
+        holds = sorted({held(scenario, c) for c in scenario.connections} - {"zero-order"})
         warnings = [f"once-per-step (libcosim's, ecos' and fmpy.ssp's exchange) holds every input constant: the "
-                    f"scenario's hold {', '.join(held)} is not applied"] if held else []
+                    f"scenario's hold {', '.join(holds)} is not applied"] if holds else []
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(scenario.connections),
                         initialize=initialize, after_initialize=after_initialize,
                         step=step, record=tuple(record),

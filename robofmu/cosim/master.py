@@ -15,6 +15,14 @@ a parameter the FMU rejects is an :class:`InvalidParameter` (a RunFailed) saying
 an FMU's code would come back as an FMU error) and raised between chunks of steps as
 :class:`RunInterrupted`, with the time reached and what was recorded
 (:mod:`robofmu.cosim.lifetime`).
+
+An FMU that asks to stop (fmi2Discard with fmi2Terminated, :mod:`robofmu.cosim.plan`) ends the
+run cleanly at that time: the frame ends there and ``frame.attrs["stopped"]`` says who and when
+(the CLI prints it as one note).
+
+Recorded variables become columns of their FMI type, as fmpy's ``simulate_fmu`` records them
+(:func:`robofmu.cosim.fmi_types.column`); a recorded independent variable (``time``) is the
+communication time.
 """
 from __future__ import annotations
 
@@ -33,11 +41,13 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from ..errors import RobofmuError
 from . import lifetime
 from .coupling import for_ordering
-from .loops import FUNCTIONS, LoopFailure, make_loop
-from .plan import Kind
+from .fmi_types import FAMILY, column
+from .loops import FUNCTIONS, LoopFailure, LoopStopped, make_loop
+from .plan import Clock
 from .scenario import Scenario, check_inputs
 
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+fmi2LastSuccessfulTime = 2
 # How an FMU's log message says that a parameter value was rejected (robofmu's FMUs write it,
 # robofmu.authoring.robot_fmu; any FMU may).
 INVALID_PARAMETER = "invalid parameter: "
@@ -127,6 +137,8 @@ class CoSimulation:
         self.profile = profile
         self.names = list(scenario.instances)
         self.columns = [f"{inst}.{var}" for inst, var in scenario.record]
+        self.stopped: tuple[str, float] | None = None     # (instance, time) of an FMU's request to stop
+        check_step_sizes(scenario, self.plan.clock)
         self.log = _Log()
         self.loop = None
         self.seconds_in_loop = 0.0
@@ -187,10 +199,22 @@ class CoSimulation:
             if path not in unzipped:
                 unzipped[path] = extract(str(path), unzipdir=str(Path(self._tmp) / f"{len(unzipped)}"))
             md = inst.fmu.model_description
-            slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped[path],
-                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            try:
+                slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped[path],
+                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            except Exception as error:    # the binary does not load (a missing library, wrong architecture)
+                raise RunFailed(f"{name}: cannot load {path.name}'s binary: {' '.join(str(error).split())}",
+                                s.start) from None
             self.slaves.append(slave)
-            self._call(i, "fmi2Instantiate", s.start, slave.instantiate, False, self._callbacks, False)
+            mark = self.log.count
+            try:
+                self._call(i, "fmi2Instantiate", s.start, slave.instantiate, False, self._callbacks, False)
+            except RunFailed:
+                raise
+            except Exception:             # fmpy: "Failed to instantiate model" (fmi2Instantiate returned NULL)
+                reason = self.log.problem_since(name, mark) or "no message from the FMU"
+                raise RunFailed(f"{name}: fmi2Instantiate of {path.name} returned no instance: {reason}",
+                                s.start) from None
             self._instantiated.append(slave)
         self.loop_name, self.loop = make_loop(self.loop_name, self.plan, self.slaves, s.start, s.step,
                                               s.record_every, self.profile)
@@ -201,15 +225,13 @@ class CoSimulation:
         for i, name in enumerate(self.names):
             inst, slave = s.instances[name], self.slaves[i]
             self._call(i, "fmi2SetupExperiment", s.start, slave.setupExperiment, None, s.start, s.stop)
-            if inst.real_parameters:
-                vrs = [inst.fmu.variables[n].value_reference for n in inst.real_parameters]
-                self._call(i, "setting parameters", s.start, slave.setReal, vrs,
-                           list(inst.real_parameters.values()))
-            if inst.string_parameters:
-                vrs = [inst.fmu.variables[n].value_reference for n in inst.string_parameters]
-                # fmpy's setString encodes the str values itself
-                self._call(i, "setting parameters", s.start, slave.setString, vrs,
-                           list(inst.string_parameters.values()))
+            for family in ("Real", "Integer", "Boolean", "String"):
+                values = inst.parameters_of(*(t for t, f in FAMILY.items() if f == family))
+                if values:
+                    # fmpy's set* convert the Python values (setString encodes str itself)
+                    vrs = [inst.fmu.variables[n].value_reference for n in values]
+                    self._call(i, "setting parameters", s.start, getattr(slave, f"set{family}"), vrs,
+                               list(values.values()))
 
     def _initialize(self) -> None:
         s = self.scenario
@@ -233,8 +255,9 @@ class CoSimulation:
     def run(self) -> pd.DataFrame:
         """Run the scenario; the frame has ``time`` then the recorded variables, and
         ``frame.attrs["warnings"]`` (the coupling algorithm's, e.g. an FMU that cannot interpolate
-        its inputs, then the FMUs' logged warnings), ``frame.attrs["loop"]`` and,
-        when profiling, ``frame.attrs["profile"]`` (:meth:`profile_rows`)."""
+        its inputs, then the FMUs' logged warnings), ``frame.attrs["loop"]``,
+        ``frame.attrs["stopped"]`` (None, or the instance that asked to stop and the time the run
+        ended) and, when profiling, ``frame.attrs["profile"]`` (:meth:`profile_rows`)."""
         s = self.scenario
         n_steps = s.n_steps
         every = s.record_every
@@ -242,7 +265,7 @@ class CoSimulation:
         points = np.arange(0, n_steps + 1, every)
         if points[-1] != n_steps:
             points = np.append(points, n_steps)
-        data = np.empty((len(points), len(self.columns)))
+        data = np.empty((len(points) + 1, len(self.plan.record_slots)))   # + 1: the point where an FMU stops
         times = s.start + s.step * points
         rows = 0
         reached = s.start
@@ -268,6 +291,10 @@ class CoSimulation:
                     mark = self.log.count
                     try:
                         rows = self.loop.run_steps(begin, end, data, rows)
+                    except LoopStopped as stop:
+                        rows = stop.rows
+                        times = np.append(times[:rows - 1], self._stop_time(stop))
+                        break
                     except LoopFailure as failure:
                         rows = self.loop.rows
                         raise self._loop_failure(failure, mark) from None
@@ -275,7 +302,7 @@ class CoSimulation:
                     lifetime.check()
                     if bar is not None:
                         bar.update(end - begin)
-                if rows < len(points):       # the last point, not a multiple of m
+                if self.stopped is None and rows < len(points):       # the last point, not a multiple of m
                     self._execute("record", reached)
                     self._check_bus(reached)
                     data[rows] = self.loop.bus[list(self.plan.record_slots)]
@@ -296,12 +323,27 @@ class CoSimulation:
                 if bar is not None:
                     bar.close()
                 self.close()
-        frame = self._frame(times, data)
+        frame = self._frame(times[:rows], data[:rows])
         frame.attrs["warnings"] = list(self.plan.notes.get("warnings", ())) + self.log.warnings()
         frame.attrs["loop"] = self.loop_name
+        frame.attrs["stopped"] = self.stopped
         if self.profile:
             frame.attrs["profile"] = self.profile_rows()
         return frame
+
+    def _stop_time(self, stop: LoopStopped) -> float:
+        """The time the run ends when an FMU asked to stop in the step ending at ``stop.time``: the
+        FMU's last successful time (fmi2LastSuccessfulTime, as fmpy records it) when that lies
+        inside the step, else the communication point (on the master's time grid)."""
+        s = self.scenario
+        point = s.start + s.step * round((stop.time - s.start) / s.step)
+        try:
+            last = self.slaves[stop.instance].getRealStatus(fmi2LastSuccessfulTime)
+        except Exception:            # the FMU does not say (fmi2GetRealStatus is optional)
+            last = point
+        ended = last if point - s.step < last < point else point
+        self.stopped = (self.names[stop.instance], float(ended))
+        return ended
 
     def profile_rows(self) -> list[dict]:
         """Where a step's time went (after a run with ``profile=True``): each FMU's FMI calls (get,
@@ -314,9 +356,16 @@ class CoSimulation:
                 for part, seconds in parts + [("loop", self.seconds_in_loop)]]
 
     def _frame(self, times: np.ndarray, data: np.ndarray) -> pd.DataFrame:
-        frame = pd.DataFrame(data, columns=self.columns)
-        frame.insert(0, "time", times)
-        return frame
+        """``time``, then the recorded variables as columns of their types; ``data`` holds the
+        plan's record slots (the record without independent variables, Scenario.fmu_record)."""
+        s = self.scenario
+        index = {item: k for k, item in enumerate(s.fmu_record)}
+        text = self.loop.text if self.loop is not None else (lambda string_id: "")
+        columns = {"time": times}
+        for (inst, var), name in zip(s.record, self.columns):
+            variable = s.variable(inst, var)
+            columns[name] = times.copy() if variable.is_time else column(variable.type, data[:, index[(inst, var)]], text)
+        return pd.DataFrame(columns)
 
     def close(self) -> None:
         """Terminate and free every instance that was created (also after a failure)."""
@@ -331,6 +380,24 @@ class CoSimulation:
                 pass
         self._instantiated = []
         self._scratch.close()
+
+
+def check_step_sizes(scenario: Scenario, clock) -> None:
+    """An FMU that cannot handle a variable communication step size must get the same step every
+    time: under the nanosecond clock (libcosim's arithmetic) the step size passed varies by
+    rounding, which such an FMU is refused for, in one line."""
+    fixed = [name for name, inst in scenario.instances.items()
+             if inst.fmu.model_description.coSimulation.canHandleVariableCommunicationStepSize is False]
+    if not fixed or clock != Clock.NANOSECONDS:
+        return
+    k = np.arange(scenario.n_steps, dtype=np.float64)
+    t_ns = np.rint((scenario.start + k * scenario.step) * 1e9)
+    sizes = np.unique((t_ns + np.rint(scenario.step * 1e9)) / 1e9 - t_ns / 1e9)
+    if len(sizes) > 1:
+        raise RobofmuError(f"{scenario.label}: fmus.{fixed[0]}: {scenario.instances[fixed[0]].fmu.path.name} cannot "
+                           "handle a variable communication step size (canHandleVariableCommunicationStepSize="
+                           f"false), and libcosim's nanosecond clock passes steps of {sizes[0]!r} to {sizes[-1]!r} s "
+                           f"for H = {scenario.step:g} s: run it with robofmu's own orderings")
 
 
 def simulate(scenario: Scenario, coupling=None, loop: str | None = None, progress: bool = False,

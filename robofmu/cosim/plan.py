@@ -20,8 +20,19 @@ Action kinds (:class:`Kind`) and the rules every executor applies:
 * ``SET_REAL``: fmi2SetReal of ``vrs`` with the values of the bus ``slots``; every value set
   is remembered as the value last sent to that input (``inputs``: one index per value into
   the plan's memory of ``n_inputs`` sent values);
+* ``GET_INTEGER`` / ``GET_BOOLEAN`` / ``GET_STRING``, ``SET_INTEGER`` / ``SET_BOOLEAN`` /
+  ``SET_STRING``: the same for the other FMI types (fmi2GetInteger serves Integer and
+  Enumeration; :data:`GET`, :data:`SET` by type). On the bus every type is a double
+  (:mod:`robofmu.cosim.fmi_types`): an Integer as itself, a Boolean as 0.0 / 1.0 (a set sends
+  fmi2True for any value but 0.0), a String as the index of its text in the executor's string
+  table (0: the empty string; new texts are appended in the order they are got, so every
+  executor numbers them alike);
 * ``DO_STEP``: fmi2DoStep of the instance over [t_k, t_k + H] (see :class:`Clock`); actions of
-  a step before its first DO_STEP happen at t_k, later ones at t_k + H;
+  a step before its first DO_STEP happen at t_k, later ones at t_k + H. An FMU that returns
+  fmi2Discard and says fmi2Terminated (fmi2GetBooleanStatus) asks to stop: the rest of the step
+  runs without that instance's sets, steps and derivative calls (FMI 2.0 allows only gets
+  then), the point t_k + H is recorded whatever ``record_every`` says, and the executor ends
+  the run there, reporting the instance;
 * ``COPY``: bus ``targets`` = bus ``slots`` (a transfer, no FMI call); the pairs are copied in
   order, so one copy can shift a history (oldest pair first);
 * ``SET_REAL_INPUT_DERIVATIVES``: fmi2SetRealInputDerivatives of ``vrs``, every value of
@@ -30,7 +41,8 @@ Action kinds (:class:`Kind`) and the rules every executor applies:
   size; the sum in the order of the weights, starting from 0.0, so that every executor computes
   the same bits). FMI 2.0: the derivatives apply to the next fmi2DoStep only and the FMU may
   take its inputs to their value at the step's end, so the values last sent to ``inputs`` are
-  forgotten (a later set of them is never skipped);
+  forgotten (a later set of them is never skipped). Real inputs only: a hold has no meaning
+  for an Integer, Boolean or String;
 * ``GET_REAL_OUTPUT_DERIVATIVES``: fmi2GetRealOutputDerivatives of ``vrs``, derivative
   ``order``, into the bus ``slots`` (contiguous, ascending).
 
@@ -46,9 +58,9 @@ After every step the whole bus must be finite (else the run diverged at t_k + H)
 The input derivatives are how the master's holds reach the FMUs (:mod:`robofmu.cosim.coupling`,
 :mod:`robomodels.holds`): a hold is history COPYs, a stencil per input and the output-derivative
 gets, nothing an executor needs to know about holds. For later issues the enum stays open:
-Integer/Boolean/String values and per-FMU rates (a DO_STEP that runs every m-th step) are new
-kinds or fields here and a ``case`` in each executor; an executor refuses a kind it does not
-know (the C loop with RUN_UNSUPPORTED, the Python loop with the same error).
+per-FMU rates (a DO_STEP that runs every m-th step) are new kinds or fields here and a ``case``
+in each executor; an executor refuses a kind it does not know (the C loop with
+RUN_UNSUPPORTED, the Python loop with the same error).
 """
 from __future__ import annotations
 
@@ -63,10 +75,23 @@ class Kind(IntEnum):
     COPY = 3
     SET_REAL_INPUT_DERIVATIVES = 4
     GET_REAL_OUTPUT_DERIVATIVES = 5
-    # reserved: GET/SET_INTEGER, _BOOLEAN, _STRING (issue 15)
+    GET_INTEGER = 6          # Integer and Enumeration (fmi2GetInteger)
+    SET_INTEGER = 7
+    GET_BOOLEAN = 8
+    SET_BOOLEAN = 9
+    GET_STRING = 10
+    SET_STRING = 11
 
 
 MAX_DERIVATIVE_ORDER = 2          # what the executors pass on (robomodels.holds.MAX_INPUT_ORDER)
+
+# The get and set of each FMI type (robofmu.cosim.fmi_types: an Enumeration is an fmi2Integer).
+GET = {"Real": Kind.GET_REAL, "Integer": Kind.GET_INTEGER, "Enumeration": Kind.GET_INTEGER,
+       "Boolean": Kind.GET_BOOLEAN, "String": Kind.GET_STRING}
+SET = {"Real": Kind.SET_REAL, "Integer": Kind.SET_INTEGER, "Enumeration": Kind.SET_INTEGER,
+       "Boolean": Kind.SET_BOOLEAN, "String": Kind.SET_STRING}
+GETS = frozenset(GET.values())
+SETS = frozenset(SET.values())
 
 
 class Skip(IntEnum):
@@ -146,10 +171,9 @@ class CallPlan:
                         raise ValueError(f"{where}: a copy needs as many targets as slots, no instance")
                 elif not 0 <= a.instance < n:
                     raise ValueError(f"{where}: no instance {a.instance}")
-                if a.kind in (Kind.GET_REAL, Kind.SET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES) \
-                        and len(a.vrs) != len(a.slots):
+                if a.kind in GETS | SETS | {Kind.GET_REAL_OUTPUT_DERIVATIVES} and len(a.vrs) != len(a.slots):
                     raise ValueError(f"{where}: one slot per value reference")
-                if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES) and \
+                if a.kind in GETS | {Kind.GET_REAL_OUTPUT_DERIVATIVES} and \
                         list(a.slots) != list(range(a.slots[0], a.slots[0] + len(a.slots))):
                     raise ValueError(f"{where}: a get fills contiguous slots")
                 if a.kind in (Kind.SET_REAL_INPUT_DERIVATIVES, Kind.GET_REAL_OUTPUT_DERIVATIVES):
@@ -164,7 +188,7 @@ class CallPlan:
                         raise ValueError(f"{where}: one sent-values index per value")
                     if not 0 <= a.power <= MAX_DERIVATIVE_ORDER:
                         raise ValueError(f"{where}: the stencil's power of h must be 0 to {MAX_DERIVATIVE_ORDER}")
-                if a.kind == Kind.SET_REAL and len(a.inputs) != len(a.slots):
+                if a.kind in SETS and len(a.inputs) != len(a.slots):
                     raise ValueError(f"{where}: one sent-values index per value")
                 if a.kind == Kind.DO_STEP and phase != "step":
                     raise ValueError(f"{where}: fmi2DoStep belongs to the step phase")
@@ -172,8 +196,8 @@ class CallPlan:
                     raise ValueError(f"{where}: slot out of range")
                 if any(not 0 <= i < self.n_inputs for i in a.inputs):
                     raise ValueError(f"{where}: sent-values index out of range")
-                if a.skip == Skip.UNCHANGED_INPUTS and a.kind != Kind.SET_REAL or \
-                        a.skip == Skip.FRESH_OUTPUTS and a.kind != Kind.GET_REAL:
+                if a.skip == Skip.UNCHANGED_INPUTS and a.kind not in SETS or \
+                        a.skip == Skip.FRESH_OUTPUTS and a.kind not in GETS:
                     raise ValueError(f"{where}: skip rule does not fit the action")
         return self
 

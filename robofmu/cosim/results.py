@@ -47,28 +47,59 @@ def remove_partials(path) -> list[Path]:
 
 
 def write_result(frame: pd.DataFrame, path, inputs=()) -> Path:
-    """Write a result DataFrame as an fmpy CSV, atomically (``-``: to standard output)."""
+    """Write a result DataFrame as an fmpy CSV, atomically (``-``: to standard output): numbers
+    as fmpy's ``write_csv`` writes them (integers as integers, Booleans as ``True`` / ``False``),
+    text quoted as CSV quotes it (fmpy records no String variables)."""
     records = frame.to_records(index=False)
-    structured = np.rec.fromarrays([records[n] for n in records.dtype.names],
-                                   names=list(frame.columns))
+    structured = np.rec.fromarrays([_quoted(records[n]) if records[n].dtype == object else records[n]
+                                    for n in records.dtype.names], names=list(frame.columns))
     with writing(path, inputs=inputs) as tmp:
         write_csv(tmp, structured)
     return Path(path)
 
 
+class _Quoted:
+    """A text as fmpy's ``write_csv`` writes it: ``str()`` of the value, here quoted as CSV quotes
+    text (a str itself would be taken for an array: write_csv joins the items of any iterable)."""
+
+    __slots__ = ("literal",)
+
+    def __init__(self, text):
+        self.literal = '"' + str(text).replace('"', '""') + '"'
+
+    def __str__(self) -> str:
+        return self.literal
+
+
+def _quoted(texts: np.ndarray) -> np.ndarray:
+    return np.array([_Quoted(t) for t in texts], dtype=object)
+
+
 def read_result(path) -> pd.DataFrame:
-    """Read a result CSV (robofmu's, or any fmpy-format CSV) as a DataFrame."""
+    """Read a result CSV (robofmu's, or any fmpy-format CSV) as a DataFrame: numbers with fmpy's
+    reader (exact), a CSV with Boolean or text columns with pandas (``True`` / ``true`` as bool,
+    numbers read back exactly)."""
     path = Path(path)
     if not path.is_file():
         raise RobofmuError(f"{path}: result file not found")
     try:
         traj = read_csv(str(path))
-    except (ValueError, IndexError, UnicodeDecodeError) as error:
+        frame = None if traj.dtype.names is None else \
+            pd.DataFrame({name: traj[name] for name in traj.dtype.names})
+    except ValueError:                 # a literal that is not a number: Booleans or text
+        try:
+            frame = pd.read_csv(path, float_precision="round_trip", true_values=["true"],
+                                false_values=["false"])
+        except (ValueError, UnicodeDecodeError) as error:
+            raise RobofmuError(f"{path}: not a result CSV ({' '.join(str(error).split())})") from None
+        if frame.empty:
+            raise RobofmuError(f"{path}: a header and no rows") from None
+    except (IndexError, UnicodeDecodeError) as error:
         with open(path, "rb") as file:
             lines = sum(1 for line in file if line.strip())
         reason = "a header and no rows" if lines == 1 else "no header" if not lines else \
             f"not a result CSV with a header and numeric rows ({error})"
         raise RobofmuError(f"{path}: {reason}") from None
-    if traj.dtype.names is None or "time" not in traj.dtype.names:
+    if frame is None or "time" not in frame.columns:
         raise RobofmuError(f"{path}: no 'time' column")
-    return pd.DataFrame({name: traj[name] for name in traj.dtype.names})
+    return frame

@@ -59,6 +59,7 @@ from robomodels.holds import DEFAULT_HOLD, HOLDS
 
 from ..errors import RobofmuError
 from ..locations import default_fmu_dir
+from .fmi_types import start_text, typed_value
 
 ORDERINGS = ("jacobi", "gauss-seidel")
 MAX_STEPS = 2**31 - 1                  # communication steps of one run
@@ -69,12 +70,53 @@ _CONNECTION = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\.(\S+)\s*->\s*([A-Za-z_]
 _VECTOR_ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
 
 
+SETTABLE_RULE = ('parameters, inputs, and states or outputs with initial="exact" or "approx" '
+                 '(not constants, calculated parameters or the independent variable)')
+
+
 @dataclass(frozen=True)
 class Variable:
+    """One ScalarVariable of a model description. ``value_reference`` is unique per base type
+    only (:mod:`robofmu.cosim.fmi_types`); ``min``/``max`` are the variable's own, else its
+    declared type's (text, as in the XML); ``items``: an Enumeration's (name, value) pairs."""
+
     name: str
     value_reference: int
     causality: str
     type: str
+    variability: str = "continuous"
+    initial: str | None = None
+    start: str | None = None
+    min: str | None = None
+    max: str | None = None
+    items: tuple[tuple[str, int], ...] = ()
+
+    @classmethod
+    def of(cls, v) -> "Variable":
+        """From fmpy's ScalarVariable."""
+        declared = v.declaredType
+        items = tuple((item.name, int(item.value)) for item in getattr(declared, "items", None) or ())
+
+        def bound(name):
+            own = getattr(v, name)
+            return own if own is not None else getattr(declared, name, None)
+
+        return cls(v.name, v.valueReference, v.causality, v.type, v.variability or "continuous", v.initial,
+                   v.start, bound("min"), bound("max"), items)
+
+    @property
+    def settable(self) -> bool:
+        """Whether a scenario may give it a value before initialisation (FMI 2.0, section 2.2.7:
+        fmi2Set* in the Instantiated state is allowed for variables with initial = exact or
+        approx, and inputs; never for constants, calculated parameters or the independent one)."""
+        if self.variability == "constant" or self.causality in ("independent", "calculatedParameter"):
+            return False
+        return self.causality in ("parameter", "input") or self.initial in ("exact", "approx")
+
+    @property
+    def is_time(self) -> bool:
+        """The independent variable: recorded as the communication time, never read."""
+        return self.causality == "independent"
 
 
 @dataclass
@@ -129,18 +171,9 @@ def read_fmu(path: Path) -> FmuInfo:
     path = Path(path).resolve()
     key = (path, path.stat().st_mtime)
     if key not in _fmu_cache:
-        try:
-            md = read_model_description(str(path))
-            annotations = _tool_annotations(path)
-        except Exception as error:   # BadZipFile, KeyError (no modelDescription.xml), XMLSyntaxError, ...
-            reason = " ".join(str(error).split()) or type(error).__name__
-            raise RobofmuError(f"{path}: not a readable FMU ({type(error).__name__}: {reason})") from None
-        if md.fmiVersion != "2.0" or md.coSimulation is None:
-            kind = "co-simulation" if md.coSimulation is not None else "model-exchange"
-            raise RobofmuError(f"{path}: an FMI {md.fmiVersion} {kind} FMU; robofmu runs FMI 2.0 "
-                               "co-simulation FMUs")
-        variables = {v.name: Variable(v.name, v.valueReference, v.causality, v.type)
-                     for v in md.modelVariables}
+        md = _model_description(path)
+        annotations = _tool_annotations(path)
+        variables = {v.name: Variable.of(v) for v in md.modelVariables}
         inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
         dependencies = {}
         for unknown in md.outputs:
@@ -149,6 +182,38 @@ def read_fmu(path: Path) -> FmuInfo:
                                                    else tuple(d.name for d in deps))
         _fmu_cache[key] = FmuInfo(path, md, variables, dependencies, annotations)
     return _fmu_cache[key]
+
+
+def _model_description(path: Path):
+    """fmpy's model description of an FMU robofmu can run; every other FMU file is one
+    RobofmuError line naming it and why not (FMI 3.0 or 1.0, Model Exchange only, no binary
+    for this platform, not an FMU at all)."""
+    import zipfile
+
+    from fmpy import platform, sharedLibraryExtension
+
+    try:
+        md = read_model_description(str(path))
+    except Exception as error:   # BadZipFile, KeyError (no modelDescription.xml), XML errors, ...
+        reason = " ".join(str(error).split()) or type(error).__name__
+        raise RobofmuError(f"{path}: not a readable FMU ({type(error).__name__}: {reason})") from None
+    if md.fmiVersion != "2.0":
+        raise RobofmuError(f"{path}: an FMI {md.fmiVersion} FMU; robofmu runs FMI 2.0 co-simulation FMUs "
+                           f"(FMI {md.fmiVersion} is not supported)")
+    if md.coSimulation is None:
+        raise RobofmuError(f"{path}: a Model Exchange FMU without Co-Simulation; robofmu runs FMI 2.0 "
+                           "co-simulation FMUs (export it for co-simulation)")
+    binary = f"binaries/{platform}/{md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
+    with zipfile.ZipFile(path) as archive:
+        names = archive.namelist()
+    if binary not in names:
+        present = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2
+                          and n.split("/")[1]})
+        sources = any(n.startswith("sources/") and n.endswith(".c") for n in names)
+        has = f"it has binaries for {', '.join(present)}" if present else "it has no binaries"
+        hint = f"; it ships C sources: `fmpy compile {path}` builds the binary" if sources else ""
+        raise RobofmuError(f"{path}: no binary for this platform ({binary}); {has}{hint}")
+    return md
 
 
 def _tool_annotations(path: Path) -> dict[str, tuple[tuple[str, dict[str, str]], ...]]:
@@ -164,10 +229,25 @@ def _tool_annotations(path: Path) -> dict[str, tuple[tuple[str, dict[str, str]],
 
 @dataclass
 class Instance:
+    """One FMU of a scenario. ``parameters``: the values the scenario gives its variables
+    (parameters, inputs, start values), by variable name, each the Python value of the
+    variable's type (float, int, bool, str; an Enumeration as its int)."""
+
     name: str
     fmu: FmuInfo
-    real_parameters: dict[str, float] = field(default_factory=dict)
-    string_parameters: dict[str, str] = field(default_factory=dict)
+    parameters: dict[str, object] = field(default_factory=dict)
+
+    def parameters_of(self, *types: str) -> dict[str, object]:
+        """The scenario's values of variables of these FMI types."""
+        return {n: v for n, v in self.parameters.items() if self.fmu.variables[n].type in types}
+
+    @property
+    def real_parameters(self) -> dict[str, float]:
+        return self.parameters_of("Real")
+
+    @property
+    def string_parameters(self) -> dict[str, str]:
+        return self.parameters_of("String")
 
 
 @dataclass(frozen=True)
@@ -210,6 +290,15 @@ class Scenario:
     def input_files(self) -> list[Path]:
         """The files a run of this scenario reads (an output must never replace one)."""
         return ([self.path] if self.path else []) + sorted({inst.fmu.path for inst in self.instances.values()})
+
+    @property
+    def fmu_record(self) -> list[tuple[str, str]]:
+        """The recorded variables the FMUs are asked for: ``record`` without the independent
+        variables (``time``), which are the communication time (:meth:`variable`)."""
+        return [(inst, var) for inst, var in self.record if not self.variable(inst, var).is_time]
+
+    def variable(self, instance: str, name: str) -> Variable:
+        return self.instances[instance].fmu.variables[name]
 
     @property
     def n_steps(self) -> int:
@@ -283,31 +372,28 @@ def _fmu_path(value, where: str, scenario_dir: Path, fmu_dir: Path) -> Path:
     return path
 
 
-def _parameter_values(fmu: FmuInfo, name: str, value, where: str) -> tuple[dict, dict]:
-    """Scenario parameter -> ({real name: value}, {string name: value}), checked."""
+def _parameter_values(fmu: FmuInfo, name: str, value, where: str) -> dict[str, object]:
+    """Scenario value(s) for ``name`` (vector shorthand: a list, or one value for every element)
+    -> {variable name: typed value}, checked against the model description
+    (:func:`robofmu.cosim.fmi_types.typed_value`)."""
     names = fmu.expand(name)
     if not names:
         raise _unknown_variable(fmu, name, where)
     variables = [fmu.variables[n] for n in names]
-    if any(v.causality not in ("parameter", "input") for v in variables):
-        raise RobofmuError(f"{where}: {name!r} is an {variables[0].causality} of {fmu.path.stem}, "
-                           "not a parameter")
-    if variables[0].type == "String":
-        if not isinstance(value, str):
-            raise RobofmuError(f"{where}: expected a string, got {value!r}")
-        return {}, {names[0]: value}
+    for v in variables:
+        if not v.settable:
+            what = "a constant" if v.variability == "constant" else \
+                f"a{'n' if v.causality[0] in 'aeiou' else ''} {v.causality}"
+            initial = f' (initial="{v.initial}")' if v.initial and v.causality in ("output", "local") else ""
+            raise RobofmuError(f"{where}: {v.name!r} is {what}{initial} of {fmu.path.stem}, which cannot be "
+                               f"set: settable are {SETTABLE_RULE}")
     values = value if isinstance(value, list) else [value]
     if len(names) > 1 and not isinstance(value, list):
         values = [value] * len(names)   # a scalar for a vector sets every element
     if len(values) != len(names):
         raise RobofmuError(f"{where}: expected {len(names)} values for {name} "
                            f"({', '.join(names)}), got {len(values)}")
-    numbers = [_finite(v) for v in values]
-    if None in numbers:
-        shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
-        raise RobofmuError(f"{where}: expected a finite number (within the range of a double) or a list of "
-                           f"{len(names)} numbers, got {shown}")
-    return dict(zip(names, numbers)), {}
+    return {v.name: typed_value(v, x, where, fmu.path.stem) for v, x in zip(variables, values)}
 
 
 def _table(data: dict, key: str, where: str) -> dict:
@@ -353,11 +439,10 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         if not isinstance(parameters, dict):
             raise RobofmuError(f"{where}.parameters: must be a table of name = value")
         for pname, value in parameters.items():
-            reals, strings = _parameter_values(info, pname, value, f"{where}.parameters.{pname}")
-            instance.real_parameters.update(reals)
-            instance.string_parameters.update(strings)
+            instance.parameters.update(_parameter_values(info, pname, value, f"{where}.parameters.{pname}"))
         instances[name] = instance
 
+    _check_instantiation(instances, label)
     connections = _parse_connections(data.get("connections", []), instances, label)
     for name, instance in instances.items():
         _check_not_connected(instance, connections, f"{label}: fmus.{name}.parameters")
@@ -420,6 +505,18 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     return scenario
 
 
+def _check_instantiation(instances: dict[str, Instance], label: str) -> None:
+    """An FMU with canBeInstantiatedOnlyOncePerProcess cannot be two instances of one run."""
+    seen: dict[Path, str] = {}
+    for name, instance in instances.items():
+        cs = instance.fmu.model_description.coSimulation
+        if cs.canBeInstantiatedOnlyOncePerProcess and instance.fmu.path in seen:
+            raise RobofmuError(f"{label}: fmus.{name}: {instance.fmu.path.name} can be instantiated only once per "
+                               f"process (canBeInstantiatedOnlyOncePerProcess) and is already instance "
+                               f"{seen[instance.fmu.path]}")
+        seen.setdefault(instance.fmu.path, name)
+
+
 def _split_variable(text: str, instances: dict[str, Instance], where: str) -> tuple[str, list[str]]:
     instance, _, variable = text.partition(".")
     if instance not in instances:
@@ -464,7 +561,11 @@ def _parse_connections(items, instances: dict[str, Instance], label: str) -> lis
                                    f"({kind} connection)")
             if out_var.type != in_var.type:
                 raise RobofmuError(f"{where}: {source}.{output} ({out_var.type}) and "
-                                   f"{target}.{input_} ({in_var.type}) have different types")
+                                   f"{target}.{input_} ({in_var.type}) have different types (a connection "
+                                   "joins variables of one FMI type)")
+            if out_var.items and in_var.items and set(out_var.items) != set(in_var.items):
+                raise RobofmuError(f"{where}: {source}.{output} and {target}.{input_} are different "
+                                   f"enumerations ({dict(out_var.items)} and {dict(in_var.items)})")
             connection = Connection(source, output, target, input_)
             if (target, input_) in fed:
                 raise RobofmuError(f"{where}: input {target}.{input_} is connected twice "
@@ -489,6 +590,10 @@ def _parse_holds(table: dict, connections: list[Connection], instances: dict[str
             if k is None:
                 raise RobofmuError(f"{where}: {source}.{output} -> {target}.{input_} is not one of the "
                                    "scenario's connections")
+            kind = instances[target].fmu.variables[input_].type
+            if kind != "Real" and hold != DEFAULT_HOLD:
+                raise RobofmuError(f"{where} = {hold!r}: {target}.{input_} is of type {kind}; holds apply to "
+                                   f"Real inputs only (any other keeps its value over a step: {DEFAULT_HOLD})")
             connections[k] = replace(connections[k], hold=hold)
     return connections
 
@@ -509,8 +614,7 @@ def unset_inputs(scenario: Scenario) -> list[str]:
     """Inputs that are neither connected nor given a value, as ``instance.input``."""
     fed = {(c.target, c.input) for c in scenario.connections}
     return [f"{name}.{input_}" for name, inst in scenario.instances.items() for input_ in inst.fmu.inputs
-            if (name, input_) not in fed and input_ not in inst.real_parameters
-            and input_ not in inst.string_parameters]
+            if (name, input_) not in fed and input_ not in inst.parameters]
 
 
 def check_inputs(scenario: Scenario) -> None:
@@ -530,16 +634,15 @@ def check_inputs(scenario: Scenario) -> None:
 
 
 def _start_text(fmu: FmuInfo, base: str) -> str:
-    """An input's start value(s) as TOML text (``0.0`` or ``[0.0, 0.0]``)."""
-    starts = {v.name: v.start for v in fmu.model_description.modelVariables}
-    values = [repr(float(starts.get(n) or 0.0)) for n in fmu.expand(base)]
+    """An input's start value(s) as TOML text (``0.0``, ``[0.0, 0.0]``, ``true``)."""
+    values = [start_text(fmu.variables[n]) for n in fmu.expand(base)]
     return values[0] if base in fmu.variables else f"[{', '.join(values)}]"
 
 
 def _check_not_connected(instance: Instance, connections: list[Connection], where: str) -> None:
     """A value for a connected input would be overridden by the connection: an error."""
     feeding = {c.input: c for c in connections if c.target == instance.name}
-    for name in list(instance.real_parameters) + list(instance.string_parameters):
+    for name in instance.parameters:
         if name in feeding:
             raise RobofmuError(f"{where}: {instance.name}.{name} is a connected input ({feeding[name]}): "
                                "the connection sets it at every step; drop the value or the connection")
@@ -578,8 +681,7 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
     replaces the hold of every connection (the experiment's and the per-connection ones).
     """
     label = scenario.label
-    scenario = replace(scenario, instances={k: replace(v, real_parameters=dict(v.real_parameters),
-                                                       string_parameters=dict(v.string_parameters))
+    scenario = replace(scenario, instances={k: replace(v, parameters=dict(v.parameters))
                                             for k, v in scenario.instances.items()})
     if step is not None:
         scenario.step = float(step)
@@ -607,9 +709,7 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
             raise RobofmuError(f"--set {key}: unknown instance {instance!r} "
                                f"(instances: {', '.join(scenario.instances)})")
         inst = scenario.instances[instance]
-        reals, strings = _parameter_values(inst.fmu, name, value, f"--set {key}")
-        inst.real_parameters.update(reals)
-        inst.string_parameters.update(strings)
+        inst.parameters.update(_parameter_values(inst.fmu, name, value, f"--set {key}"))
         _check_not_connected(inst, scenario.connections, f"--set {key}")
     steps_between(scenario.start, scenario.stop, scenario.step, label)
     check_size(scenario)

@@ -19,7 +19,8 @@ import heapq
 from dataclasses import dataclass
 
 from ..errors import RobofmuError
-from .plan import Action, Kind
+from .fmi_types import FAMILY
+from .plan import GET, SET, Action, Kind
 from .scenario import Scenario
 
 
@@ -94,11 +95,12 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
             edge(("in", inst, input_), ("out", inst, var))
 
     # Kahn's algorithm; ties go first to the FMU and kind (set or get) of the node just
-    # taken, then to the earliest instance, sets before gets, so that exchanges with one
-    # FMU batch into few calls (else a vector output feeding a vector input alternates
-    # get, set, get, ... element by element: two FMI calls per element).
+    # taken, then to the earliest instance, sets before gets, then one FMI type family after
+    # the other, so that exchanges with one FMU batch into few calls (else a vector output
+    # feeding a vector input alternates get, set, get, ... element by element: two FMI calls
+    # per element).
     def key(node):
-        return (index[node[1]], 0 if node[0] == "in" else 1, node[2])
+        return (index[node[1]], 0 if node[0] == "in" else 1, FAMILY[scenario.variable(node[1], node[2]).type], node[2])
 
     ready = [(key(n), n) for n in nodes if indegree[n] == 0]
     heapq.heapify(ready)
@@ -124,24 +126,27 @@ def feedthrough_schedule(scenario: Scenario) -> Schedule:
                enumerate((inst, var) for kind, inst, var in order if kind == "out")}
     record: list[Action] = []
     for inst in names:
-        variables = [var for i, var in recorded_only if i == inst]
-        if variables:
+        by_kind: dict[Kind, list[str]] = {}     # one get per FMI type family (value references per type)
+        for i, var in recorded_only:
+            if i == inst:
+                by_kind.setdefault(GET[scenario.variable(i, var).type], []).append(var)
+        for get, variables in by_kind.items():
             first = len(slot_of)
             slot_of.update({(inst, var): first + k for k, var in enumerate(variables)})
-            record.append(Action(Kind.GET_REAL, index[inst],
-                                 tuple(scenario.instances[inst].fmu.variables[v].value_reference for v in variables),
+            record.append(Action(get, index[inst], tuple(scenario.variable(inst, v).value_reference for v in variables),
                                  tuple(range(first, first + len(variables)))))
     feeds_through = {(inst, i) for inst, var in outputs for i in depends_on(inst, var)}
 
     def actions_of(selected) -> tuple[Action, ...]:
         batches: list[tuple[Kind, int, list, list, list]] = []
         for kind, inst, var in selected:
-            action_kind = Kind.GET_REAL if kind == "out" else Kind.SET_REAL
-            vr = scenario.instances[inst].fmu.variables[var].value_reference
+            variable = scenario.variable(inst, var)
+            action_kind = GET[variable.type] if kind == "out" else SET[variable.type]
+            vr = variable.value_reference
             slot = slot_of[(inst, var)] if kind == "out" else slot_of[source_of[(inst, var)]]
             last = batches[-1] if batches else None
             if (last is not None and last[0] == action_kind and last[1] == index[inst]
-                    and (action_kind == Kind.SET_REAL or last[3][-1] + 1 == slot)):
+                    and (kind == "in" or last[3][-1] + 1 == slot)):
                 last[2].append(vr)
                 last[3].append(slot)
                 if kind == "in":

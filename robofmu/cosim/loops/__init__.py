@@ -19,10 +19,6 @@ import numpy as np
 from ..plan import CallPlan, Kind
 
 LOOPS = ("c", "python")
-# the FMI function of each action kind that calls one
-FUNCTIONS = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep",
-             Kind.SET_REAL_INPUT_DERIVATIVES: "fmi2SetRealInputDerivatives",
-             Kind.GET_REAL_OUTPUT_DERIVATIVES: "fmi2GetRealOutputDerivatives"}
 
 
 class LoopFailure(Exception):
@@ -36,9 +32,30 @@ class LoopFailure(Exception):
         self.unsupported = unsupported
 
 
+class LoopStopped(Exception):
+    """An FMU asked to stop (fmi2Discard and fmi2Terminated) in the step that ended at ``time``;
+    that point was recorded (``rows`` rows in all). ``instance``: the first FMU that asked."""
+
+    def __init__(self, time: float, instance: int, rows: int):
+        super().__init__(f"instance {instance} asked to stop at t = {time}")
+        self.time, self.instance, self.rows = time, instance, rows
+
+
+# The FMI function of each action kind that calls one (a DO_STEP also asks fmi2GetBooleanStatus
+# after an fmi2Discard, plan.py).
+FUNCTIONS = {Kind.GET_REAL: "fmi2GetReal", Kind.SET_REAL: "fmi2SetReal", Kind.DO_STEP: "fmi2DoStep",
+             Kind.GET_INTEGER: "fmi2GetInteger", Kind.SET_INTEGER: "fmi2SetInteger",
+             Kind.GET_BOOLEAN: "fmi2GetBoolean", Kind.SET_BOOLEAN: "fmi2SetBoolean",
+             Kind.GET_STRING: "fmi2GetString", Kind.SET_STRING: "fmi2SetString",
+             Kind.SET_REAL_INPUT_DERIVATIVES: "fmi2SetRealInputDerivatives",
+             Kind.GET_REAL_OUTPUT_DERIVATIVES: "fmi2GetRealOutputDerivatives"}
+STRING_KINDS = frozenset((Kind.GET_STRING, Kind.SET_STRING))
+
+
 class Loop(Protocol):
-    """What both executors offer. ``bus`` is the value bus (float64, one slot per plan slot);
-    ``seconds_in_fmu`` (per instance) and ``seconds_in_master`` are filled when profiling."""
+    """What both executors offer. ``bus`` is the value bus (float64, one slot per plan slot; a
+    String slot holds the id of its text, :meth:`text`); ``seconds_in_fmu`` (per instance) and
+    ``seconds_in_master`` are filled when profiling."""
 
     bus: np.ndarray
     seconds_in_fmu: list[float]
@@ -48,7 +65,9 @@ class Loop(Protocol):
 
     def reset_profile(self) -> None: ...                              # the steps' profile only
 
-    def run_steps(self, k_begin: int, k_end: int, data: np.ndarray, rows: int) -> int: ...
+    def run_steps(self, k_begin: int, k_end: int, data: np.ndarray, rows: int) -> int: ...  # LoopStopped too
+
+    def text(self, string_id: int) -> str: ...                       # a String value's text
 
 
 def make_loop(name: str | None, plan: CallPlan, slaves, start: float, step: float, record_every: int,

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from ..plan import CallPlan, Kind, Skip
-from . import FUNCTIONS, LoopFailure
+from . import FUNCTIONS, STRING_KINDS, LoopFailure, LoopStopped
 
-RUN_OK, RUN_FMI_FAILED, RUN_DIVERGED, RUN_UNSUPPORTED = 0, 1, 2, 3
+RUN_OK, RUN_FMI_FAILED, RUN_DIVERGED, RUN_UNSUPPORTED, RUN_STOPPED, RUN_NO_MEMORY = 0, 1, 2, 3, 4, 5
 TRACK_SENT, TRACK_GOT = 1, 2
 SOURCE = Path(__file__).with_name("loop.c")
 
@@ -26,7 +26,8 @@ class ActionStruct(ctypes.Structure):
                 ("values", ctypes.POINTER(ctypes.c_double)), ("slots", ctypes.POINTER(ctypes.c_int)),
                 ("targets", ctypes.POINTER(ctypes.c_int)), ("skip", ctypes.c_int),
                 ("inputs", ctypes.POINTER(ctypes.c_int)), ("orders", ctypes.POINTER(ctypes.c_int)),
-                ("weights", ctypes.POINTER(ctypes.c_double)), ("width", ctypes.c_int), ("power", ctypes.c_int)]
+                ("weights", ctypes.POINTER(ctypes.c_double)), ("width", ctypes.c_int), ("power", ctypes.c_int),
+                ("buffer", ctypes.c_void_p), ("status_function", ctypes.c_void_p)]
 
 
 class ActionsStruct(ctypes.Structure):
@@ -43,6 +44,7 @@ class LoopStruct(ctypes.Structure):
                 ("master_seconds", ctypes.POINTER(ctypes.c_double)), ("mark", ctypes.c_double),
                 ("generation", ctypes.POINTER(ctypes.c_long)), ("got", ctypes.POINTER(ctypes.c_long)),
                 ("sent", ctypes.POINTER(ctypes.c_double)), ("track", ctypes.c_int),
+                ("strings", ctypes.c_void_p), ("stopped", ctypes.POINTER(ctypes.c_int)), ("stopping", ctypes.c_int),
                 ("failed_instance", ctypes.c_int), ("failed_kind", ctypes.c_int),
                 ("failed_status", ctypes.c_int), ("failed_slot", ctypes.c_int), ("failed_time", ctypes.c_double)]
 
@@ -76,6 +78,10 @@ def library():
                                           ctypes.POINTER(ctypes.c_long)]
         lib.robofmu_execute.argtypes = [ctypes.POINTER(LoopStruct), ctypes.POINTER(ActionsStruct), ctypes.c_double]
         lib.robofmu_layout.argtypes = [ctypes.POINTER(ctypes.c_long), ctypes.c_int]
+        lib.robofmu_strings_new.restype = ctypes.c_void_p
+        lib.robofmu_strings_free.argtypes = [ctypes.c_void_p]
+        lib.robofmu_strings_text.argtypes = [ctypes.c_void_p, ctypes.c_long]
+        lib.robofmu_strings_text.restype = ctypes.c_char_p
         _library = lib
     return _library
 
@@ -107,6 +113,9 @@ class CLoop:
 
         self._bus = array(ctypes.c_double, [0.0] * plan.n_slots)
         self.bus = np.frombuffer(self._bus, dtype=np.float64)[:max(1, plan.n_slots)]
+        buffers = {Kind.GET_INTEGER: ctypes.c_int, Kind.SET_INTEGER: ctypes.c_int, Kind.GET_BOOLEAN: ctypes.c_int,
+                   Kind.SET_BOOLEAN: ctypes.c_int, Kind.GET_STRING: ctypes.c_char_p, Kind.SET_STRING: ctypes.c_char_p}
+
         def action(a) -> ActionStruct:
             struct = ActionStruct(kind=int(a.kind), instance=a.instance, skip=int(a.skip),
                                   n=len(a.slots) if a.kind == Kind.COPY else len(a.vrs),
@@ -115,6 +124,12 @@ class CLoop:
                 slave = slaves[a.instance]
                 struct.function = ctypes.cast(slave._functions[FUNCTIONS[a.kind]], ctypes.c_void_p)
                 struct.component = slave.component
+                status = slave._functions.get("fmi2GetBooleanStatus")
+                if a.kind == Kind.DO_STEP and status is not None:
+                    struct.status_function = ctypes.cast(status, ctypes.c_void_p)
+            if a.kind in buffers:
+                struct.buffer = ctypes.cast(array(buffers[a.kind], [None if a.kind in STRING_KINDS else 0] * len(a.vrs)),
+                                            ctypes.c_void_p)
             struct.vrs = array(ctypes.c_uint, a.vrs)
             struct.slots = array(ctypes.c_int, a.slots)
             struct.targets = array(ctypes.c_int, a.targets)
@@ -132,6 +147,10 @@ class CLoop:
             structs = (ActionStruct * max(1, len(actions)))(*[action(a) for a in actions])
             keep.append(structs)
             self._phases[phase] = ActionsStruct(structs, len(actions))
+        uses_strings = any(a.kind in STRING_KINDS for actions in plan.phases.values() for a in actions)
+        self._strings = library().robofmu_strings_new() if uses_strings else None
+        if uses_strings and not self._strings:
+            raise MemoryError("the string table of the C loop")
         self._seconds = array(ctypes.c_double, [0.0] * len(plan.instances))
         self._master_seconds = ctypes.c_double(0.0)
         self.loop = LoopStruct(
@@ -145,8 +164,18 @@ class CLoop:
             generation=array(ctypes.c_long, [0] * len(plan.instances)),
             got=array(ctypes.c_long, [-1] * plan.n_slots),
             sent=array(ctypes.c_double, [float("nan")] * plan.n_inputs),
-            track=_tracking(plan))
+            track=_tracking(plan), strings=self._strings,
+            stopped=array(ctypes.c_int, [0] * len(plan.instances)), stopping=0)
         self.rows = 0
+
+    def text(self, string_id: int) -> str:
+        text = library().robofmu_strings_text(self._strings, int(string_id)) if self._strings else b""
+        return (text or b"").decode("utf-8", "replace")
+
+    def __del__(self):
+        if getattr(self, "_strings", None):
+            library().robofmu_strings_free(self._strings)
+            self._strings = None
 
     @property
     def seconds_in_fmu(self) -> list[float]:
@@ -166,6 +195,8 @@ class CLoop:
         if loop.failed_kind == -1:
             return LoopFailure(loop.failed_time, None, slot=loop.failed_slot)
         unsupported = loop.failed_status == -1
+        if loop.failed_status == -2:
+            raise MemoryError("the string table of the C loop")
         return LoopFailure(loop.failed_time, Kind(loop.failed_kind) if loop.failed_kind in Kind._value2member_map_
                            else loop.failed_kind, loop.failed_instance, loop.failed_status, unsupported=unsupported)
 
@@ -179,6 +210,8 @@ class CLoop:
         counted = ctypes.c_long(rows)
         result = library().robofmu_run_steps(ctypes.byref(self.loop), k_begin, k_end, ctypes.byref(counted))
         self.rows = counted.value
+        if result == RUN_STOPPED:
+            raise LoopStopped(self.loop.failed_time, self.loop.failed_instance, self.rows)
         if result != RUN_OK:
             raise self._failure()
         return counted.value

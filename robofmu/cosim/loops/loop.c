@@ -30,28 +30,58 @@
  *     value of derivative `order`; the values last sent to its inputs are
  *     forgotten (NAN), as the FMU may move them over the step.
  *   - GET_REAL_OUTPUT_DERIVATIVES: straight into the bus, like GET_REAL.
- * Action kinds this file does not know (later issues: Integer/Boolean/String
- * values) fail with RUN_UNSUPPORTED, never silently.
+ *   - the other FMI types: GET_/SET_INTEGER (Integer, Enumeration), _BOOLEAN,
+ *     _STRING go through `buffer` (n fmi2Integer, fmi2Boolean or fmi2String) and
+ *     convert to and from the bus: an Integer is itself as a double, a Boolean
+ *     0.0 or 1.0 (a set sends fmi2True for anything but 0.0), a String the index
+ *     of its text in the string table (`strings`: 0 is "", new texts appended
+ *     in the order got; python_loop.py numbers them alike).
+ *   - a DO_STEP that returns fmi2Discard while fmi2GetBooleanStatus(fmi2Terminated)
+ *     says true is the FMU asking to stop: the rest of the step runs without
+ *     that instance's sets, steps and derivative calls, the point t + H is
+ *     recorded and the run returns RUN_STOPPED with failed_instance / failed_time set.
+ * Action kinds this file does not know fail with RUN_UNSUPPORTED, never silently.
  *
  * Build: cc -shared -fPIC -O2 -std=c99 (robofmu/build/native.py does it).
  */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
 #include <time.h>
 
 typedef int (*GetReal)(void *, const unsigned int *, size_t, double *);
 typedef int (*SetReal)(void *, const unsigned int *, size_t, const double *);
+typedef int (*GetInts)(void *, const unsigned int *, size_t, int *);        /* fmi2GetInteger, fmi2GetBoolean */
+typedef int (*SetInts)(void *, const unsigned int *, size_t, const int *);  /* fmi2SetInteger, fmi2SetBoolean */
+typedef int (*GetStrings)(void *, const unsigned int *, size_t, const char **);
+typedef int (*SetStrings)(void *, const unsigned int *, size_t, const char *const *);
 typedef int (*DoStep)(void *, double, double, int);
 typedef int (*SetDerivatives)(void *, const unsigned int *, size_t, const int *, const double *);
 typedef int (*GetDerivatives)(void *, const unsigned int *, size_t, const int *, double *);
+typedef int (*GetBooleanStatus)(void *, int, int *);
 
 enum { KIND_GET_REAL = 0, KIND_SET_REAL = 1, KIND_DO_STEP = 2, KIND_COPY = 3,
-       KIND_SET_REAL_INPUT_DERIVATIVES = 4, KIND_GET_REAL_OUTPUT_DERIVATIVES = 5 };
+       KIND_SET_REAL_INPUT_DERIVATIVES = 4, KIND_GET_REAL_OUTPUT_DERIVATIVES = 5,
+       KIND_GET_INTEGER = 6, KIND_SET_INTEGER = 7, KIND_GET_BOOLEAN = 8, KIND_SET_BOOLEAN = 9,
+       KIND_GET_STRING = 10, KIND_SET_STRING = 11 };
 enum { SKIP_NEVER = 0, SKIP_UNCHANGED_INPUTS = 1, SKIP_FRESH_OUTPUTS = 2 };
 enum { CLOCK_NOMINAL = 0, CLOCK_NANOSECONDS = 1 };
 enum { TRACK_SENT = 1, TRACK_GOT = 2 };  /* memories kept only when some action's skip rule reads them */
-enum { RUN_OK = 0, RUN_FMI_FAILED = 1, RUN_DIVERGED = 2, RUN_UNSUPPORTED = 3 };
+enum { RUN_OK = 0, RUN_FMI_FAILED = 1, RUN_DIVERGED = 2, RUN_UNSUPPORTED = 3, RUN_STOPPED = 4,
+       RUN_NO_MEMORY = 5 };
+enum { FMI2_DISCARD = 2, FMI2_TERMINATED = 3 };  /* fmi2Status, fmi2StatusKind values */
+
+/* The string table: id -> text (owned copies; id 0 is ""), found by text through an open
+ * addressing hash table of ids + 1 (0: empty). */
+typedef struct {
+    char **texts;
+    size_t n, capacity;
+    size_t *slots;
+    size_t n_slots;          /* a power of two, kept at least twice n */
+} Strings;
 
 /* Keep in sync with the ctypes Structures in c_loop.py (tests/test_loops.py checks the layout). */
 typedef struct {
@@ -65,11 +95,13 @@ typedef struct {
     const int *slots;        /* GET_REAL: written; SET_REAL, COPY: read */
     const int *targets;      /* COPY: written */
     int skip;
-    const int *inputs;       /* SET_REAL(_INPUT_DERIVATIVES): index of each value in `sent` */
+    const int *inputs;       /* the sets (and SET_REAL_INPUT_DERIVATIVES): index of each value in `sent` */
     const int *orders;       /* derivative kinds: the order of each value (all the same) */
     const double *weights;   /* SET_REAL_INPUT_DERIVATIVES: the stencil, `width` weights */
     int width;
     int power;               /* SET_REAL_INPUT_DERIVATIVES: the stencil divided by h^power */
+    void *buffer;            /* the other types' gets and sets: n fmi2Integer / fmi2Boolean / fmi2String */
+    void *status_function;   /* DO_STEP: fmi2GetBooleanStatus, or NULL */
 } Action;
 
 typedef struct {
@@ -97,6 +129,9 @@ typedef struct {
     long *got;               /* per slot */
     double *sent;            /* per input */
     int track;               /* TRACK_SENT | TRACK_GOT: what the plan's skip rules need kept */
+    Strings *strings;        /* the string table, or NULL (no String actions) */
+    int *stopped;            /* per instance: asked to stop in this step */
+    int stopping;            /* some instance asked to stop in this step */
     /* filled on failure */
     int failed_instance;
     int failed_kind;         /* the action's kind, or -1: the bus diverged */
@@ -133,7 +168,122 @@ static int fail(Loop *loop, const Action *a, int status, double time)
     loop->failed_kind = a->kind;
     loop->failed_status = status;
     loop->failed_time = time;
-    return status < 0 ? RUN_UNSUPPORTED : RUN_FMI_FAILED;
+    return status == -2 ? RUN_NO_MEMORY : status < 0 ? RUN_UNSUPPORTED : RUN_FMI_FAILED;
+}
+
+/* ------------------------------------------------------------ the string table */
+static size_t hash(const char *text)
+{
+    uint64_t h = 1469598103934665603ULL;    /* FNV-1a */
+    for (; *text; ++text)
+        h = (h ^ (unsigned char)*text) * 1099511628211ULL;
+    return (size_t)h;
+}
+
+static int strings_grow(Strings *s)
+{
+    size_t k, n_slots = s->n_slots ? 2 * s->n_slots : 64, *slots = calloc(n_slots, sizeof *slots);
+    if (!slots)
+        return 0;
+    for (k = 0; k < s->n; ++k) {
+        size_t at = hash(s->texts[k]) & (n_slots - 1);
+        while (slots[at])
+            at = (at + 1) & (n_slots - 1);
+        slots[at] = k + 1;
+    }
+    free(s->slots);
+    s->slots = slots;
+    s->n_slots = n_slots;
+    return 1;
+}
+
+/* The id of `text` (added when new), or -1 when memory runs out. NULL is "". */
+static long strings_id(Strings *s, const char *text)
+{
+    size_t at, length;
+    char *copy;
+    if (!text)
+        text = "";
+    if (2 * (s->n + 1) > s->n_slots && !strings_grow(s))
+        return -1;
+    for (at = hash(text) & (s->n_slots - 1); s->slots[at]; at = (at + 1) & (s->n_slots - 1))
+        if (strcmp(s->texts[s->slots[at] - 1], text) == 0)
+            return (long)(s->slots[at] - 1);
+    if (s->n == s->capacity) {
+        size_t capacity = s->capacity ? 2 * s->capacity : 16;
+        char **texts = realloc(s->texts, capacity * sizeof *texts);
+        if (!texts)
+            return -1;
+        s->texts = texts;
+        s->capacity = capacity;
+    }
+    length = strlen(text) + 1;
+    if (!(copy = malloc(length)))
+        return -1;
+    memcpy(copy, text, length);
+    s->texts[s->n] = copy;
+    s->slots[at] = s->n + 1;
+    return (long)s->n++;
+}
+
+Strings *robofmu_strings_new(void)
+{
+    Strings *s = calloc(1, sizeof *s);
+    if (s && strings_id(s, "") != 0) {
+        free(s);
+        return NULL;
+    }
+    return s;
+}
+
+void robofmu_strings_free(Strings *s)
+{
+    size_t k;
+    if (!s)
+        return;
+    for (k = 0; k < s->n; ++k)
+        free(s->texts[k]);
+    free(s->texts);
+    free(s->slots);
+    free(s);
+}
+
+long robofmu_strings_count(const Strings *s)
+{
+    return (long)s->n;
+}
+
+const char *robofmu_strings_text(const Strings *s, long id)
+{
+    return id >= 0 && (size_t)id < s->n ? s->texts[id] : NULL;
+}
+
+/* ------------------------------------------------------------ the actions */
+static int is_get(int kind)
+{
+    return kind == KIND_GET_REAL || kind == KIND_GET_INTEGER || kind == KIND_GET_BOOLEAN || kind == KIND_GET_STRING;
+}
+
+static void got(Loop *loop, const Action *a)
+{
+    size_t j;
+    if (loop->track & TRACK_GOT)
+        for (j = 0; j < a->n; ++j)
+            loop->got[a->slots[j]] = loop->generation[a->instance];
+}
+
+static void sent(Loop *loop, const Action *a)
+{
+    size_t j;
+    if (loop->track & TRACK_SENT)
+        for (j = 0; j < a->n; ++j)
+            loop->sent[a->inputs[j]] = loop->bus[a->slots[j]];
+}
+
+static void changed(Loop *loop, const Action *a)
+{
+    if (loop->track & TRACK_GOT)
+        ++loop->generation[a->instance];
 }
 
 static int skipped(const Loop *loop, const Action *a)
@@ -165,6 +315,8 @@ static int act(Loop *loop, const Action *a, double t, double h)
             loop->bus[a->targets[j]] = loop->bus[a->slots[j]];
         return RUN_OK;
     }
+    if (loop->stopping && loop->stopped[a->instance] && !is_get(a->kind))
+        return RUN_OK;       /* asked to stop: FMI 2.0 allows only gets now */
     if (a->skip != SKIP_NEVER && skipped(loop, a))
         return RUN_OK;
     if (loop->seconds)
@@ -172,24 +324,30 @@ static int act(Loop *loop, const Action *a, double t, double h)
     switch (a->kind) {
     case KIND_GET_REAL:
         status = ((GetReal)a->function)(a->component, a->vrs, a->n, a->values);
-        if (loop->track & TRACK_GOT)
-            for (j = 0; j < a->n; ++j)
-                loop->got[a->slots[j]] = loop->generation[a->instance];
+        got(loop, a);
         break;
     case KIND_SET_REAL:
         for (j = 0; j < a->n; ++j)
             a->values[j] = loop->bus[a->slots[j]];
-        if (loop->track & TRACK_SENT)
-            for (j = 0; j < a->n; ++j)
-                loop->sent[a->inputs[j]] = a->values[j];
+        sent(loop, a);
         status = ((SetReal)a->function)(a->component, a->vrs, a->n, a->values);
-        if (loop->track & TRACK_GOT)
-            ++loop->generation[a->instance];
+        changed(loop, a);
         break;
     case KIND_DO_STEP:
         status = ((DoStep)a->function)(a->component, t, h, 1);
-        if (loop->track & TRACK_GOT)
-            ++loop->generation[a->instance];
+        if (status == FMI2_DISCARD && a->status_function) {
+            int terminated = 0;
+            if (((GetBooleanStatus)a->status_function)(a->component, FMI2_TERMINATED, &terminated) <= 1
+                    && terminated) {
+                loop->stopped[a->instance] = 1;
+                if (!loop->stopping) {
+                    loop->stopping = 1;
+                    loop->failed_instance = a->instance;
+                }
+                status = 0;
+            }
+        }
+        changed(loop, a);
         break;
     case KIND_SET_REAL_INPUT_DERIVATIVES: {
         double scale = a->power == 0 ? 1.0 : a->power == 1 ? h : h * h;
@@ -204,13 +362,54 @@ static int act(Loop *loop, const Action *a, double t, double h)
             for (j = 0; j < a->n; ++j)
                 loop->sent[a->inputs[j]] = NAN;
         status = ((SetDerivatives)a->function)(a->component, a->vrs, a->n, a->orders, a->values);
-        if (loop->track & TRACK_GOT)
-            ++loop->generation[a->instance];
+        changed(loop, a);
         break;
     }
     case KIND_GET_REAL_OUTPUT_DERIVATIVES:
         status = ((GetDerivatives)a->function)(a->component, a->vrs, a->n, a->orders, a->values);
         break;
+    case KIND_GET_INTEGER:
+    case KIND_GET_BOOLEAN: {
+        int *ints = (int *)a->buffer;
+        status = ((GetInts)a->function)(a->component, a->vrs, a->n, ints);
+        for (j = 0; j < a->n; ++j)
+            loop->bus[a->slots[j]] = a->kind == KIND_GET_INTEGER ? (double)ints[j] : ints[j] ? 1.0 : 0.0;
+        got(loop, a);
+        break;
+    }
+    case KIND_SET_INTEGER:
+    case KIND_SET_BOOLEAN: {
+        int *ints = (int *)a->buffer;
+        for (j = 0; j < a->n; ++j)
+            ints[j] = a->kind == KIND_SET_INTEGER ? (int)loop->bus[a->slots[j]] : loop->bus[a->slots[j]] != 0.0;
+        sent(loop, a);
+        status = ((SetInts)a->function)(a->component, a->vrs, a->n, ints);
+        changed(loop, a);
+        break;
+    }
+    case KIND_GET_STRING: {
+        const char **texts = (const char **)a->buffer;
+        status = ((GetStrings)a->function)(a->component, a->vrs, a->n, texts);
+        if (status <= 1) {   /* the texts are valid only when the call succeeded */
+            for (j = 0; j < a->n; ++j) {
+                long id = strings_id(loop->strings, texts[j]);
+                if (id < 0)
+                    return fail(loop, a, -2, t);
+                loop->bus[a->slots[j]] = (double)id;
+            }
+        }
+        got(loop, a);
+        break;
+    }
+    case KIND_SET_STRING: {
+        const char **texts = (const char **)a->buffer;
+        for (j = 0; j < a->n; ++j)
+            texts[j] = robofmu_strings_text(loop->strings, (long)loop->bus[a->slots[j]]);
+        sent(loop, a);
+        status = ((SetStrings)a->function)(a->component, a->vrs, a->n, texts);
+        changed(loop, a);
+        break;
+    }
     default:
         return fail(loop, a, -1, t);
     }
@@ -283,7 +482,7 @@ int robofmu_run_steps(Loop *loop, long k_begin, long k_end, long *rows)
         if ((result = run_actions(loop, &loop->step, t, h)) != RUN_OK
                 || (result = diverged(loop, t + h)) != RUN_OK)
             break;
-        if ((k + 1) % loop->record_every == 0) {
+        if ((k + 1) % loop->record_every == 0 || loop->stopping) {
             double *row = loop->data + (*rows) * loop->n_record;
             if ((result = run_actions(loop, &loop->record, t + h, h)) != RUN_OK
                     || (result = diverged(loop, t + h)) != RUN_OK)
@@ -291,6 +490,12 @@ int robofmu_run_steps(Loop *loop, long k_begin, long k_end, long *rows)
             for (j = 0; j < loop->n_record; ++j)
                 row[j] = loop->bus[loop->record_slots[j]];
             ++*rows;
+        }
+        if (loop->stopping) {   /* failed_instance asked to stop: the run ends at t + h */
+            loop->failed_kind = KIND_DO_STEP;
+            loop->failed_time = t + h;
+            result = RUN_STOPPED;
+            break;
         }
     }
     if (loop->seconds)
@@ -309,7 +514,7 @@ int robofmu_layout(long *out, int capacity)
         (long)offsetof(Action, n), (long)offsetof(Action, values), (long)offsetof(Action, slots),
         (long)offsetof(Action, targets), (long)offsetof(Action, skip), (long)offsetof(Action, inputs),
         (long)offsetof(Action, orders), (long)offsetof(Action, weights), (long)offsetof(Action, width),
-        (long)offsetof(Action, power),
+        (long)offsetof(Action, power), (long)offsetof(Action, buffer), (long)offsetof(Action, status_function),
         (long)sizeof(Actions), (long)offsetof(Actions, actions), (long)offsetof(Actions, n),
         (long)sizeof(Loop), (long)offsetof(Loop, step), (long)offsetof(Loop, record),
         (long)offsetof(Loop, bus), (long)offsetof(Loop, n_bus), (long)offsetof(Loop, record_slots),
@@ -317,7 +522,9 @@ int robofmu_layout(long *out, int capacity)
         (long)offsetof(Loop, start), (long)offsetof(Loop, step_size), (long)offsetof(Loop, clock),
         (long)offsetof(Loop, n_instances), (long)offsetof(Loop, seconds),
         (long)offsetof(Loop, master_seconds), (long)offsetof(Loop, mark), (long)offsetof(Loop, generation), (long)offsetof(Loop, got),
-        (long)offsetof(Loop, sent), (long)offsetof(Loop, track), (long)offsetof(Loop, failed_instance), (long)offsetof(Loop, failed_kind),
+        (long)offsetof(Loop, sent), (long)offsetof(Loop, track), (long)offsetof(Loop, strings),
+        (long)offsetof(Loop, stopped), (long)offsetof(Loop, stopping),
+        (long)offsetof(Loop, failed_instance), (long)offsetof(Loop, failed_kind),
         (long)offsetof(Loop, failed_status), (long)offsetof(Loop, failed_slot),
         (long)offsetof(Loop, failed_time),
     };

@@ -12,8 +12,12 @@ import time
 
 import numpy as np
 
-from ..plan import CallPlan, Clock, Kind, Skip
-from . import FUNCTIONS, LoopFailure
+from ..plan import GETS, CallPlan, Clock, Kind, Skip
+from . import FUNCTIONS, LoopFailure, LoopStopped
+
+FMI2_DISCARD, FMI2_TERMINATED = 2, 3
+BUFFERS = {Kind.GET_INTEGER: ctypes.c_int, Kind.SET_INTEGER: ctypes.c_int, Kind.GET_BOOLEAN: ctypes.c_int,
+           Kind.SET_BOOLEAN: ctypes.c_int, Kind.GET_STRING: ctypes.c_char_p, Kind.SET_STRING: ctypes.c_char_p}
 
 
 class PythonLoop:
@@ -29,11 +33,16 @@ class PythonLoop:
         self.got = [-1] * max(1, plan.n_slots)
         self.seconds_in_fmu = [0.0] * len(plan.instances)
         self.seconds_in_master = 0.0
+        self.texts: list[bytes] = [b""]            # the string table (loop.c's `strings`)
+        self._ids: dict[bytes, int] = {b"": 0}
+        self.stopped = [False] * len(plan.instances)
+        self.stopping: int | None = None         # the first instance that asked to stop in this step
         self._phases = {phase: [self._prepare(a, slaves) for a in actions]
                         for phase, actions in plan.phases.items()}
 
     def _prepare(self, a, slaves) -> tuple:
-        """(action, C function, component, vrs array, values array, orders array) for one action."""
+        """(action, C function, component, vrs array, values array, orders array) for one action
+        (a DO_STEP's "values" is fmi2GetBooleanStatus, or None)."""
         if a.kind == Kind.COPY:
             return a, None, None, None, None, None
         slave = slaves[a.instance]
@@ -45,9 +54,21 @@ class PythonLoop:
         orders = (ctypes.c_int * max(1, len(a.vrs)))(*([a.order] * len(a.vrs))) if a.order else None
         if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES):
             values = ctypes.cast(ctypes.byref(self._bus, a.slots[0] * 8), ctypes.POINTER(ctypes.c_double))
+        elif a.kind == Kind.DO_STEP:
+            values = slave._functions.get("fmi2GetBooleanStatus")
         else:
-            values = (ctypes.c_double * max(1, len(a.vrs)))()
+            values = (BUFFERS.get(a.kind, ctypes.c_double) * max(1, len(a.vrs)))()
         return a, function, slave.component, vrs, values, orders
+
+    def text(self, string_id: int) -> str:
+        return self.texts[int(string_id)].decode("utf-8", "replace")
+
+    def _string_id(self, text: bytes | None) -> int:
+        text = text or b""
+        if text not in self._ids:
+            self._ids[text] = len(self.texts)
+            self.texts.append(text)
+        return self._ids[text]
 
     # ------------------------------------------------------------ the rules
     def _skipped(self, a) -> bool:
@@ -64,6 +85,8 @@ class PythonLoop:
             for s, target in zip(a.slots, a.targets):
                 bus[target] = bus[s]
             return
+        if self.stopping is not None and self.stopped[a.instance] and a.kind not in GETS:
+            return                              # asked to stop: FMI 2.0 allows only gets now
         if a.skip != Skip.NEVER and self._skipped(a):
             return
         if function is None:
@@ -71,16 +94,19 @@ class PythonLoop:
         if self.profile:
             started = time.perf_counter()
             self.seconds_in_master += started - self._mark
-        if a.kind == Kind.GET_REAL:
+        kind = a.kind
+        if kind == Kind.GET_REAL:
             status = function(component, vrs, len(a.vrs), values)
-            for s in a.slots:
-                self.got[s] = self.generation[a.instance]
-        elif a.kind == Kind.SET_REAL:
-            for j, (s, i) in enumerate(zip(a.slots, a.inputs)):
-                values[j] = self.sent[i] = float(bus[s])
-            status = function(component, vrs, len(a.vrs), values)
-            self.generation[a.instance] += 1
-        elif a.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+        elif kind == Kind.DO_STEP:
+            status = function(component, t, h, 1)
+            if status == FMI2_DISCARD and values is not None:
+                terminated = ctypes.c_int(0)
+                if values(component, FMI2_TERMINATED, ctypes.byref(terminated)) <= 1 and terminated.value:
+                    self.stopped[a.instance] = True
+                    if self.stopping is None:
+                        self.stopping = a.instance
+                    status = 0
+        elif kind == Kind.SET_REAL_INPUT_DERIVATIVES:
             width = len(a.weights)
             scale = 1.0 if a.power == 0 else h if a.power == 1 else h * h
             for j, i in enumerate(a.inputs):
@@ -90,11 +116,35 @@ class PythonLoop:
                 values[j] = total / scale
                 self.sent[i] = math.nan        # the FMU may move the input over the step
             status = function(component, vrs, len(a.vrs), orders, values)
-            self.generation[a.instance] += 1
-        elif a.kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
+        elif kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
             status = function(component, vrs, len(a.vrs), orders, values)
-        else:
-            status = function(component, t, h, 1)
+        elif kind in GETS:
+            status = function(component, vrs, len(a.vrs), values)
+            for j, s in enumerate(a.slots):
+                if kind == Kind.GET_INTEGER:
+                    bus[s] = float(values[j])
+                elif kind == Kind.GET_BOOLEAN:
+                    bus[s] = 1.0 if values[j] else 0.0
+                elif status <= 1:               # the texts are valid only when the call succeeded
+                    bus[s] = float(self._string_id(values[j]))
+        else:                                   # the sets
+            for j, s in enumerate(a.slots):
+                value = float(bus[s])
+                if kind == Kind.SET_REAL:
+                    values[j] = value
+                elif kind == Kind.SET_INTEGER:
+                    values[j] = int(value)
+                elif kind == Kind.SET_BOOLEAN:
+                    values[j] = value != 0.0
+                else:
+                    values[j] = self.texts[int(value)]
+            for i, s in zip(a.inputs, a.slots):
+                self.sent[i] = float(bus[s])
+            status = function(component, vrs, len(a.vrs), values)
+        if kind in GETS:
+            for s in a.slots:
+                self.got[s] = self.generation[a.instance]
+        elif kind != Kind.GET_REAL_OUTPUT_DERIVATIVES:
             self.generation[a.instance] += 1
         if self.profile:
             self._mark = time.perf_counter()
@@ -144,11 +194,13 @@ class PythonLoop:
                     h = end_ns / 1e9 - t
                 self._run(step, t, h)
                 self._check(t + h)
-                if (k + 1) % self.record_every == 0:
+                if (k + 1) % self.record_every == 0 or self.stopping is not None:
                     self._run(record, t + h, h)
                     self._check(t + h)
                     data[rows] = self.bus[slots]
                     rows += 1
+                if self.stopping is not None:
+                    raise LoopStopped(t + h, self.stopping, rows)
         finally:
             self.rows = rows
             if self.profile:
