@@ -1,9 +1,14 @@
 """The Python API: what ``robofmu``'s commands do, as functions (the CLI only parses arguments).
 
 A *scenario* argument is a shipped scenario's name (``"khelfi_p2p_roo"``, see :func:`scenarios`),
-a path to a TOML file, or a loaded :class:`~robofmu.cosim.scenario.Scenario`. ``fmu_dir`` follows
-the one FMU folder rule (:mod:`robofmu.locations`): given, else ``./fmus`` if it exists, else the
-user cache; FMUs are built there when missing or out of date unless ``build=False``.
+a path to a TOML file, or a loaded :class:`~robofmu.cosim.scenario.Scenario`.
+
+FMUs by name (``fmu = "BN2DoF"``): ``fmu_dir`` is *your* FMU folder (``--fmus``): a name is looked
+up there first, and robofmu never writes into it. Else the name is one of robofmu's own models,
+built when a scenario uses it and it is missing or out of date (unless ``build=False``) into
+*robofmu's folder* (:mod:`robofmu.locations`: ``./fmus`` if it exists, else the user cache), where
+robofmu never replaces a file it did not build. A model name in both your folder and robofmu's
+models takes yours, with one note saying so (:func:`ensure_fmus`).
 """
 from __future__ import annotations
 
@@ -23,8 +28,8 @@ from .cosim.scenario import FmuInfo, Scenario, read_fmu
 from .cosim.scenario import load_scenario as load_scenario_file
 from .cosim.scenario import with_overrides
 from .errors import RobofmuError
+from .locations import default_fmu_dir, shipped
 from .locations import fmu_dir as resolve_fmu_dir
-from .locations import shipped
 
 __all__ = ["build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "model_info", "models", "run",
            "scenario_path", "scenarios", "sweep", "InvalidParameter", "RunFailed", "RunInterrupted", "RobofmuError"]
@@ -32,47 +37,97 @@ __all__ = ["build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "mo
 
 # ------------------------------------------------------------------- FMUs
 def build(fmu_dir=None, shim: bool = True, on_built=None) -> list[Path]:
-    """Build every FMU into ``fmu_dir``; returns their paths (``on_built(path)`` after each)."""
+    """Build every FMU into ``fmu_dir`` (default: robofmu's folder); returns their paths
+    (``on_built(path)`` after each). A file there that robofmu did not build is never replaced
+    (a RobofmuError)."""
     from .build import build_all
 
     return build_all(resolve_fmu_dir(fmu_dir), shim=shim, on_built=on_built)
 
 
+def _fmu_files(fmu_dir=None, model_names=None) -> dict[str, Path]:
+    """The FMU files a scenario can name, by name (robofmu's own of ``model_names``, default all,
+    built first when missing or out of date): your folder ``fmu_dir``'s before robofmu's."""
+    from .build import model_names as all_models
+    from .cosim.scenario import fmu_folders
+
+    ensure_fmus(fmu_dir, quiet=True, models=all_models() if model_names is None else model_names,
+                note=lambda text: None)
+    found: dict[str, Path] = {}
+    for folder in fmu_folders(fmu_dir):
+        for path in sorted(Path(folder).glob("*.fmu")):
+            found.setdefault(path.stem, path)
+    return found
+
+
 def models(fmu_dir=None) -> list[tuple[str, str]]:
-    """The FMUs in the FMU folder (built first when missing or out of date): (name, description)."""
-    folder = ensure_fmus(fmu_dir, quiet=True)
-    return [(path.stem, " ".join((read_fmu(path).model_description.description or "").split()))
-            for path in sorted(folder.glob("*.fmu"))]
+    """The FMUs a scenario can name: your folder ``fmu_dir``'s and robofmu's own (built first when
+    missing or out of date), as (name, description); a name in both is yours."""
+    return [(name, " ".join((read_fmu(path).model_description.description or "").split()))
+            for name, path in sorted(_fmu_files(fmu_dir).items())]
 
 
 def model_info(model, fmu_dir=None) -> FmuInfo:
-    """An FMU's model description by model name (in the FMU folder) or path to a ``.fmu``."""
+    """An FMU's model description by model name (your folder's, else robofmu's) or path to a ``.fmu``."""
+    from .cosim.scenario import fmu_folders
+
     path = Path(model)
     if path.suffix != ".fmu":
-        folder = ensure_fmus(fmu_dir, quiet=True)
-        path = folder / f"{model}.fmu"
-        if not path.is_file():
-            names = sorted(p.stem for p in folder.glob("*.fmu"))
+        found = _fmu_files(fmu_dir, [str(model)])
+        if str(model) not in found:
+            found = _fmu_files(fmu_dir)
+            names = sorted(found)
             near = difflib.get_close_matches(str(model), names, n=3, cutoff=0.5)
             hint = f"did you mean {' or '.join(near)}? " if near else ""
-            raise RobofmuError(f"{model}: no such model in {folder} ({hint}models: {', '.join(names) or 'none'})")
+            folders = " or ".join(str(f) for f in fmu_folders(fmu_dir))
+            raise RobofmuError(f"{model}: no such model in {folders} ({hint}models: {', '.join(names) or 'none'})")
+        path = found[str(model)]
     elif not path.is_file():
         raise RobofmuError(f"{path}: FMU file not found")
     return read_fmu(path)
 
 
-def ensure_fmus(fmu_dir=None, quiet: bool = False) -> Path:
-    """Build the FMUs into ``fmu_dir`` that are missing or were built from other contents than
-    today's sources (one line on stderr unless ``quiet``); returns the folder."""
-    from .build import ensure_built, stale_fmus
+def ensure_fmus(fmu_dir=None, quiet: bool = False, scenarios=None, note=None, models=None) -> Path | None:
+    """Build robofmu's own FMUs that ``scenarios`` (paths or names; default: every shipped
+    scenario) use, or the ``models`` named, and that are missing or out of date, into robofmu's folder (one line on stderr
+    unless ``quiet``); a model your folder ``fmu_dir`` has is taken from there instead, with one
+    ``note`` (default: to stderr) when it is not robofmu's build of that model. Returns
+    ``fmu_dir`` (None: none given), the folder to load the scenarios with."""
+    from .build import ensure_built, foreign_fmus, is_own_build, model_sources, stale_fmus
+    from .cosim.scenario import named_fmus
 
-    fmu_dir = resolve_fmu_dir(fmu_dir)
-    if stale_fmus(fmu_dir):
+    note = note or (lambda text: print(text, file=sys.stderr))
+    paths = [scenario_path(s) for s in scenarios] if scenarios is not None else \
+        sorted(shipped("scenarios").glob("*.toml"))
+    used = list(models or [])
+    for path in paths if models is None else []:
+        try:
+            used += named_fmus(tomllib.loads(Path(path).read_text()))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            pass                       # loading the scenario reports it
+    ours = {s.name: s for s in model_sources()}
+    user = Path(fmu_dir) if fmu_dir else None
+    own = default_fmu_dir()
+    wanted = []
+    for name in dict.fromkeys(n for n in used if n in ours):
+        mine = user / f"{name}.fmu" if user else None
+        if mine is not None and mine.is_file() and (user.resolve() != own.resolve()):
+            if not is_own_build(mine, ours[name]):
+                note(f"robofmu: note: FMU {name!r}: took {mine} (your --fmus folder), not robofmu's own model "
+                     f"{name} (of the same name)")
+            elif stale_fmus(user, [name]):
+                note(f"robofmu: note: FMU {name!r}: took {mine} (your --fmus folder), robofmu's {name} built from "
+                     f"other sources than today's (`robofmu build --out {user}` rebuilds it there)")
+            continue
+        wanted.append(name)
+    for path in foreign_fmus(own, wanted):
+        note(f"robofmu: note: FMU {path.stem!r}: took {path}, which robofmu did not build, not robofmu's own "
+             f"model {path.stem} (robofmu does not replace it)")
+    if wanted and stale_fmus(own, wanted):
         if not quiet:
-            print(f"robofmu: building the FMUs into {fmu_dir} (missing or built from other sources)",
-                  file=sys.stderr)
-        ensure_built(fmu_dir)
-    return fmu_dir
+            print(f"robofmu: building the FMUs into {own} (missing or built from other sources)", file=sys.stderr)
+        ensure_built(own, wanted)
+    return user
 
 
 # -------------------------------------------------------------- scenarios
@@ -107,8 +162,9 @@ def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None
     """A scenario (name, path or Scenario) loaded and checked against its FMUs (built first unless
     ``build=False``), with the overrides of :func:`run` applied and checked."""
     if not isinstance(scenario, Scenario):
-        folder = ensure_fmus(fmu_dir, quiet=True) if build else resolve_fmu_dir(fmu_dir)
-        scenario = load_scenario_file(scenario_path(scenario), folder)
+        if build:
+            ensure_fmus(fmu_dir, quiet=True, scenarios=[scenario])
+        scenario = load_scenario_file(scenario_path(scenario), fmu_dir)
     return with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings, every=every,
                           hold=hold)
 
@@ -204,7 +260,7 @@ def sweep(scenarios_, steps, orderings=None, settings=None, vary=None, stop=None
     ``holds``: hold names to sweep (default: each scenario's own)."""
     from .study.sweep import sweep as run_sweep
 
-    folder = ensure_fmus(fmu_dir, quiet=not progress)
+    folder = ensure_fmus(fmu_dir, quiet=not progress, scenarios=scenarios_)
     return run_sweep([scenario_path(s) for s in scenarios_], steps, orderings, settings, vary, stop, out,
                      workers=workers, scheduler=scheduler, fmu_dir=folder, progress=progress, options=options,
                      log=log, on_run=on_run, holds=holds)

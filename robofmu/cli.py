@@ -1,9 +1,10 @@
 """robofmu: co-simulate robot plant, observer and controller FMUs (FMI 2.0 co-simulation).
 
 Every command that runs a scenario takes it by name (see `robofmu scenarios`) or as a path to
-a TOML file, and finds its FMUs by one rule: --fmus DIR if given, else ./fmus if that folder
-exists, else the user cache $XDG_CACHE_HOME/robofmu/fmus (~/.cache/robofmu/fmus); FMUs are
-built there when missing or out of date.
+a TOML file, and finds an FMU named in it by one rule: in your folder --fmus DIR if given
+(robofmu never writes there), else among robofmu's own models, built when a scenario uses them
+into robofmu's folder: ./fmus if that folder exists, else the user cache
+$XDG_CACHE_HOME/robofmu/fmus (~/.cache/robofmu/fmus).
 
 Exit status: 0 done; 1 `compare` found a difference; 2 bad input (one line on stderr naming the
 file, field or variable) or a failed run; 128 + N when ended by signal N (130 Ctrl-C, 143 SIGTERM).
@@ -22,8 +23,9 @@ from robomodels.holds import HOLDS
 from . import __version__, api
 from .errors import RobofmuError
 
-FMUS_HELP = ("folder of the FMUs (default: ./fmus if that folder exists, else the user cache "
-             "$XDG_CACHE_HOME/robofmu/fmus); built or rebuilt there when missing or out of date")
+FMUS_HELP = ("your FMU folder: FMU names are looked up there first, and robofmu never writes into it "
+             "(robofmu's own FMUs are built when used into ./fmus if that folder exists, else the user cache "
+             "$XDG_CACHE_HOME/robofmu/fmus: the FMU folder rule, see robofmu -h)")
 SCENARIO_HELP = "a shipped scenario's name (see robofmu scenarios) or a scenario TOML file"
 SET_HELP = ("set a parameter, or give an unconnected input a constant value, e.g. --set observer.N=[-60,-60] "
             "or --set observer.integrator=euler (repeatable; a connected input cannot be set; default: none)")
@@ -351,8 +353,10 @@ def make_parser() -> argparse.ArgumentParser:
         return sub
 
     build = command("build", _build)
-    build.add_argument("--fmus", "--out", dest="fmus", metavar="DIR",
-                       help="folder to build into (default: the FMU folder rule, see robofmu --help)")
+    build.add_argument("--out", "--fmus", dest="fmus", metavar="DIR",
+                       help="folder to build into (default: robofmu's folder, ./fmus if it exists, else the user "
+                            "cache: the FMU folder rule, see robofmu --help); a file there that robofmu did not "
+                            "build is never replaced")
     build.add_argument("--no-shim", action="store_true",
                        help="keep pythonfmu's binary as is (a Python exception is then fmi2Fatal, not fmi2Error)")
 

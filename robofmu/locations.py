@@ -6,9 +6,12 @@
   pyproject.toml maps each to the package ``robofmu._shipped.<folder>``, so an installed
   robofmu (wheel, ``pip install .``) finds its own copy and an editable install finds the
   checkout's, through the import system in both cases.
-* **The FMU folder** (:func:`default_fmu_dir`), one rule for every command: ``--fmus DIR``
-  if given; else ``./fmus`` if that folder exists (a checkout, or a folder where you built);
-  else the per-user cache ``$XDG_CACHE_HOME/robofmu/fmus`` (default ``~/.cache/robofmu/fmus``).
+* **robofmu's FMU folder** (:func:`default_fmu_dir`), where robofmu builds its own FMUs (only
+  those a scenario uses, only over files it built itself): ``./fmus`` if that folder exists (a
+  checkout, or a folder where you built); else the per-user cache ``$XDG_CACHE_HOME/robofmu/fmus``
+  (default ``~/.cache/robofmu/fmus``). ``robofmu build --out DIR`` builds into ``DIR``. A model
+  name in a scenario is looked up first in *your* folder (``--fmus DIR``), which robofmu never
+  writes into, then in this one (:func:`robofmu.cosim.scenario.fmu_folders`).
 * **The user cache** (:func:`user_cache`): compiled C libraries and the default FMUs.
 """
 from __future__ import annotations
@@ -49,5 +52,5 @@ def default_fmu_dir() -> Path:
 
 
 def fmu_dir(given=None) -> Path:
-    """The FMU folder of a command: ``given`` (``--fmus``) or :func:`default_fmu_dir`."""
+    """The folder ``robofmu build`` writes into: ``given`` (``--out``) or :func:`default_fmu_dir`."""
     return Path(given) if given else default_fmu_dir()

@@ -356,16 +356,7 @@ class CoSimulation:
                 for part, seconds in parts + [("loop", self.seconds_in_loop)]]
 
     def _frame(self, times: np.ndarray, data: np.ndarray) -> pd.DataFrame:
-        """``time``, then the recorded variables as columns of their types; ``data`` holds the
-        plan's record slots (the record without independent variables, Scenario.fmu_record)."""
-        s = self.scenario
-        index = {item: k for k, item in enumerate(s.fmu_record)}
-        text = self.loop.text if self.loop is not None else (lambda string_id: "")
-        columns = {"time": times}
-        for (inst, var), name in zip(s.record, self.columns):
-            variable = s.variable(inst, var)
-            columns[name] = times.copy() if variable.is_time else column(variable.type, data[:, index[(inst, var)]], text)
-        return pd.DataFrame(columns)
+        return recorded_frame(self.scenario, times, data, self.loop.text if self.loop is not None else None)
 
     def close(self) -> None:
         """Terminate and free every instance that was created (also after a failure)."""
@@ -380,6 +371,19 @@ class CoSimulation:
                 pass
         self._instantiated = []
         self._scratch.close()
+
+
+def recorded_frame(scenario: Scenario, times: np.ndarray, data: np.ndarray, text=None) -> pd.DataFrame:
+    """``time``, then the recorded variables as columns of their FMI types; ``data`` holds
+    ``scenario.fmu_record`` (the record without independent variables, which are the time) as
+    bus values, String ones as ids of the executor's texts (``text``)."""
+    index = {item: k for k, item in enumerate(scenario.fmu_record)}
+    columns = {"time": times}
+    for inst, var in scenario.record:
+        variable = scenario.variable(inst, var)
+        columns[f"{inst}.{var}"] = times.copy() if variable.is_time else \
+            column(variable.type, data[:, index[(inst, var)]], text)
+    return pd.DataFrame(columns)
 
 
 def check_step_sizes(scenario: Scenario, clock) -> None:

@@ -78,7 +78,8 @@ SETTABLE_RULE = ('parameters, inputs, and states or outputs with initial="exact"
 class Variable:
     """One ScalarVariable of a model description. ``value_reference`` is unique per base type
     only (:mod:`robofmu.cosim.fmi_types`); ``min``/``max`` are the variable's own, else its
-    declared type's (text, as in the XML); ``items``: an Enumeration's (name, value) pairs."""
+    declared type's (text, as in the XML); ``items``: an Enumeration's (name, value) pairs, and
+    ``declared_type`` the name of its type (of any variable that has one)."""
 
     name: str
     value_reference: int
@@ -90,6 +91,7 @@ class Variable:
     min: str | None = None
     max: str | None = None
     items: tuple[tuple[str, int], ...] = ()
+    declared_type: str | None = None
 
     @classmethod
     def of(cls, v) -> "Variable":
@@ -102,7 +104,7 @@ class Variable:
             return own if own is not None else getattr(declared, name, None)
 
         return cls(v.name, v.valueReference, v.causality, v.type, v.variability or "continuous", v.initial,
-                   v.start, bound("min"), bound("max"), items)
+                   v.start, bound("min"), bound("max"), items, getattr(declared, "name", None))
 
     @property
     def settable(self) -> bool:
@@ -357,19 +359,38 @@ def _unknown_variable(fmu: FmuInfo, name: str, where: str) -> RobofmuError:
                         f"{', '.join(settable)}; `robofmu info {fmu.path.stem}` describes them)")
 
 
-def _fmu_path(value, where: str, scenario_dir: Path, fmu_dir: Path) -> Path:
+def fmu_folders(fmu_dir: Path | None) -> list[Path]:
+    """Where a model name is looked up, in order: the user's folder (``--fmus``) if given, then
+    robofmu's folder (:func:`robofmu.locations.default_fmu_dir`)."""
+    own = default_fmu_dir()
+    return [Path(fmu_dir)] + ([own] if Path(fmu_dir).resolve() != own.resolve() else []) if fmu_dir else [own]
+
+
+def _fmu_path(value, where: str, scenario_dir: Path, fmu_dir: Path | None) -> Path:
     if not isinstance(value, str) or not value:
         raise RobofmuError(f"{where}: expected the name of an FMU (e.g. \"BN2DoF\") or a path to a .fmu")
     if value.endswith(".fmu"):
         path = (scenario_dir / value) if not Path(value).is_absolute() else Path(value)
-    else:
-        path = fmu_dir / f"{value}.fmu"
-    if not path.is_file():
-        present = sorted(p.stem for p in Path(fmu_dir).glob("*.fmu"))
-        hint = (f" (FMUs in {fmu_dir}: {', '.join(present)})" if present
-                else f" (no FMUs in {fmu_dir}: run `robofmu build`)")
-        raise RobofmuError(f"{where}: unknown FMU {value!r}: {path} does not exist{hint}")
-    return path
+        if not path.is_file():
+            raise RobofmuError(f"{where}: unknown FMU {value!r}: {path} does not exist")
+        return path
+    folders = fmu_folders(fmu_dir)
+    for folder in folders:
+        if (folder / f"{value}.fmu").is_file():
+            return folder / f"{value}.fmu"
+    present = sorted({p.stem for folder in folders for p in Path(folder).glob("*.fmu")})
+    looked = " and ".join(str(f) for f in folders)
+    hint = (f" (FMUs there: {', '.join(present)})" if present
+            else " (no FMUs there: run `robofmu build`)")
+    raise RobofmuError(f"{where}: unknown FMU {value!r}: no {value}.fmu in {looked}{hint}")
+
+
+def named_fmus(data: dict) -> list[str]:
+    """The model names (not paths) a scenario's ``[fmus]`` tables name, in order; what is not
+    well formed is left to :func:`parse_scenario` to report."""
+    fmus = data.get("fmus", {}) if isinstance(data, dict) else {}
+    names = [spec.get("fmu") for spec in fmus.values() if isinstance(spec, dict)] if isinstance(fmus, dict) else []
+    return list(dict.fromkeys(n for n in names if isinstance(n, str) and n and not n.endswith(".fmu")))
 
 
 def _parameter_values(fmu: FmuInfo, name: str, value, where: str) -> dict[str, object]:
@@ -407,7 +428,6 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     """Check a scenario's data against the FMUs it names; ``path`` is used in messages."""
     label = str(path) if path else "scenario"
     scenario_dir = path.parent if path else Path.cwd()
-    fmu_dir = Path(fmu_dir) if fmu_dir else default_fmu_dir()
     known_keys = {"description", "connections", "experiment", "fmus", "record", "export", "holds"}
     for key in data:
         if key not in known_keys:

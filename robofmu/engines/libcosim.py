@@ -51,7 +51,7 @@ import pandas as pd
 from ..errors import RobofmuError
 from ..cosim.coupling import OncePerStep
 from ..cosim.lifetime import scratch_dir, tied_to_us
-from ..cosim.master import RunFailed, simulate
+from ..cosim.master import RunFailed, recorded_frame, simulate
 from ..cosim.scenario import Scenario
 
 NANOSECONDS = 1_000_000_000
@@ -79,30 +79,57 @@ def _nanoseconds(seconds: float, what: str) -> int:
     return ns
 
 
-def _real_samples(observer, slave: int, vr: int, count: int, wrap_function, libcosimc):
-    """All samples of one observed real variable from step 0 on.
+def _samples(observer, slave: int, vr: int, integer: bool, count: int, wrap_function, libcosimc):
+    """All samples of one observed Real (or Integer) variable from step 0 on.
 
     Called through libcosimc directly: libcosimpy 0.0.6's ``time_series_real_samples``
     drops one sample whenever step 0 is among them (it counts step numbers equal to 0
     as unused slots).
     """
-    values = (ctypes.c_double * count)()
+    kind = "integer" if integer else "real"
+    values = ((ctypes.c_int32 if integer else ctypes.c_double) * count)()
     steps = (ctypes.c_int64 * count)()
     times = (ctypes.c_int64 * count)()
-    function = wrap_function(lib=libcosimc(), funcname="cosim_observer_slave_get_real_samples",
+    function = wrap_function(lib=libcosimc(), funcname=f"cosim_observer_slave_get_{kind}_samples",
                              argtypes=[ctypes.c_void_p, ctypes.c_int, ctypes.c_uint32, ctypes.c_int64,
-                                       ctypes.c_size_t, ctypes.c_double * count, ctypes.c_int64 * count,
+                                       ctypes.c_size_t, type(values), ctypes.c_int64 * count,
                                        ctypes.c_int64 * count],
                              restype=ctypes.c_int64)
     n = function(ctypes.cast(observer.ptr(), ctypes.c_void_p), slave, vr, 0, count, values, steps, times)
     if n < 0:
         raise RobofmuError(f"libcosim: no samples for slave {slave}, value reference {vr}")
-    return np.array(steps[:n]), np.array(times[:n]), np.array(values[:n])
+    return np.array(steps[:n]), np.array(times[:n]), np.array(values[:n], dtype=np.float64)
 
 
-def _run_here(ssp_path: str, stop_ns: int, n_steps: int,
-              record: list[tuple[str, str]]) -> tuple[np.ndarray, np.ndarray, str]:
-    """libcosim in this process: (times in ns, values [n_points x len(record)], error message or "")."""
+def check_libcosim(scenario: Scenario) -> None:
+    """What libcosim (0.11, through libcosimpy) cannot carry, refused by name in one line:
+    Enumeration variables (libcosim drops them from an FMU's variables, and its SSP reader aborts
+    on an Enumeration connector), and recording a Boolean or String variable (its time-series
+    observer holds Real and Integer values; the last-value observer cannot be read at t0).
+    Integer, Boolean and String connections and parameters it carries."""
+    def refuse(what: str, instance: str, name: str) -> None:
+        variable = scenario.variable(instance, name)
+        raise RobofmuError(f"{scenario.label}: --engine libcosim: {what} {instance}.{name} ({variable.type}): "
+                           + ("libcosim 0.11 has no Enumeration variables" if variable.type == "Enumeration"
+                              else "libcosim's time-series observer records Real and Integer variables only")
+                           + "; run it with robofmu's engine")
+
+    for c in scenario.connections:
+        if scenario.variable(c.source, c.output).type == "Enumeration":
+            refuse("the connection of", c.source, c.output)
+    for name, instance in scenario.instances.items():
+        for parameter in instance.parameters_of("Enumeration"):
+            refuse("the parameter", name, parameter)
+    for instance, name in scenario.fmu_record:
+        if scenario.variable(instance, name).type in ("Enumeration", "Boolean", "String"):
+            refuse("recording", instance, name)
+
+
+def _run_here(ssp_path: str, stop_ns: int, n_steps: int, record: list[tuple[str, str]],
+              integers: dict[str, list[str]] | None = None) -> tuple[np.ndarray, np.ndarray, str]:
+    """libcosim in this process: (times in ns, values [n_points x len(record)], error message or "");
+    ``integers``: per instance, the recorded variables that are Integers (the others are Reals)."""
+    integers = integers or {}
     (CosimExecution, CosimObserver, CosimVariableType, CosimLogLevel, log_output_level,
      get_last_error_message, libcosimc, wrap_function) = _libcosimpy()
     log_output_level(CosimLogLevel.WARNING)
@@ -124,8 +151,8 @@ def _run_here(ssp_path: str, stop_ns: int, n_steps: int,
         if instance not in references:
             references[instance] = {v.name.decode(): v.reference
                                     for v in execution.slave_variables(index[instance])}
-        if not observer.start_time_series(index[instance], references[instance][variable],
-                                          CosimVariableType.REAL):
+        kind = CosimVariableType.INTEGER if variable in integers.get(instance, ()) else CosimVariableType.REAL
+        if not observer.start_time_series(index[instance], references[instance][variable], kind):
             return np.zeros(0), np.zeros((0, len(record))), \
                 f"cannot observe {instance}.{variable}: {get_last_error_message()}"
     ok = execution.simulate_until(stop_ns)
@@ -133,8 +160,8 @@ def _run_here(ssp_path: str, stop_ns: int, n_steps: int,
     series = []
     times = None
     for instance, variable in record:
-        steps, t, values = _real_samples(observer, index[instance], references[instance][variable],
-                                         n_steps + 2, wrap_function, libcosimc)
+        steps, t, values = _samples(observer, index[instance], references[instance][variable],
+                                    variable in integers.get(instance, ()), n_steps + 2, wrap_function, libcosimc)
         if not np.array_equal(steps, np.arange(len(steps))):
             message = message or f"libcosim returned samples of steps {steps[:3]}... for {instance}.{variable}"
         times = t if times is None or len(t) < len(times) else times
@@ -152,7 +179,7 @@ def _worker(argv: list[str]) -> int:
     ssp, spec_path, out = argv
     spec = json.loads(Path(spec_path).read_text())
     times, data, message = _run_here(ssp, spec["stop_ns"], spec["n_steps"],
-                                     [tuple(r) for r in spec["record"]])
+                                     [tuple(r) for r in spec["record"]], spec["integers"])
     np.savez(out, times=times, data=data, message=np.array(message))
     return 0
 
@@ -188,8 +215,12 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
     n_steps = scenario.n_steps
     with scratch_dir("libcosim") as tmp:
         spec, out = tmp / "spec.json", tmp / "result.npz"
+        integers: dict[str, list[str]] = {}
+        for instance, variable in scenario.fmu_record:
+            if scenario.variable(instance, variable).type == "Integer":
+                integers.setdefault(instance, []).append(variable)
         spec.write_text(json.dumps({"stop_ns": stop_ns, "n_steps": n_steps,
-                                    "record": scenario.record}))
+                                    "record": scenario.fmu_record, "integers": integers}))
         # the child dies with us, and whatever libcosim unpacks goes into our scratch folder
         child = subprocess.run([sys.executable, "-m", "robofmu.engines.libcosim", str(Path(ssp_path).resolve()),
                                 str(spec), str(out)], capture_output=True, text=True,
@@ -201,16 +232,13 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
                             f"{reason}", scenario.start)
         with np.load(out) as result:
             times, data, message = result["times"], result["data"], str(result["message"])
-    columns = [f"{instance}.{variable}" for instance, variable in scenario.record]
-    frame = pd.DataFrame(data, columns=columns)
-    frame.insert(0, "time", times / NANOSECONDS)
-    frame = frame.iloc[::scenario.record_every].reset_index(drop=True)
+    frame = recorded_frame(scenario, times / NANOSECONDS, data).iloc[::scenario.record_every].reset_index(drop=True)
     n = len(times)
     if message or n != n_steps + 1:
         failed_at = (start_ns + max(n - 1, 0) * step_ns) / NANOSECONDS
         reason = _fmu_messages(child.stdout + child.stderr) or message
         raise RunFailed(f"libcosim: the run stopped at t = {failed_at:.6g} s: {reason}", failed_at, frame)
-    bad = ~np.isfinite(frame.drop(columns="time").to_numpy())
+    bad = ~np.isfinite(frame.drop(columns="time").to_numpy(dtype=np.float64))
     if bad.any():
         row, col = map(int, np.argwhere(bad)[0])
         raise RunFailed(f"{frame.columns[col + 1]} = {frame.iat[row, col + 1]} at t = "
@@ -229,6 +257,7 @@ def simulate_libcosim(scenario: Scenario, keep_ssp=None) -> pd.DataFrame:
     """
     from .ssp import export_scenario, export_ssp
 
+    check_libcosim(scenario)
     exported = export_scenario(scenario)
     if scenario.ordering != "jacobi":
         print(f"robofmu: note: libcosim steps all FMUs in parallel with one exchange per step "

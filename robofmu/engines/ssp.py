@@ -103,19 +103,25 @@ def _units_of(instance: Instance) -> dict[str, str | None]:
 
 def parameter_set(instance: Instance, set_name: str) -> ET.Element:
     """The instance's scenario parameters as an ``ssv:ParameterSet`` called ``set_name`` (the
-    system's: one name for every set, see the module docstring), FMU variable names."""
+    system's: one name for every set, see the module docstring), FMU variable names, each as its
+    FMI type (an Enumeration by the name of its item, as SSV 1.0 states it)."""
     root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": set_name})
     parameters = ET.SubElement(root, _q("ssv", "Parameters"))
     units = _units_of(instance)
-    for name, value in instance.real_parameters.items():
+    for name, value in instance.parameters.items():
+        variable = instance.fmu.variables[name]
         p = ET.SubElement(parameters, _q("ssv", "Parameter"), {"name": name})
-        attributes = {"value": _number(value)}
-        if units.get(name):
-            attributes["unit"] = units[name]
-        ET.SubElement(p, _q("ssv", "Real"), attributes)
-    for name, value in instance.string_parameters.items():
-        p = ET.SubElement(parameters, _q("ssv", "Parameter"), {"name": name})
-        ET.SubElement(p, _q("ssv", "String"), {"value": value})
+        if variable.type == "Real":
+            attributes = {"value": _number(value)}
+            if units.get(name):
+                attributes["unit"] = units[name]
+        elif variable.type == "Enumeration":     # (FMI 2.0: an Enumeration always has a declared type)
+            attributes = {"value": next(item for item, number in variable.items if number == value)}
+        elif variable.type == "Boolean":
+            attributes = {"value": "true" if value else "false"}
+        else:
+            attributes = {"value": str(value)}
+        ET.SubElement(p, _q("ssv", variable.type), attributes)
     if any(units.get(n) for n in instance.real_parameters):
         _add_units(root, [instance], only=set(instance.real_parameters), tag=_q("ssv", "Units"))
     return root
@@ -147,10 +153,27 @@ def _add_units(parent: ET.Element, instances, only: set[str] | None, tag: str) -
         ET.SubElement(unit, _q("ssc", "BaseUnit"), attributes)
 
 
-def _type_element(variable_type: str) -> str:
-    if variable_type not in ("Real", "Integer", "Boolean", "String"):
-        raise RobofmuError(f"SSP export: variables of type {variable_type} are not supported")
-    return _q("ssc", variable_type)
+def _enumeration_name(variable) -> str:
+    return variable.declared_type or f"{variable.name} items"
+
+
+def _type_element(variable) -> tuple[str, dict[str, str]]:
+    """A connector's type element: ssc:Real, Integer, Boolean, String, or ssc:Enumeration naming
+    its enumeration in the SSD's ``Enumerations``."""
+    if variable.type == "Enumeration":
+        return _q("ssc", "Enumeration"), {"name": _enumeration_name(variable)}
+    return _q("ssc", variable.type), {}
+
+
+def _add_enumerations(root: ET.Element, enumerations: dict[str, tuple[tuple[str, int], ...]]) -> None:
+    """``<ssd:Enumerations>`` with the items of every enumeration a connector names."""
+    if not enumerations:
+        return
+    element = ET.SubElement(root, _q("ssd", "Enumerations"))
+    for name, items in enumerations.items():
+        enumeration = ET.SubElement(element, _q("ssc", "Enumeration"), {"name": name})
+        for item, value in items:
+            ET.SubElement(enumeration, _q("ssc", "Item"), {"name": item, "value": str(value)})
 
 
 def system_structure(scenario: Scenario) -> ET.Element:
@@ -165,21 +188,29 @@ def system_structure(scenario: Scenario) -> ET.Element:
         system_attributes["description"] = " ".join(scenario.description.split())
     system = ET.SubElement(root, _q("ssd", "System"), system_attributes)
     elements = ET.SubElement(system, _q("ssd", "Elements"))
+    enumerations: dict[str, tuple[tuple[str, int], ...]] = {}
     for instance in scenario.instances.values():
         component = ET.SubElement(elements, _q("ssd", "Component"), {
             "name": instance.name, "type": "application/x-fmu-sharedlibrary",
             "source": fmu_path(instance), "implementation": "CoSimulation"})
         connectors = ET.SubElement(component, _q("ssd", "Connectors"))
         units = _units_of(instance)
+        connected = {c.input for c in scenario.connections if c.target == instance.name} | \
+            {c.output for c in scenario.connections if c.source == instance.name}
         for variable in instance.fmu.variables.values():
             if variable.causality not in ("input", "output"):
                 continue
+            if variable.type == "Enumeration" and variable.name not in connected:
+                continue   # libcosim 0.11's SSP reader aborts on any Enumeration connector
             connector = ET.SubElement(connectors, _q("ssd", "Connector"),
                                       {"name": variable.name, "kind": variable.causality})
-            attributes = {"unit": units[variable.name]} if variable.type == "Real" and units.get(
-                variable.name) else {}
-            ET.SubElement(connector, _type_element(variable.type), attributes)
-        if instance.real_parameters or instance.string_parameters:
+            tag, attributes = _type_element(variable)
+            if variable.type == "Real" and units.get(variable.name):
+                attributes["unit"] = units[variable.name]
+            if variable.type == "Enumeration":
+                enumerations.setdefault(attributes["name"], variable.items)
+            ET.SubElement(connector, tag, attributes)
+        if instance.parameters:
             bindings = ET.SubElement(component, _q("ssd", "ParameterBindings"))
             ET.SubElement(bindings, _q("ssd", "ParameterBinding"), {
                 "type": "application/x-ssp-parameter-set", "source": ssv_path(instance.name)})
@@ -189,6 +220,7 @@ def system_structure(scenario: Scenario) -> ET.Element:
             ET.SubElement(connections, _q("ssd", "Connection"), {
                 "startElement": c.source, "startConnector": c.output,
                 "endElement": c.target, "endConnector": c.input})
+    _add_enumerations(root, enumerations)
     _add_units(root, scenario.instances.values(), only=None, tag=_q("ssd", "Units"))
 
     experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
@@ -268,7 +300,7 @@ def export_ssp(scenario: Scenario, out, check: bool = True) -> Path:
             if fmu_path(instance) not in written:
                 archive.write(instance.fmu.path, fmu_path(instance))
                 written.add(fmu_path(instance))
-            if instance.real_parameters or instance.string_parameters:
+            if instance.parameters:
                 archive.writestr(ssv_path(instance.name),
                                  _xml_bytes(parameter_set(instance, system_name(scenario))))
     return out
@@ -309,9 +341,11 @@ def fmpy_parameter_set(ssp_path):
     ``fmpy.ssp.simulation.simulate_ssp`` does not apply the bindings in the SSD;
     it takes a ``ParameterSet`` whose names start with the component's path
     (``plant.q0[1]``). This reads the SSD with fmpy's reader (which validates it
-    and the SSVs) and renames each bound parameter accordingly. simulate_ssp cannot set
-    a String: one that binds the FMU's own start value is left out (the FMU has it
-    already), any other is a RobofmuError.
+    and the SSVs) and renames each bound parameter accordingly, its value as the number
+    simulate_ssp sets (it takes a Boolean for true whenever the value is not 0.0, the text
+    "false" too; an Enumeration's item name becomes its value). simulate_ssp cannot set a
+    String: one that binds the FMU's own start value is left out (the FMU has it already),
+    any other is a RobofmuError.
     """
     from fmpy.ssp.ssd import Parameter, ParameterSet, find_components, read_ssd
 
@@ -323,25 +357,38 @@ def fmpy_parameter_set(ssp_path):
                 for p in values.parameters:
                     if p.type == "String" and p.value == _start_values(ssp_path, component.source).get(p.name):
                         continue
-                    if p.type != "Real":
-                        raise RobofmuError(f"{ssp_path}: {component.name}.{p.name} is a {p.type} "
-                                           "parameter; fmpy's simulate_ssp sets Real, Integer and "
-                                           "Boolean values only")
+                    if p.type == "String":
+                        raise RobofmuError(f"{ssp_path}: {component.name}.{p.name} is a String parameter; "
+                                           "fmpy's simulate_ssp sets Real, Integer, Enumeration and Boolean "
+                                           "values only")
                     parameter = Parameter(name=f"{component.name}.{p.name}")
-                    parameter.type, parameter.value = p.type, p.value
+                    parameter.type = p.type
+                    parameter.value = (p.value.strip().lower() in ("true", "1") if p.type == "Boolean"
+                                       else _items(ssp_path, component.source, p.name)[p.value]
+                                       if p.type == "Enumeration" else p.value)
                     merged.parameters.append(parameter)
     return merged
 
 
-def _start_values(ssp_path, fmu_member: str) -> dict[str, str | None]:
-    """The start values of an FMU inside the SSP archive, by variable name."""
+def _model_variables(ssp_path, fmu_member: str) -> dict[str, object]:
+    """The variables (fmpy's) of an FMU inside the SSP archive, by name."""
     import io
 
     from fmpy import read_model_description
 
     with zipfile.ZipFile(ssp_path) as archive:
         md = read_model_description(io.BytesIO(archive.read(fmu_member)))
-    return {v.name: v.start for v in md.modelVariables}
+    return {v.name: v for v in md.modelVariables}
+
+
+def _items(ssp_path, fmu_member: str, name: str) -> dict[str, int]:
+    """An Enumeration variable's items (name -> value) in an FMU inside the SSP archive."""
+    return {item.name: int(item.value) for item in _model_variables(ssp_path, fmu_member)[name].declaredType.items}
+
+
+def _start_values(ssp_path, fmu_member: str) -> dict[str, str | None]:
+    """The start values of an FMU inside the SSP archive, by variable name."""
+    return {name: v.start for name, v in _model_variables(ssp_path, fmu_member).items()}
 
 
 def simulate_with_fmpy(ssp_path, stop_time: float, step_size: float,
@@ -354,7 +401,15 @@ def simulate_with_fmpy(ssp_path, stop_time: float, step_size: float,
     *start* time t_k of the step but holds the values at t_k + H.
     """
     from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import find_components, read_ssd
 
+    for component in find_components(read_ssd(str(ssp_path)).system):
+        variables = _model_variables(ssp_path, component.source)
+        for connector in component.connectors:
+            if variables[connector.name].type == "String":
+                raise RobofmuError(f"{ssp_path}: {component.name}.{connector.name} is a String connector; "
+                                   "fmpy's simulate_ssp reads and writes Real, Integer, Enumeration and "
+                                   "Boolean connectors only")
     result = simulate_ssp(str(ssp_path), start_time=start_time, stop_time=stop_time,
                           step_size=step_size, parameter_set=fmpy_parameter_set(ssp_path))
     return pd.DataFrame({name: result[name] for name in result.dtype.names})

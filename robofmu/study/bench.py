@@ -212,8 +212,8 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     from ..cosim.scenario import load_scenario, with_overrides
     from .monolithic import solve
 
-    fmu_dir = ensure_fmus(fmu_dir)
-    scenario = with_overrides(load_scenario(shipped("scenarios") / "khelfi_p2p_roo.toml", fmu_dir), stop=stop)
+    path = shipped("scenarios") / "khelfi_p2p_roo.toml"
+    scenario = with_overrides(load_scenario(path, ensure_fmus(fmu_dir, scenarios=[path])), stop=stop)
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
     progress("khelfi_p2p_roo, robofmu master")

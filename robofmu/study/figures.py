@@ -38,7 +38,7 @@ KHELFI_FIGURES = [
 ]
 
 
-def _run(task: tuple[str, str]) -> pd.DataFrame:
+def _run(task: tuple[str, str | None]) -> pd.DataFrame:
     from ..api import run
 
     path, fmu_dir = task
@@ -53,8 +53,9 @@ def khelfi_runs(fmu_dir: Path | None = None, workers: int | None = None, progres
     ``progress(label)`` as each run finishes."""
     from ..api import ensure_fmus
 
-    fmu_dir = ensure_fmus(fmu_dir, quiet=True)
-    frames = map_ordered(_run, [(str(shipped("scenarios") / f"khelfi_{n}.toml"), str(fmu_dir)) for n in RUNS],
+    paths = [str(shipped("scenarios") / f"khelfi_{n}.toml") for n in RUNS]
+    fmu_dir = ensure_fmus(fmu_dir, quiet=True, scenarios=paths)
+    frames = map_ordered(_run, [(path, fmu_dir and str(fmu_dir)) for path in paths],
                          workers, done=lambda task: progress(f"ran {Path(task[0]).stem}"))
     return dict(zip(RUNS, frames))
 

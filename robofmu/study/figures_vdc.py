@@ -27,7 +27,7 @@ SCENARIOS = {"humaloja": "humaloja_vdc2.toml", "humaloja4": "humaloja_vdc4.toml"
 DETAIL_FROM = 1.0   # s, the red detail axes of Figs 3 and 4
 
 
-def _run(task: tuple[str, str]) -> pd.DataFrame:
+def _run(task: tuple[str, str | None]) -> pd.DataFrame:
     from ..api import run
 
     path, fmu_dir = task
@@ -39,9 +39,10 @@ def vdc_runs(fmu_dir: Path | None = None, progress=nothing) -> dict[str, pd.Data
     ``progress(label)`` as each run finishes."""
     from ..api import ensure_fmus
 
-    fmu_dir = ensure_fmus(fmu_dir, quiet=True)
     names = list(SCENARIOS)
-    frames = map_ordered(_run, [(str(shipped("scenarios") / SCENARIOS[n]), str(fmu_dir)) for n in names],
+    paths = [str(shipped("scenarios") / SCENARIOS[n]) for n in names]
+    fmu_dir = ensure_fmus(fmu_dir, quiet=True, scenarios=paths)
+    frames = map_ordered(_run, [(path, fmu_dir and str(fmu_dir)) for path in paths],
                          done=lambda task: progress(f"ran {Path(task[0]).stem}"))
     return dict(zip(names, frames))
 
@@ -166,7 +167,8 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for key, frame in runs.items():
-        scenario = load_scenario(shipped("scenarios") / SCENARIOS[key], ensure_fmus(fmu_dir, quiet=True))
+        path = shipped("scenarios") / SCENARIOS[key]
+        scenario = load_scenario(path, ensure_fmus(fmu_dir, quiet=True, scenarios=[path]))
         ax.semilogy(frame["time"], lyapunov_of(frame, scenario), lw=1.2, label=f"{joints(frame)} links")
     ax.set(xlabel=TIME_LABEL, ylabel="v of (42)", title="Lyapunov function v of (42) along the runs")
     ax.legend()
