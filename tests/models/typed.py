@@ -117,7 +117,7 @@ class Typed(Fmi2Slave):
     def m_out(self):
         return self.m_in
 
-    def exit_initialization_mode(self):
+    def enter_initialization_mode(self):
         if self.role == "counter":
             self.count = self.start_count
 
