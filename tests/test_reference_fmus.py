@@ -13,7 +13,7 @@ from fmpy import read_model_description, simulate_fmu
 
 from robofmu.cosim.master import simulate
 from robofmu.cosim.results import read_result
-from robofmu.cosim.scenario import parse_scenario
+from robofmu.cosim.scenario import load_scenario, parse_scenario
 from robofmu.cosim.schedule import AlgebraicLoop
 from robofmu.errors import RobofmuError
 
@@ -143,3 +143,20 @@ def test_an_algebraic_loop_through_two_feedthroughs_is_refused_naming_its_cycle(
                                  "connections": ["ft1.Float64_continuous_output -> ft2.Float64_continuous_input",
                                                  "ft2.Float64_continuous_output -> ft1.Float64_continuous_input"],
                                  "experiment": {"stop": 0.1, "step": 0.1}}, None))
+
+
+def test_the_readmes_example_couples_vanderpol_with_robofmus_robot_and_observer(fmu_dir):
+    """docs/examples/bring_your_own_fmu.toml: VanDerPol (by name, from --fmus) drives the robot; the
+    observer's velocity error falls from 1 rad/s to the hold bias of H = 1 ms within 0.3 s."""
+    example = Path(__file__).resolve().parent.parent / "docs" / "examples" / "bring_your_own_fmu.toml"
+    folder = fmu_dir.parent / "byo_fmus"
+    folder.mkdir(exist_ok=True)
+    for fmu in [REFERENCE / "VanDerPol.fmu", fmu_dir / "BN2DoF.fmu", fmu_dir / "ReducedOrderObserver.fmu"]:
+        (folder / fmu.name).write_bytes(fmu.read_bytes())
+    frame = simulate(load_scenario(example, folder))
+    vdp = simulate_fmu(str(REFERENCE / "VanDerPol.fmu"), stop_time=5.0, step_size=1e-3, output_interval=1e-3,
+                       start_values={"mu": 0.5})
+    assert frame["excitation.x0"].to_numpy().tobytes() == vdp["x0"].tobytes()
+    for joint in (1, 2):
+        error = (frame[f"observer.dq_hat[{joint}]"] - frame[f"plant.dq[{joint}]"]).abs()
+        assert error.iloc[0] == 1.0 and error[frame["time"] > 0.3].max() < 0.05

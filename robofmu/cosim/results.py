@@ -77,8 +77,8 @@ def _quoted(texts: np.ndarray) -> np.ndarray:
 
 def read_result(path) -> pd.DataFrame:
     """Read a result CSV (robofmu's, or any fmpy-format CSV) as a DataFrame: numbers with fmpy's
-    reader (exact), a CSV with Boolean or text columns with pandas (``True`` / ``true`` as bool,
-    numbers read back exactly)."""
+    reader (exact), a CSV with Boolean or text columns with pandas (``True`` / ``true`` as bool;
+    pandas 3 reads doubles back exactly by default)."""
     path = Path(path)
     if not path.is_file():
         raise RobofmuError(f"{path}: result file not found")
@@ -88,8 +88,7 @@ def read_result(path) -> pd.DataFrame:
             pd.DataFrame({name: traj[name] for name in traj.dtype.names})
     except ValueError:                 # a literal that is not a number: Booleans or text
         try:
-            frame = pd.read_csv(path, float_precision="round_trip", true_values=["true"],
-                                false_values=["false"])
+            frame = pd.read_csv(path, true_values=["true"], false_values=["false"])
         except (ValueError, UnicodeDecodeError) as error:
             raise RobofmuError(f"{path}: not a result CSV ({' '.join(str(error).split())})") from None
         if frame.empty:

@@ -20,8 +20,8 @@ A scenario is TOML data (nothing in it is executed)::
     "plant.q -> observer.q" = "interpolate"
 
     [fmus.plant]
-    fmu = "BN2DoF"                        # fmus/BN2DoF.fmu, or a path ending in .fmu
-    parameters = { q0 = [3.0, -2.0], h_int = 1e-4 }
+    fmu = "BN2DoF"                        # a name (the FMU folder rule, fmu_folders) or a path ending in .fmu
+    parameters = { q0 = [3.0, -2.0], h_int = 1e-4 }   # also inputs, and start values of states
 
     [record]
     variables = ["plant.q", "observer.dq_hat"]   # default: every output
@@ -43,6 +43,14 @@ instance is either connected or given a value in ``parameters`` (or by ``--set``
 left to its start value silently is an error (:func:`check_inputs`), and so is a value for a
 connected input (the connection would override it). A run takes at most :data:`MAX_STEPS`
 steps and records at most :data:`MAX_RECORDED_VALUES` values.
+
+Values in ``parameters`` (and ``--set``) are typed by the variable
+(:mod:`robofmu.cosim.fmi_types`: a TOML ``true`` for a Boolean, a whole number for an Integer,
+an item name or value for an Enumeration) and checked against its bounds; they may be given to
+parameters, inputs and variables with ``initial = "exact"`` or ``"approx"`` (start values of
+states and outputs, set before initialisation as FMI 2.0 allows). A connection joins an
+output and an input of the same FMI type. An FMU file the master cannot run (FMI 3.0, Model
+Exchange only, no binary for this platform, ...) is refused here, in one line.
 """
 from __future__ import annotations
 
