@@ -60,6 +60,10 @@ class PythonLoop:
             values = (BUFFERS.get(a.kind, ctypes.c_double) * max(1, len(a.vrs)))()
         return a, function, slave.component, vrs, values, orders
 
+    def _got(self, a) -> None:
+        for s in a.slots:
+            self.got[s] = self.generation[a.instance]
+
     def text(self, string_id: int) -> str:
         return self.texts[int(string_id)].decode("utf-8", "replace")
 
@@ -97,6 +101,12 @@ class PythonLoop:
         kind = a.kind
         if kind == Kind.GET_REAL:
             status = function(component, vrs, len(a.vrs), values)
+            self._got(a)
+        elif kind == Kind.SET_REAL:
+            for j, (s, i) in enumerate(zip(a.slots, a.inputs)):
+                values[j] = self.sent[i] = float(bus[s])
+            status = function(component, vrs, len(a.vrs), values)
+            self.generation[a.instance] += 1
         elif kind == Kind.DO_STEP:
             status = function(component, t, h, 1)
             if status == FMI2_DISCARD and values is not None:
@@ -106,6 +116,7 @@ class PythonLoop:
                     if self.stopping is None:
                         self.stopping = a.instance
                     status = 0
+            self.generation[a.instance] += 1
         elif kind == Kind.SET_REAL_INPUT_DERIVATIVES:
             width = len(a.weights)
             scale = 1.0 if a.power == 0 else h if a.power == 1 else h * h
@@ -116,9 +127,10 @@ class PythonLoop:
                 values[j] = total / scale
                 self.sent[i] = math.nan        # the FMU may move the input over the step
             status = function(component, vrs, len(a.vrs), orders, values)
+            self.generation[a.instance] += 1
         elif kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
             status = function(component, vrs, len(a.vrs), orders, values)
-        elif kind in GETS:
+        elif kind in GETS:                      # the other types: convert to the bus (plan.py)
             status = function(component, vrs, len(a.vrs), values)
             for j, s in enumerate(a.slots):
                 if kind == Kind.GET_INTEGER:
@@ -127,24 +139,13 @@ class PythonLoop:
                     bus[s] = 1.0 if values[j] else 0.0
                 elif status <= 1:               # the texts are valid only when the call succeeded
                     bus[s] = float(self._string_id(values[j]))
-        else:                                   # the sets
-            for j, s in enumerate(a.slots):
-                value = float(bus[s])
-                if kind == Kind.SET_REAL:
-                    values[j] = value
-                elif kind == Kind.SET_INTEGER:
-                    values[j] = int(value)
-                elif kind == Kind.SET_BOOLEAN:
-                    values[j] = value != 0.0
-                else:
-                    values[j] = self.texts[int(value)]
-            for i, s in zip(a.inputs, a.slots):
-                self.sent[i] = float(bus[s])
+            self._got(a)
+        else:                                   # ... and from it
+            for j, (s, i) in enumerate(zip(a.slots, a.inputs)):
+                value = self.sent[i] = float(bus[s])
+                values[j] = int(value) if kind == Kind.SET_INTEGER else value != 0.0 if kind == Kind.SET_BOOLEAN \
+                    else self.texts[int(value)]
             status = function(component, vrs, len(a.vrs), values)
-        if kind in GETS:
-            for s in a.slots:
-                self.got[s] = self.generation[a.instance]
-        elif kind != Kind.GET_REAL_OUTPUT_DERIVATIVES:
             self.generation[a.instance] += 1
         if self.profile:
             self._mark = time.perf_counter()
