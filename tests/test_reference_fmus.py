@@ -31,9 +31,20 @@ def experiment(fmu: Path) -> tuple[float, float]:
     return stop, step
 
 
+def start_values_of_inputs(fmu: Path) -> dict:
+    """Every input at its start value, as fmpy leaves them (given explicitly: an input nothing
+    feeds is the scenario's choice, not an accident)."""
+    from robofmu.cosim.fmi_types import start_value
+    from robofmu.cosim.scenario import Variable
+
+    variables = [Variable.of(v) for v in read_model_description(str(fmu)).modelVariables]
+    return {v.name: start_value(v) for v in variables if v.causality == "input"}
+
+
 def alone(fmu: Path, record: list[str], parameters=None) -> object:
     stop, step = experiment(fmu)
-    return parse_scenario({"fmus": {"m": {"fmu": str(fmu), "parameters": parameters or {}}},
+    parameters = {**start_values_of_inputs(fmu), **(parameters or {})}
+    return parse_scenario({"fmus": {"m": {"fmu": str(fmu), "parameters": parameters}},
                            "experiment": {"stop": stop, "step": step},
                            "record": {"variables": [f"m.{name}" for name in record]}}, None)
 
@@ -109,8 +120,8 @@ def feedthrough_chain(ordering: str, extra=()):
     return parse_scenario({
         "fmus": {"vdp": {"fmu": str(REFERENCE / "VanDerPol.fmu")},
                  "ft1": {"fmu": ft, "parameters": {"Int32_input": 7, "Boolean_input": True, "String_input": "typed",
-                                                   "Enumeration_input": "Option 2"}},
-                 "ft2": {"fmu": ft}},
+                                                   "Enumeration_input": "Option 2", "Float64_discrete_input": 0.0}},
+                 "ft2": {"fmu": ft, "parameters": {"Float64_discrete_input": 0.0}}},
         "connections": ["vdp.x0 -> ft1.Float64_continuous_input",
                         "ft1.Float64_continuous_output -> ft2.Float64_continuous_input",
                         "ft1.Int32_output -> ft2.Int32_input", "ft1.Boolean_output -> ft2.Boolean_input",

@@ -115,7 +115,8 @@ def test_typed_parameters_and_start_values(typed_fmus):
     assert frame["c.label"][0] == "x5" and frame["c.ramp"][0] == 2.0
     assert frame["c.ramp"].iloc[-1] == pytest.approx(3.0, abs=1e-12)
     echo = parse_scenario({"fmus": {"e": {"fmu": str(typed_fmus / "TypedEcho.fmu"), "parameters": {
-        "m_in": "mid", "n_in": 4, "b_in": True, "s_in": "a, \"b\""}}}, "experiment": {"stop": 0.2, "step": 0.1}}, None)
+        "m_in": "mid", "n_in": 4, "b_in": True, "s_in": "a, \"b\"", "x_in": 0.5}}},
+        "experiment": {"stop": 0.2, "step": 0.1}}, None)
     row = simulate(echo).iloc[-1]
     assert (row["e.m_out"], row["e.n_out"], row["e.b_out"], row["e.s_out"]) == (2, 40, False, 'a, "b"!')
     # --set goes through the same typing (TOML values: true, whole numbers, words)
@@ -255,8 +256,9 @@ def test_fmus_the_master_cannot_run_are_one_line(typed_fmus, tmp_path, fmi3, cas
            "once per process": lambda: edited(echo, tmp_path / "TypedEcho.fmu", [(
                'canBeInstantiatedOnlyOncePerProcess="false"', 'canBeInstantiatedOnlyOncePerProcess="true"')]),
            }[case]()
-    second = f'[fmus.f]\nfmu = "{fmu}"\n' if case == "once per process" else ""
-    (tmp_path / "s.toml").write_text(f'[fmus.e]\nfmu = "{fmu}"\n{second}[experiment]\nstop = 0.1\nstep = 0.1\n')
+    inputs = 'parameters = { x_in = 0.0, n_in = 0, b_in = false, s_in = "", m_in = 1 }\n'
+    second = f'[fmus.f]\nfmu = "{fmu}"\n{inputs}' if case == "once per process" else ""
+    (tmp_path / "s.toml").write_text(f'[fmus.e]\nfmu = "{fmu}"\n{inputs}{second}[experiment]\nstop = 0.1\nstep = 0.1\n')
     code, _, stderr = robofmu("run", tmp_path / "s.toml", "--out", tmp_path / "r.csv")
     assert code == 2 and message in stderr and "Traceback" not in stderr, stderr
     assert len(stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("r*.csv"))
@@ -337,7 +339,8 @@ def test_libcosim_carries_integer_boolean_and_string_and_refuses_the_rest_by_nam
     echo = str(typed_fmus / "TypedEcho.fmu")
     scenario = parse_scenario({"fmus": {"c": {"fmu": str(typed_fmus / "TypedCounter.fmu"),
                                               "parameters": {"start_count": 3, "rising": False, "prefix": "p"}},
-                                        "e1": {"fmu": echo}, "e2": {"fmu": echo}},
+                                        "e1": {"fmu": echo, "parameters": {"m_in": 1}},
+                                        "e2": {"fmu": echo, "parameters": {"m_in": 1}}},
                                "connections": [c for c in CHAIN if "m_" not in c and "mode" not in c],
                                "experiment": {"stop": 0.5, "step": 0.1, "ordering": "jacobi"},
                                "record": {"variables": ["c.count", "c.level", "e2.n_out", "e2.x_out"]}}, None)
