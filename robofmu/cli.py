@@ -23,7 +23,7 @@ from robomodels.holds import HOLDS
 from . import __version__, api
 from .errors import RobofmuError
 
-FMUS_HELP = ("your FMU folder: FMU names are looked up there first, and robofmu never writes into it "
+FMUS_HELP = ("your FMU folder (default: none): FMU names are looked up there first, and robofmu never writes into it "
              "(robofmu's own FMUs are built when used into ./fmus if that folder exists, else the user cache "
              "$XDG_CACHE_HOME/robofmu/fmus: the FMU folder rule, see robofmu -h)")
 SCENARIO_HELP = "a shipped scenario's name (see robofmu scenarios) or a scenario TOML file"
@@ -73,6 +73,8 @@ def _models(args) -> int:
 
 
 def _info(args) -> int:
+    from .cosim.fmi_types import start_text
+
     info = api.model_info(args.model, args.fmus)
     md = info.model_description
     print(f"{info.path.stem}: {' '.join((md.description or '').split())}")
@@ -93,15 +95,15 @@ def _info(args) -> int:
         for base, variables in rows:
             v = variables[0]
             name = base if len(variables) == 1 and v.name == base else f"{base}[1..{len(variables)}]"
-            unit = v.unit or (v.declaredType.unit if v.declaredType else None) or ("string" if v.type == "String"
-                                                                                  else "1")
+            unit = v.unit or (v.declaredType.unit if v.declaredType else None) or \
+                ("1" if v.type == "Real" else v.type.lower())
             if causality == "output":
                 depends = sorted({d.split("[")[0] for x in variables for d in feedthrough.get(x.name, ())})
                 value = f"({', '.join(depends)})" if depends else "(none)"
             else:
                 starts = [x.start for x in variables]
-                value = ", ".join(repr(s) if v.type == "String" else f"{float(s):g}" for s in starts) \
-                    if None not in starts else "-"
+                value = ", ".join(f"{float(x.start):g}" if v.type == "Real" else repr(x.start) if v.type == "String"
+                                  else start_text(x) for x in variables) if None not in starts else "-"
             description = (v.description or "").replace(" (joint/link 1)", "")
             print(f"  {name:16s} {unit:10s} {value:18s} {description}")
     return 0

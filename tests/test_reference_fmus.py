@@ -146,11 +146,13 @@ def test_a_vanderpol_feedthrough_feedthrough_chain_has_no_delay_with_integer_and
 
 
 def test_an_algebraic_loop_through_two_feedthroughs_is_refused_naming_its_cycle():
+    ft = REFERENCE / "Feedthrough.fmu"
+    others = {n: v for n, v in start_values_of_inputs(ft).items() if n != "Float64_continuous_input"}
     with pytest.raises(AlgebraicLoop, match="algebraic loop through direct feedthrough: ft1.Float64_continuous_output "
                                             "-> ft2.Float64_continuous_input -> ft2.Float64_continuous_output -> "
                                             "ft1.Float64_continuous_input -> ft1.Float64_continuous_output"):
-        simulate(parse_scenario({"fmus": {"ft1": {"fmu": str(REFERENCE / "Feedthrough.fmu")},
-                                          "ft2": {"fmu": str(REFERENCE / "Feedthrough.fmu")}},
+        simulate(parse_scenario({"fmus": {"ft1": {"fmu": str(ft), "parameters": others},
+                                          "ft2": {"fmu": str(ft), "parameters": others}},
                                  "connections": ["ft1.Float64_continuous_output -> ft2.Float64_continuous_input",
                                                  "ft2.Float64_continuous_output -> ft1.Float64_continuous_input"],
                                  "experiment": {"stop": 0.1, "step": 0.1}}, None))
@@ -171,3 +173,14 @@ def test_the_readmes_example_couples_vanderpol_with_robofmus_robot_and_observer(
     for joint in (1, 2):
         error = (frame[f"observer.dq_hat[{joint}]"] - frame[f"plant.dq[{joint}]"]).abs()
         assert error.iloc[0] == 1.0 and error[frame["time"] > 0.3].max() < 0.05
+
+
+def test_info_describes_every_type_of_a_foreign_fmu(capsys):
+    """`robofmu info` on Feedthrough: each input's start value as a scenario writes it."""
+    from robofmu.cli import main
+
+    assert main(["info", str(REFERENCE / "Feedthrough.fmu")]) == 0
+    rows = {line.split()[0]: line.split()[1:3] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("  ") and len(line.split()) >= 3}
+    assert rows["Int32_input"] == ["integer", "0"] and rows["Boolean_input"] == ["boolean", "false"]
+    assert rows["Enumeration_input"] == ["enumeration", "1"] and rows["Float64_discrete_input"] == ["1", "0"]

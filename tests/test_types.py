@@ -352,3 +352,6 @@ def test_libcosim_carries_integer_boolean_and_string_and_refuses_the_rest_by_nam
         simulate_libcosim(replace(scenario, record=[("e2", "s_out")]))
     with pytest.raises(RobofmuError, match=r"the connection of c.mode \(Enumeration\): libcosim 0.11 has no Enumeration"):
         simulate_libcosim(chain(typed_fmus, "jacobi"))
+    # m_in = 1 is TypedEcho's own start value (left out, as libcosim has no Enumerations); 2 is not
+    with pytest.raises(RobofmuError, match=r"the parameter e1.m_in \(Enumeration\): libcosim 0.11 has no Enumeration"):
+        simulate_libcosim(with_overrides(scenario, settings={"e1.m_in": 2}))

@@ -103,8 +103,8 @@ def typed_value(variable, value, where: str, fmu: str):
             except OverflowError:
                 pass
         if number is None or not math.isfinite(number):
-            raise RobofmuError(f"{where}: expected a finite number (within the range of a double; {what}), "
-                               f"got {shown}")
+            raise RobofmuError(f"{where}: expected a finite number (within the range of a double), got {shown} "
+                               f"({what})")
     else:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                 isinstance(value, float) and not value.is_integer():

@@ -101,12 +101,18 @@ def _samples(observer, slave: int, vr: int, integer: bool, count: int, wrap_func
     return np.array(steps[:n]), np.array(times[:n]), np.array(values[:n], dtype=np.float64)
 
 
-def check_libcosim(scenario: Scenario) -> None:
+def check_libcosim(scenario: Scenario) -> Scenario:
     """What libcosim (0.11, through libcosimpy) cannot carry, refused by name in one line:
     Enumeration variables (libcosim drops them from an FMU's variables, and its SSP reader aborts
     on an Enumeration connector), and recording a Boolean or String variable (its time-series
     observer holds Real and Integer values; the last-value observer cannot be read at t0).
-    Integer, Boolean and String connections and parameters it carries."""
+    Integer, Boolean and String connections and parameters it carries. Returns the scenario
+    libcosim runs: an Enumeration given its FMU's own start value (an unconnected input must be
+    given a value, :func:`robofmu.cosim.scenario.check_inputs`) changes nothing and is left out."""
+    from dataclasses import replace
+
+    from ..cosim.fmi_types import start_value
+
     def refuse(what: str, instance: str, name: str) -> None:
         variable = scenario.variable(instance, name)
         raise RobofmuError(f"{scenario.label}: --engine libcosim: {what} {instance}.{name} ({variable.type}): "
@@ -117,12 +123,19 @@ def check_libcosim(scenario: Scenario) -> None:
     for c in scenario.connections:
         if scenario.variable(c.source, c.output).type == "Enumeration":
             refuse("the connection of", c.source, c.output)
+    instances = {}
     for name, instance in scenario.instances.items():
+        at_start = {p for p, value in instance.parameters_of("Enumeration").items()
+                    if value == start_value(instance.fmu.variables[p])}
         for parameter in instance.parameters_of("Enumeration"):
-            refuse("the parameter", name, parameter)
+            if parameter not in at_start:
+                refuse("the parameter", name, parameter)
+        instances[name] = replace(instance, parameters={p: v for p, v in instance.parameters.items()
+                                                        if p not in at_start})
     for instance, name in scenario.fmu_record:
         if scenario.variable(instance, name).type in ("Enumeration", "Boolean", "String"):
             refuse("recording", instance, name)
+    return replace(scenario, instances=instances)
 
 
 def _run_here(ssp_path: str, stop_ns: int, n_steps: int, record: list[tuple[str, str]],
@@ -255,10 +268,10 @@ def simulate_libcosim(scenario: Scenario, keep_ssp=None) -> pd.DataFrame:
     ``[export] step``, else its own); a note goes to stderr when that is not the scenario's
     step or ordering.
     """
-    from .ssp import export_scenario, export_ssp
+    from .ssp import check_once_per_step, export_scenario, export_ssp
 
-    check_libcosim(scenario)
     exported = export_scenario(scenario)
+    carried = check_libcosim(exported)
     if scenario.ordering != "jacobi":
         print(f"robofmu: note: libcosim steps all FMUs in parallel with one exchange per step "
               f"(Jacobi); the scenario's ordering {scenario.ordering!r} does not apply",
@@ -268,8 +281,9 @@ def simulate_libcosim(scenario: Scenario, keep_ssp=None) -> pd.DataFrame:
               f"(the scenario's [export] step), not at its own {scenario.step:g} s", file=sys.stderr)
     with scratch_dir("libcosim") as tmp:
         ssp = Path(keep_ssp) if keep_ssp else tmp / f"{scenario.path.stem if scenario.path else 'run'}.ssp"
-        export_ssp(exported, ssp)
-        return run_ssp(ssp, exported)
+        check_once_per_step(exported)          # with every value, as robofmu's master runs it
+        export_ssp(carried, ssp, check=False)
+        return run_ssp(ssp, carried)
 
 
 # ------------------------------------------------ robofmu's master, libcosim's exchange
