@@ -169,8 +169,10 @@ def _run(args) -> int:
     write_result(frame, out, inputs)
     removed = remove_partials(out)
     ordering = "libcosim, jacobi" if args.engine == "libcosim" else scenario.ordering
-    holds = sorted({scenario.hold_of(c) for c in scenario.connections})
-    if args.engine != "libcosim" and holds != ["zero-order"]:
+    from .cosim.coupling import held
+
+    holds = sorted({held(scenario, c) for c in scenario.connections})   # Real inputs only
+    if args.engine != "libcosim" and holds not in ([], ["zero-order"]):
         ordering += ", hold " + "/".join(holds)
     if args.engine == "libcosim":
         from .engines.ssp import export_scenario

@@ -16,10 +16,10 @@ import pandas as pd
 import pytest
 from fmpy import simulate_fmu
 
-from robofmu.cosim.coupling import OncePerStep
+from robofmu.cosim.coupling import GaussSeidel, OncePerStep, for_ordering
 from robofmu.cosim.master import simulate
 from robofmu.cosim.results import read_result, write_result
-from robofmu.cosim.scenario import parse_scenario, with_overrides
+from robofmu.cosim.scenario import load_scenario, parse_scenario, with_overrides
 from robofmu.errors import RobofmuError
 
 CHAIN = ["c.count -> e1.n_in", "c.level -> e1.x_in", "c.even -> e1.b_in", "c.label -> e1.s_in", "c.mode -> e1.m_in",
@@ -355,3 +355,67 @@ def test_libcosim_carries_integer_boolean_and_string_and_refuses_the_rest_by_nam
     # m_in = 1 is TypedEcho's own start value (left out, as libcosim has no Enumerations); 2 is not
     with pytest.raises(RobofmuError, match=r"the parameter e1.m_in \(Enumeration\): libcosim 0.11 has no Enumeration"):
         simulate_libcosim(with_overrides(scenario, settings={"e1.m_in": 2}))
+
+
+# ------------------------------------------------------------------ holds and typed values (issue 11)
+def test_holds_and_typed_values_coexist_on_both_loops(typed_fmus, fmu_dir):
+    """robofmu's p2p scenario under a first-order hold next to the typed chain: the holds act on
+    the Real connections of robofmu's FMUs only (TypedEcho cannot interpolate: its Real input
+    keeps a zero-order hold with one warning; Integer, Boolean, String, Enumeration inputs are
+    never held), both loops give the same bits, and each half equals its run alone."""
+    from robofmu.cosim.plan import Kind
+
+    p2p = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "khelfi_p2p_roo.toml", fmu_dir)
+    robot = {"fmus": {n: {"fmu": str(i.fmu.path), "parameters": dict(i.parameters)} for n, i in p2p.instances.items()},
+             "connections": [str(c) for c in p2p.connections]}
+    typed = chain(typed_fmus, "gauss-seidel", stop=0.3)
+    both = {"fmus": {**robot["fmus"], **{n: {"fmu": str(i.fmu.path), "parameters": dict(i.parameters)}
+                                          for n, i in typed.instances.items()}},
+            "connections": robot["connections"] + CHAIN,
+            "record": {"variables": [f"{i}.{v}" for i, v in p2p.record + typed.record]}}
+    for ordering in ("jacobi", "gauss-seidel"):
+        experiment = {"stop": 0.3, "step": 0.1, "ordering": ordering, "hold": "extrapolate"}
+        scenario = parse_scenario({**both, "experiment": experiment}, None)
+        plan = for_ordering(ordering).plan(scenario)
+        held = {plan.instances[a.instance] for a in plan.step if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES}
+        assert held == {"plant", "observer", "controller"}
+        assert set(plan.notes["signals"]) == {f"{c.target}.{c.input}" for c in scenario.connections
+                                              if scenario.variable(c.target, c.input).type == "Real"}
+        c, python = (simulate(scenario, loop=loop) for loop in ("c", "python"))
+        assert same(c, python) and c.attrs["warnings"] == python.attrs["warnings"]
+        assert [w for w in c.attrs["warnings"] if "canInterpolateInputs" in w] == [
+            "e1 (TypedEcho.fmu) cannot interpolate its inputs (canInterpolateInputs is false): its inputs keep a "
+            "zero-order hold", "e2 (TypedEcho.fmu) cannot interpolate its inputs (canInterpolateInputs is false): "
+            "its inputs keep a zero-order hold"]
+        robot_alone = simulate(parse_scenario({**robot, "experiment": experiment,
+                                               "record": {"variables": [f"{i}.{v}" for i, v in p2p.record]}}, None))
+        typed_alone = simulate(with_overrides(typed, ordering=ordering))
+        assert same(c[robot_alone.columns], robot_alone) and same(c[typed_alone.columns], typed_alone)
+
+
+def test_a_held_real_input_next_to_typed_inputs_of_one_fmu(typed_fmus, tmp_path):
+    """The plan for an FMU that can interpolate (a TypedEcho declared so) with Real and typed inputs
+    under gauss-seidel, its source ahead: only its Real input gets derivatives and is set to y_k
+    before its step (from the history) and to y_k+1 after it; its typed sets are as they were. A
+    hold for a typed connection is refused in one line."""
+    from robofmu.cosim.plan import Kind
+
+    echo = edited(typed_fmus / "TypedEcho.fmu", tmp_path / "TypedEcho.fmu",
+                  [('canInterpolateInputs="false"', 'canInterpolateInputs="true"')])
+    data = {"fmus": {"c": {"fmu": str(typed_fmus / "TypedCounter.fmu")}, "e1": {"fmu": str(echo)}},
+            "connections": CHAIN[:5], "experiment": {"stop": 0.3, "step": 0.1, "ordering": "gauss-seidel",
+                                                     "hold": "interpolate"}}
+    plan = GaussSeidel().plan(parse_scenario(data, None))
+    x_in = plan.slot_names.index("c.level")
+    before = plan.step[:plan.step.index(next(a for a in plan.step if a.kind == Kind.DO_STEP and a.instance == 1))]
+    derivatives = [a for a in before if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES]
+    assert [(a.instance, a.vrs) for a in derivatives] == [(1, (1,))]            # x_in only (its vr 1 is a Real's)
+    real_set = next(a for a in before if a.kind == Kind.SET_REAL and a.instance == 1)
+    assert plan.slot_names[real_set.slots[0]] == "c.level (t_k - 0 H)" and real_set.slots[0] != x_in
+    typed_sets = [a for a in before if a.instance == 1 and a.kind in (Kind.SET_INTEGER, Kind.SET_BOOLEAN,
+                                                                      Kind.SET_STRING)]
+    assert {plan.slot_names[s] for a in typed_sets for s in a.slots} == {"c.count", "c.even", "c.label", "c.mode"}
+    assert plan.notes["signals"] == {"e1.x_in": "interpolate"}
+    with pytest.raises(RobofmuError, match=r"holds.'c.count -> e1.n_in' = 'extrapolate': e1.n_in is of type Integer; "
+                                           "holds apply to Real inputs only"):
+        parse_scenario({**data, "holds": {"c.count -> e1.n_in": "extrapolate"}}, None)
