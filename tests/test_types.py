@@ -419,3 +419,18 @@ def test_a_held_real_input_next_to_typed_inputs_of_one_fmu(typed_fmus, tmp_path)
     with pytest.raises(RobofmuError, match=r"holds.'c.count -> e1.n_in' = 'extrapolate': e1.n_in is of type Integer; "
                                            "holds apply to Real inputs only"):
         parse_scenario({**data, "holds": {"c.count -> e1.n_in": "extrapolate"}}, None)
+
+
+@pytest.mark.parametrize("loop", ["c", "python"])
+def test_outputs_only_the_record_reads_are_got_by_type_at_the_recorded_points(typed_fmus, loop):
+    """record.every = 3 (issue 17: such outputs are got only when a point is recorded): the
+    Integer, Boolean, String and Enumeration outputs with their own typed gets, the same values
+    as every point recorded, and the last point."""
+    from robofmu.cosim.plan import Kind
+
+    every = counter(typed_fmus, stop=1.0)
+    third = replace(every, record_every=3)
+    plan = for_ordering(third.ordering).plan(third)
+    assert {a.kind for a in plan.record} == {Kind.GET_REAL, Kind.GET_INTEGER, Kind.GET_BOOLEAN, Kind.GET_STRING}
+    full, sampled = simulate(every, loop=loop), simulate(third, loop=loop)
+    assert same(sampled, full.iloc[[0, 3, 6, 9, 10]].reset_index(drop=True))
