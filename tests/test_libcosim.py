@@ -224,7 +224,8 @@ def test_ecos_runs_every_exported_scenario_with_all_its_parameters(path, ecos, f
 
 def test_ecos_applies_no_parameter_set_that_is_not_named(ecos, fmu_dir, tmp_path):
     """Why every set of an export has one name: ecos applies only the set named on its command
-    line; here a name that no set has leaves the plant at the FMU's default q0 = 0.5."""
+    line; here a name that no set has leaves the plant at the FMU's default q0 = 0.5. (The archive
+    p2p.ssp holds the system khelfi_p2p_roo: run_ecos reads ecos's p2p.csv, named after the file.)"""
     from robofmu.engines.ecos import run_ecos
 
     scenario = export_scenario(with_overrides(load_scenario(SCENARIOS[0], fmu_dir), stop=0.01))

@@ -12,9 +12,10 @@ each binding's ``ssv:ParameterSet/@name`` as a variant and applies none unless o
 named); every set of a robofmu export carries the system's name
 (:func:`robofmu.engines.ssp.system_name`), so that one name applies them all.
 
-ecos writes ``<system>.csv`` in its working folder: columns ``iterations``, ``time`` and
-``instance::variable[TYPE]`` for every variable, values with six decimals (``%f``), which
-bounds any comparison at about 5e-7. The wheel's ``ecos`` binary needs Debian's
+ecos writes its result into its working folder, named after the SSP file (``X.ssp`` gives
+``X.csv``, whatever the system inside is called; measured with ecos 0.7.2): columns
+``iterations``, ``time`` and ``instance::variable[TYPE]`` for every variable, values with six
+decimals (``%f``), which bounds any comparison at about 5e-7. The wheel's ``ecos`` binary needs Debian's
 ``libtbb12`` (``apt-get install libtbb12``) and is installed without its executable bit.
 
 ecos exchanges values like libcosim (initialisation rounds over the connections, then
@@ -79,11 +80,12 @@ def run_ecos(ssp_path, scenario, parameter_set: str | None = None) -> pd.DataFra
                    "--stopTime", repr(scenario.stop), "--parameterSet", name]
         child = subprocess.run(command, cwd=tmp, capture_output=True, text=True,
                                env={**os.environ, "TMPDIR": str(tmp)}, preexec_fn=tied_to_us())
-        results = sorted(tmp.glob("*.csv"))
-        if child.returncode != 0 or not results:
+        result = tmp / f"{Path(ssp_path).stem}.csv"      # named after the archive, not the system
+        if child.returncode != 0 or not result.is_file():
             log = (child.stdout + child.stderr).strip().splitlines() or ["no output"]
-            raise RobofmuError(f"ecos: {Path(ssp_path).name}: exit status {child.returncode}: {log[-1]}")
-        table = pd.read_csv(results[0], skipinitialspace=True)
+            what = f"exit status {child.returncode}" if child.returncode else f"no {result.name} written"
+            raise RobofmuError(f"ecos: {Path(ssp_path).name}: {what}: {log[-1]}")
+        table = pd.read_csv(result, skipinitialspace=True)
     table.columns = [c.strip() for c in table.columns]
     frame = pd.DataFrame({"time": table["time"].to_numpy()})
     for instance, variable in scenario.record:
