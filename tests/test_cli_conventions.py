@@ -92,8 +92,8 @@ def test_interpolation_asked_for_under_jacobi_warns_once_naming_the_connections(
 
 def test_readme_quotes_bracketed_names_in_shell_lines():
     """zsh globs an unquoted plant.q[1]."""
-    for document in (REPO / "README.md", REPO / "docs" / "interoperability.md", REPO / "scenarios" / "studies" /
-                     "README.md"):
+    for document in (REPO / "README.md", *sorted((REPO / "docs").glob("*.md")),
+                     REPO / "scenarios" / "studies" / "README.md"):
         blocks = re.findall(r"```sh\n(.*?)```", document.read_text(), flags=re.S)
         for line in "\n".join(blocks).splitlines():
             code = "" if line.lstrip().startswith("#") else line.split(" #")[0]

@@ -1,1 +1,1 @@
-"""Other tools as engines: the scenario exported as SSP (:mod:`.ssp`) and run in libcosim (:mod:`.libcosim`)."""
+"""Other tools as engines: the scenario exported as SSP and run in fmpy.ssp (:mod:`.ssp`), in libcosim (:mod:`.libcosim`) and in ecos (:mod:`.ecos`)."""
