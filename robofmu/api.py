@@ -158,7 +158,7 @@ def scenario_path(scenario) -> Path:
 
 def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None = None,
                   ordering: str | None = None, stop: float | None = None, settings: dict | None = None,
-                  every: int | None = None, hold: str | None = None) -> Scenario:
+                  every: int | None = None, hold: str | None = None, steps: dict | None = None) -> Scenario:
     """A scenario (name, path or Scenario) loaded and checked against its FMUs (built first unless
     ``build=False``), with the overrides of :func:`run` applied and checked."""
     if not isinstance(scenario, Scenario):
@@ -166,12 +166,13 @@ def load_scenario(scenario, fmu_dir=None, build: bool = True, step: float | None
             ensure_fmus(fmu_dir, quiet=True, scenarios=[scenario])
         scenario = load_scenario_file(scenario_path(scenario), fmu_dir)
     return with_overrides(scenario, step=step, ordering=ordering, stop=stop, settings=settings, every=every,
-                          hold=hold)
+                          hold=hold, steps=steps)
 
 
 # -------------------------------------------------------------------- runs
 def default_result_path(scenario, step=None, ordering=None, stop=None, settings: list[str] | None = None,
-                        every=None, engine: str = "robofmu", hold: str | None = None) -> Path:
+                        every=None, engine: str = "robofmu", hold: str | None = None,
+                        steps: list[str] | None = None) -> Path:
     """``results/<scenario>.csv``, with what the command line changes in the name, so that runs
     of different configurations never overwrite each other: ``results/khelfi_p2p_roo-jacobi-
     H0.002-observer.N=-60,-60.csv`` (a hash instead when that would be longer than 120
@@ -186,8 +187,11 @@ def default_result_path(scenario, step=None, ordering=None, stop=None, settings:
     parts += [f"H{step:g}"] if step is not None else []
     parts += [f"stop{stop:g}"] if stop is not None else []
     parts += [f"every{every}"] if every is not None else []
-    for text in settings or []:
-        key, value = parse_setting(text)
+    from .cosim.scenario import parse_step_setting
+
+    named = [parse_setting(text) for text in settings or []]
+    named += [(f"{name}.step", value) for name, value in map(parse_step_setting, steps or [])]
+    for key, value in named:
         shown = ",".join(map(_short, value)) if isinstance(value, list) else _short(value)
         parts.append(f"{key.replace('[', '_').replace(']', '')}={shown}")
     name = re.sub(r"[^A-Za-z0-9._=,+-]", "_", "-".join(parts))
@@ -203,12 +207,13 @@ def _short(value) -> str:
 def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,
         settings: dict | None = None, every: int | None = None, fmu_dir=None, loop: str | None = None,
         engine: str = "robofmu", profile: bool = False, progress: bool = False, build: bool = True,
-        hold: str | None = None) -> pd.DataFrame:
+        hold: str | None = None, steps: dict | None = None) -> pd.DataFrame:
     """Co-simulate a scenario; returns the recorded variables over time (``time`` first).
 
     ``step``, ``ordering``, ``stop``, ``every`` override the scenario's experiment and record;
     ``hold`` (:data:`robomodels.holds.HOLDS`) replaces the hold of every connection;
-    ``settings`` maps ``"instance.parameter"`` to a value. ``loop``: "c", "python" or None (C,
+    ``settings`` maps ``"instance.parameter"`` to a value, ``steps`` an instance to its own
+    communication step (multi-rate: seconds, a whole multiple of the base step, or "<m>x"). ``loop``: "c", "python" or None (C,
     or Python with a note when there is no C compiler); ``engine``: "robofmu" or "libcosim" (the
     scenario exported as SSP and run in libcosim). The frame's ``attrs`` hold ``"warnings"`` (the
     FMUs' logged warnings), ``"loop"`` and, with ``profile``, ``"profile"`` (where a step's time
@@ -216,7 +221,7 @@ def run(scenario, step: float | None = None, ordering: str | None = None, stop: 
     when a run fails.
     """
     scenario = load_scenario(scenario, fmu_dir, build, step=step, ordering=ordering, stop=stop, settings=settings,
-                             every=every, hold=hold)
+                             every=every, hold=hold, steps=steps)
     if engine == "libcosim":
         if profile:
             raise RobofmuError("--profile: only the robofmu engine can be profiled")
@@ -246,11 +251,11 @@ def compare(result, reference, signals: list[str] | None = None, rtol: float = 1
 
 
 def export_ssp(scenario, out, step: float | None = None, stop: float | None = None, settings: dict | None = None,
-               fmu_dir=None) -> Path:
+               fmu_dir=None, steps: dict | None = None) -> Path:
     """Write a scenario as an SSP 1.0 archive (for libcosim, fmpy.ssp and other tools)."""
     from .engines.ssp import export_ssp as write_ssp
 
-    return write_ssp(load_scenario(scenario, fmu_dir, step=step, stop=stop, settings=settings), out)
+    return write_ssp(load_scenario(scenario, fmu_dir, step=step, stop=stop, settings=settings, steps=steps), out)
 
 
 def sweep(scenarios_, steps, orderings=None, settings=None, vary=None, stop=None, out="sweep", workers=None,

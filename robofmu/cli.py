@@ -29,6 +29,9 @@ FMUS_HELP = ("your FMU folder (default: none): FMU names are looked up there fir
 SCENARIO_HELP = "a shipped scenario's name (see robofmu scenarios) or a scenario TOML file"
 SET_HELP = ("set a parameter, or give an unconnected input a constant value, e.g. --set observer.N=[-60,-60] "
             "or --set observer.integrator=euler (repeatable; a connected input cannot be set; default: none)")
+SET_STEP_HELP = ("an instance's own communication step (multi-rate), e.g. --set-step controller=1e-3 (seconds, a "
+                 "whole multiple of the base step --step) or --set-step controller=10x (10 base steps); "
+                 "repeatable; default: the scenario's [fmus.<name>] step, else the base step")
 SIGNALS_HELP = "comma-separated signals, e.g. 'plant.q[1],observer.dq_hat[1]' (repeatable)"
 
 
@@ -36,6 +39,12 @@ def _settings(items: list[str]) -> dict:
     from .cosim.scenario import parse_setting
 
     return dict(parse_setting(s) for s in items)
+
+
+def _steps(items: list[str]) -> dict:
+    from .cosim.scenario import parse_step_setting
+
+    return dict(parse_step_setting(s) for s in items)
 
 
 def _signals(groups: list[str] | None) -> list[str] | None:
@@ -116,14 +125,15 @@ def _run(args) -> int:
     from .cosim.results import partial_path, remove_partials, write_result
 
     scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, ordering=args.ordering, stop=args.stop,
-                                 settings=_settings(args.set), every=args.every, hold=args.hold)
+                                 settings=_settings(args.set), every=args.every, hold=args.hold,
+                                 steps=_steps(args.set_step))
     if args.out is not None:
         out = args.out
         if not out.strip():
             raise RobofmuError("--out '': expected a file name, or - for standard output")
     else:
         out = api.default_result_path(args.scenario, args.step, args.ordering, args.stop, args.set, args.every,
-                                      args.engine, args.hold)
+                                      args.engine, args.hold, args.set_step)
     inputs = scenario.input_files
     to_stdout = str(out) == STDOUT          # then no partial result files either
     if not to_stdout:
@@ -222,7 +232,8 @@ def _compare(args) -> int:
 def _export_ssp(args) -> int:
     from .engines.ssp import check_ssp_output, export_scenario
 
-    scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, stop=args.stop, settings=_settings(args.set))
+    scenario = api.load_scenario(args.scenario, args.fmus, step=args.step, stop=args.stop, settings=_settings(args.set),
+                                 steps=_steps(args.set_step))
     check_ssp_output(scenario, args.out)
     path = api.export_ssp(scenario, args.out)
     print(f"{scenario.label}: {len(scenario.instances)} components, {len(scenario.connections)} "
@@ -386,6 +397,7 @@ def make_parser() -> argparse.ArgumentParser:
                           "(default: the scenario's, else zero-order)")
     run.add_argument("--stop", type=float, metavar="T", help="stop time in s (default: the scenario's)")
     run.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE", help=SET_HELP)
+    run.add_argument("--set-step", action="append", default=[], metavar="INSTANCE=STEP", help=SET_STEP_HELP)
     run.add_argument("--every", type=int, metavar="M",
                      help="record every M-th communication point, and the last (default: the scenario's, else 1)")
     run.add_argument("--out", metavar="FILE",
@@ -412,6 +424,7 @@ def make_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--step", type=float, metavar="H", help="communication step H in s (default: the scenario's)")
     ssp.add_argument("--stop", type=float, metavar="T", help="stop time in s (default: the scenario's)")
     ssp.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE", help=SET_HELP)
+    ssp.add_argument("--set-step", action="append", default=[], metavar="INSTANCE=STEP", help=SET_STEP_HELP)
     ssp.add_argument("--fmus", metavar="DIR", help=FMUS_HELP)
 
     cmp_ = command("compare", _compare)

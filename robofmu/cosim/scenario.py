@@ -23,6 +23,10 @@ A scenario is TOML data (nothing in it is executed)::
     fmu = "BN2DoF"                        # a name (the FMU folder rule, fmu_folders) or a path ending in .fmu
     parameters = { q0 = [3.0, -2.0], h_int = 1e-4 }   # also inputs, and start values of states
 
+    [fmus.controller]
+    fmu = "PDGravity"
+    step = 1e-2                           # optional: its own communication step (multi-rate)
+
     [record]
     variables = ["plant.q", "observer.dq_hat"]   # default: every output
     every = 1                             # every m-th communication point
@@ -34,6 +38,12 @@ Holds (:data:`robomodels.holds.HOLDS`, :mod:`robofmu.cosim.coupling`): ``zero-or
 input constant over the step, the default), ``extrapolate`` / ``extrapolate-2`` (input
 derivatives from the source's last two / three samples), ``interpolate`` (gauss-seidel: the
 line to the source's new sample), ``output-derivatives`` (the source's own derivative).
+
+Multi-rate: ``[fmus.<name>] step`` is the instance's own communication step, a whole multiple
+m of ``experiment.step`` (the base step; default m = 1), in seconds or as ``"<m>x"`` (m base
+steps, e.g. ``"10x"``: it follows the base step when that changes); the master exchanges with
+the instance only at its own communication points, every m-th base step
+(:mod:`robofmu.cosim.coupling`). :meth:`Scenario.multiple` gives m.
 
 Everything is checked against the FMUs' model descriptions when loaded;
 each problem is one :class:`~robofmu.errors.RobofmuError` line naming the
@@ -246,6 +256,9 @@ class Instance:
     name: str
     fmu: FmuInfo
     parameters: dict[str, object] = field(default_factory=dict)
+    # its own communication step: seconds, "<m>x" (m base steps) or None (the base step)
+    step: float | str | None = None
+    step_from: str = ""              # where that step was given (for messages); "": the scenario file
 
     def parameters_of(self, *types: str) -> dict[str, object]:
         """The scenario's values of variables of these FMI types."""
@@ -313,6 +326,71 @@ class Scenario:
     @property
     def n_steps(self) -> int:
         return steps_between(self.start, self.stop, self.step, self.label)
+
+    def multiple(self, name: str) -> int:
+        """How many base steps instance ``name``'s communication step is (1: the base step)."""
+        return step_multiple(self.instances[name].step, self.step,
+                             self.instances[name].step_from or f"{self.label}: fmus.{name}.step")
+
+    @property
+    def multiples(self) -> dict[str, int]:
+        """Every instance's :meth:`multiple`, by name."""
+        return {name: self.multiple(name) for name in self.instances}
+
+    def check_rates(self) -> None:
+        """Every instance's step a whole multiple of the base step, and the run a whole number of
+        each instance's steps (so that every FMU ends its last step at the stop time)."""
+        n = self.n_steps
+        for name, m in self.multiples.items():
+            if n % m:
+                where = self.instances[name].step_from or f"{self.label}: fmus.{name}.step"
+                raise RobofmuError(f"{where}: the run ({self.stop - self.start:g} s, {n} base steps) is not a whole "
+                                   f"number of {name}'s steps of {m * self.step:g} s ({m} base steps): choose a stop "
+                                   f"time that is")
+
+    @property
+    def multi_rate(self) -> bool:
+        return any(m > 1 for m in self.multiples.values())
+
+    def own_step(self, name: str) -> float:
+        """Instance ``name``'s communication step in seconds."""
+        return self.multiple(name) * self.step
+
+
+MULTIPLE = re.compile(r"^\s*(\d+)\s*x\s*$")
+MAX_MULTIPLE = 10**6
+
+
+def check_instance_step(value, where: str) -> float | str | None:
+    """A ``[fmus.<name>] step`` value as given (seconds > 0, or "<m>x" with m >= 1); one line otherwise."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        match = MULTIPLE.match(value)
+        if match and 1 <= int(match.group(1)) <= MAX_MULTIPLE:
+            return f"{int(match.group(1))}x"
+    else:
+        number = _finite(value)
+        if number is not None and number > 0:
+            return number
+    raise RobofmuError(f"{where} = {value!r}: expected the instance's communication step, a positive number "
+                       f"of seconds that is a whole multiple of experiment.step, or \"<m>x\" (m base steps, "
+                       f"1 <= m <= {MAX_MULTIPLE})")
+
+
+def step_multiple(value: float | str | None, base: float, where: str) -> int:
+    """The whole number m with value = m base (checked, one line naming ``where`` otherwise)."""
+    if value is None:
+        return 1
+    if isinstance(value, str):
+        return int(value[:-1])
+    m = round(value / base)
+    if m < 1 or abs(m * base - value) > 1e-9 * value:
+        raise RobofmuError(f"{where} = {value:g} s: not a whole multiple of the base step experiment.step = "
+                           f"{base:g} s (ratio {value / base:.6g}); use a multiple of it, or \"<m>x\"")
+    if m > MAX_MULTIPLE:
+        raise RobofmuError(f"{where} = {value:g} s: {m} base steps of {base:g} s, more than {MAX_MULTIPLE}")
+    return m
 
 
 def steps_between(start: float, stop: float, step: float, where: str) -> int:
@@ -453,8 +531,8 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         if not isinstance(spec, dict):
             raise RobofmuError(f"{where}: must be a table with fields fmu and parameters")
         for key in spec:
-            if key not in ("fmu", "parameters"):
-                raise RobofmuError(f"{where}: unknown field {key!r} (expected fmu, parameters)")
+            if key not in ("fmu", "parameters", "step"):
+                raise RobofmuError(f"{where}: unknown field {key!r} (expected fmu, parameters, step)")
         if "fmu" not in spec:
             raise RobofmuError(f"{where}.fmu: missing (which FMU this instance is)")
         try:
@@ -462,7 +540,7 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
         except RobofmuError as error:
             message = str(error)
             raise RobofmuError(message if message.startswith(where) else f"{where}.fmu: {message}") from None
-        instance = Instance(name, info)
+        instance = Instance(name, info, step=check_instance_step(spec.get("step"), f"{where}.step"))
         parameters = spec.get("parameters", {})
         if not isinstance(parameters, dict):
             raise RobofmuError(f"{where}.parameters: must be a table of name = value")
@@ -529,6 +607,7 @@ def parse_scenario(data: dict, path: Path | None, fmu_dir: Path | None = None) -
     scenario = Scenario(path, str(data.get("description", "")), instances, connections, start, stop,
                         step, ordering, order, record, every, export_step, hold)
     scenario.n_steps  # checks step and stop now
+    scenario.check_rates()  # and every instance's own step
     check_size(scenario)
     return scenario
 
@@ -701,11 +780,14 @@ def load_scenario(path, fmu_dir: Path | None = None) -> Scenario:
 
 def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
                    settings: dict[str, object] | None = None, every: int | None = None,
-                   hold: str | None = None) -> Scenario:
-    """A copy with the CLI's --step/--ordering/--stop/--set/--hold applied and checked.
+                   hold: str | None = None, steps: dict[str, object] | None = None) -> Scenario:
+    """A copy with the CLI's --step/--ordering/--stop/--set/--hold/--set-step applied and checked.
 
-    ``settings`` maps ``"instance.name"`` to a value (number, list or string). A ``step`` is
-    the step of every engine: it replaces the scenario's ``[export] step`` too. ``hold``
+    ``settings`` maps ``"instance.name"`` to a value (number, list or string); the name
+    ``step`` is the instance's own communication step (as ``steps``, which maps instance
+    names to a step: seconds or "<m>x"), so that a sweep varies it like a parameter
+    (``--vary controller.step=1x,10x``). A ``step`` is the step of every engine: it replaces
+    the scenario's ``[export] step`` too. ``hold``
     replaces the hold of every connection (the experiment's and the per-connection ones).
     """
     label = scenario.label
@@ -731,18 +813,36 @@ def with_overrides(scenario: Scenario, step=None, ordering=None, stop=None,
             raise RobofmuError(f"--hold {hold!r}: expected one of {', '.join(HOLDS)}")
         scenario.hold = hold
         scenario.connections = [replace(c, hold=None) for c in scenario.connections]
-    for key, value in (settings or {}).items():
+    steps = {f"{name}.step": value for name, value in (steps or {}).items()}
+    for key, value in {**(settings or {}), **steps}.items():
         instance, _, name = key.partition(".")
+        flag = f"--set-step {instance}" if key in steps else f"--set {key}"
         if instance not in scenario.instances or not name:
-            raise RobofmuError(f"--set {key}: unknown instance {instance!r} "
+            raise RobofmuError(f"{flag}: unknown instance {instance!r} "
                                f"(instances: {', '.join(scenario.instances)})")
         inst = scenario.instances[instance]
+        if name == "step":
+            inst.step, inst.step_from = check_instance_step(value, flag), flag
+            continue
         inst.parameters.update(_parameter_values(inst.fmu, name, value, f"--set {key}"))
         _check_not_connected(inst, scenario.connections, f"--set {key}")
     steps_between(scenario.start, scenario.stop, scenario.step, label)
+    scenario.check_rates()
     check_size(scenario)
     check_inputs(scenario)
     return scenario   # (an export step that does not divide a new stop is an error of the export)
+
+
+def parse_step_setting(text: str) -> tuple[str, object]:
+    """``controller=1e-3`` / ``controller=10x`` (the CLI's --set-step) -> (instance, step)."""
+    name, sep, raw = text.partition("=")
+    if not sep or not name.strip() or not raw.strip():
+        raise RobofmuError(f"--set-step {text!r}: expected INSTANCE=SECONDS or INSTANCE=<m>x")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return name.strip(), value
 
 
 def parse_setting(text: str) -> tuple[str, object]:

@@ -139,9 +139,14 @@ def check_libcosim(scenario: Scenario) -> Scenario:
 
 
 def _run_here(ssp_path: str, stop_ns: int, n_steps: int, record: list[tuple[str, str]],
-              integers: dict[str, list[str]] | None = None) -> tuple[np.ndarray, np.ndarray, str]:
+              integers: dict[str, list[str]] | None = None,
+              multiples: dict[str, int] | None = None) -> tuple[np.ndarray, np.ndarray, str]:
     """libcosim in this process: (times in ns, values [n_points x len(record)], error message or "");
-    ``integers``: per instance, the recorded variables that are Integers (the others are Reals)."""
+    ``integers``: per instance, the recorded variables that are Integers (the others are Reals).
+
+    An instance with a step decimation factor m (``multiples``) is sampled by libcosim's observer
+    only when its step ends (steps 0, m, 2m, ...); its values are held over the base steps in
+    between, as robofmu records an instance between its communication points."""
     integers = integers or {}
     (CosimExecution, CosimObserver, CosimVariableType, CosimLogLevel, log_output_level,
      get_last_error_message, libcosimc, wrap_function) = _libcosimpy()
@@ -173,12 +178,19 @@ def _run_here(ssp_path: str, stop_ns: int, n_steps: int, record: list[tuple[str,
     series = []
     times = None
     for instance, variable in record:
+        m = (multiples or {}).get(instance, 1)
         steps, t, values = _samples(observer, index[instance], references[instance][variable],
                                     variable in integers.get(instance, ()), n_steps + 2, wrap_function, libcosimc)
-        if not np.array_equal(steps, np.arange(len(steps))):
+        if not np.array_equal(steps, m * np.arange(len(steps))):
             message = message or f"libcosim returned samples of steps {steps[:3]}... for {instance}.{variable}"
-        times = t if times is None or len(t) < len(times) else times
+        if m > 1:
+            values = np.repeat(values, m)[:n_steps + 1]      # held between its own steps
+        else:
+            times = t if times is None or len(t) < len(times) else times
         series.append(values)
+    if times is None and series:          # every recorded instance is a slower one: its grid, refined
+        m = (multiples or {}).get(record[-1][0], 1)
+        times = t[0] + (t[1] - t[0]) // m * np.arange(len(series[-1])) if len(t) > 1 else t
     n = len(times) if times is not None else 0
     data = np.column_stack([v[:n] for v in series]) if series else np.zeros((n, 0))
     del execution  # frees the FMU instances now rather than at garbage collection
@@ -192,7 +204,7 @@ def _worker(argv: list[str]) -> int:
     ssp, spec_path, out = argv
     spec = json.loads(Path(spec_path).read_text())
     times, data, message = _run_here(ssp, spec["stop_ns"], spec["n_steps"],
-                                     [tuple(r) for r in spec["record"]], spec["integers"])
+                                     [tuple(r) for r in spec["record"]], spec["integers"], spec.get("multiples"))
     np.savez(out, times=times, data=data, message=np.array(message))
     return 0
 
@@ -233,7 +245,8 @@ def run_ssp(ssp_path, scenario: Scenario) -> pd.DataFrame:
             if scenario.variable(instance, variable).type == "Integer":
                 integers.setdefault(instance, []).append(variable)
         spec.write_text(json.dumps({"stop_ns": stop_ns, "n_steps": n_steps,
-                                    "record": scenario.fmu_record, "integers": integers}))
+                                    "record": scenario.fmu_record, "integers": integers,
+                                    "multiples": scenario.multiples}))
         # the child dies with us, and whatever libcosim unpacks goes into our scratch folder
         child = subprocess.run([sys.executable, "-m", "robofmu.engines.libcosim", str(Path(ssp_path).resolve()),
                                 str(spec), str(out)], capture_output=True, text=True,

@@ -9,7 +9,10 @@ The archive holds
   connectors, and the default experiment: start and stop time, and the
   communication step as an OSP ``FixedStepAlgorithm`` annotation (which libcosim
   reads; SSP 1.0 itself has no field for it) and in a robofmu annotation together
-  with the scenario's ordering;
+  with the scenario's ordering; an instance with its own communication step (a multi-rate
+  scenario, ``[fmus.<name>] step``) carries it as OSP's ``osp:StepSizeHint`` annotation of its
+  component, from which libcosim's fixed-step algorithm takes its step decimation factor
+  (SSP 1.0 has no field for it either);
 * ``resources/<instance>.ssv``: the instance's parameter values from the scenario
   as an SSV 1.0 parameter set, bound to its component by an ``ssd:ParameterBinding``.
   The names are the FMU's variable names, as SSP requires for FMU components.
@@ -40,6 +43,7 @@ prefixes are written.
 """
 from __future__ import annotations
 
+import math
 import re
 import zipfile
 from dataclasses import replace
@@ -214,6 +218,11 @@ def system_structure(scenario: Scenario) -> ET.Element:
             bindings = ET.SubElement(component, _q("ssd", "ParameterBindings"))
             ET.SubElement(bindings, _q("ssd", "ParameterBinding"), {
                 "type": "application/x-ssp-parameter-set", "source": ssv_path(instance.name)})
+        if scenario.multiple(instance.name) > 1:
+            # after the bindings: the SSD schema puts a component's Annotations last
+            hint = ET.SubElement(ET.SubElement(component, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
+                                 {"type": OSP_ANNOTATION})
+            ET.SubElement(hint, _q("osp", "StepSizeHint"), {"value": _number(scenario.own_step(instance.name))})
     if scenario.connections:
         connections = ET.SubElement(system, _q("ssd", "Connections"))
         for c in scenario.connections:
@@ -255,12 +264,21 @@ def check_ssp_output(scenario: Scenario, out, what: str = "--out") -> Path:
 def export_scenario(scenario: Scenario) -> Scenario:
     """The scenario as the SSP's tools run it: at the ``[export] step`` (else its own step),
     Jacobi (their only ordering), the recorded points kept at the same times where the steps
-    allow. Applying it twice changes nothing."""
+    allow; each instance keeps its own communication step in seconds (a whole multiple of the
+    exported step, else a one-line error). Applying it twice changes nothing."""
     step = scenario.export_step or scenario.step
     interval = scenario.step * scenario.record_every
     every = round(interval / step)
     every = every if every >= 1 and abs(every * step - interval) <= 1e-9 * interval else scenario.record_every
-    return replace(scenario, step=step, export_step=step, ordering="jacobi", record_every=every)
+    instances = {name: replace(inst, step=scenario.own_step(name) if scenario.multiple(name) > 1 else None,
+                               step_from=inst.step_from or (f"{scenario.label}: fmus.{name}.step (exported at "
+                                                            f"the [export] step {step:g} s)"
+                                                            if step != scenario.step else ""))
+                 for name, inst in scenario.instances.items()}
+    exported = replace(scenario, step=step, export_step=step, ordering="jacobi", record_every=every,
+                       instances=instances)
+    exported.check_rates()     # every instance's step a whole multiple of the exported step
+    return exported
 
 
 def check_once_per_step(scenario: Scenario) -> None:
@@ -271,6 +289,8 @@ def check_once_per_step(scenario: Scenario) -> None:
 
     stop = min(scenario.stop, scenario.start + CHECK_SECONDS)
     n = round((stop - scenario.start) / scenario.step)
+    period = math.lcm(*scenario.multiples.values())        # a whole number of every instance's steps
+    n = max(n - n % period, min(period, scenario.n_steps))
     short = replace(scenario, stop=scenario.start + n * scenario.step) if n >= 1 else scenario
     try:
         simulate_once_per_step(short)
