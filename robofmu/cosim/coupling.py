@@ -23,6 +23,21 @@ FMUs' feedthrough dependencies (:mod:`robofmu.cosim.schedule`).
   exchanged there and the first step runs on inputs of 0.0. ``nanosecond_time`` (default:
   with the initial exchange): libcosim's time arithmetic (:class:`~robofmu.cosim.plan.Clock`).
 
+**Rates** (multi-rate scenarios: ``[fmus.<name>] step`` = m base steps H; single-rate plans
+are unchanged). An instance's actions carry its rate (:mod:`robofmu.cosim.plan`: they run every
+m-th base step), so at each base step only the FMUs whose own step ends there exchange, and an
+output read between its FMU's communication points is its last value (its bus slot is not
+refreshed). Jacobi and Gauss-Seidel step an instance at the base step where its step ends
+(``at`` = m - 1), over [t_j, t_j + m H], with the inputs of its last communication point t_j
+held (for Gauss-Seidel: the sources that step before it at this base step give their new
+values at t_j + m H, the others their values at t_j, which for m > 1 are set right after the
+exchange at t_j); its part of the feedthrough resolution is done at its points only.
+OncePerStep follows libcosim's ``fixed_step_algorithm``: an FMU with decimation factor m sets
+its inputs and steps at the start of its step (base step counter mod m = 0), its outputs are
+read and transferred when the step ends, and a connection transfers at the least common
+multiple of its two FMUs' factors. The holds other than zero-order are not combined with
+rates (a one-line error).
+
 In Jacobi and Gauss-Seidel the same resolution runs in initialisation mode (so that FMUs
 whose initial state follows an input start consistent) and right after it; recorded
 parameters and unconnected inputs are read once after initialisation, and outputs that only
@@ -62,6 +77,10 @@ from dataclasses import dataclass
 
 from robomodels.holds import signal_of
 
+import math
+from dataclasses import replace
+
+from ..errors import RobofmuError
 from .plan import GET, GETS, SET, SETS, Action, CallPlan, Clock, Kind, Skip
 from .scenario import ORDERINGS, Scenario
 from .schedule import Schedule, feedthrough_schedule, stepping_order
@@ -137,6 +156,24 @@ def _record_slots(scenario: Scenario, schedule: Schedule, names: list[str]):
                     else schedule.slot_of[schedule.source_of[item]] if item in schedule.source_of
                     else slot_of[item] for item in record]
     return slot_names, record_slots, constants, changing
+
+
+def _rated(scenario: Scenario, names: list[str], actions, at_start: bool = False) -> tuple[Action, ...]:
+    """``actions`` with their instance's rate (plan.py): at the base step where its step ends
+    (``at`` = m - 1), or where it starts (``at_start``)."""
+    multiples = [scenario.multiple(n) for n in names]
+    out = []
+    for a in actions:
+        m = multiples[a.instance] if a.instance >= 0 else 1
+        out.append(replace(a, every=m, at=0 if at_start else m - 1) if m > 1 else a)
+    return tuple(out)
+
+
+def _check_rates_and_holds(scenario: Scenario, holds: "_Holds") -> None:
+    if holds.active and scenario.multi_rate:
+        used = sorted({held(scenario, c) for c in scenario.connections} - {"zero-order"})
+        raise RobofmuError(f"{scenario.label}: the hold {', '.join(used)} with instances at their own steps "
+                           "(multi-rate) is not supported: use the zero-order hold (--hold zero-order) or one rate")
 
 
 class _Holds:
@@ -329,11 +366,13 @@ class Jacobi:
         slot_names, record_slots, constants, changing = _record_slots(scenario, schedule, names)
         steps = tuple(Action(Kind.DO_STEP, i) for i in range(len(names)))
         holds = _Holds(scenario, schedule, names, slot_names, self.name)
-        step = holds.step(steps + schedule.full)
+        _check_rates_and_holds(scenario, holds)
+        step = holds.step(_rated(scenario, names, steps + schedule.full))
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
                         after_initialize=schedule.full + tuple(constants) + holds.after_initialize(),
-                        step=step, record=schedule.record + tuple(changing), record_slots=tuple(record_slots),
+                        step=step, record=_rated(scenario, names, schedule.record + tuple(changing)),
+                        record_slots=tuple(record_slots),
                         notes=holds.notes).check()
 
 
@@ -370,6 +409,16 @@ class GaussSeidel:
                           for _, _, slot, _ in inputs[j]}
             if any(slot not in refreshed or slot in read_later for slot in action.slots):
                 after_step[action.instance].append(action)
+        # A slower FMU (m > 1) steps at the end of its own step: its inputs from FMUs stepping
+        # after it would then be one base step old, so those are set at the start of its step
+        # instead, right after the exchange at its previous point (rates: module docstring).
+        source_index = {schedule.slot_of[source]: names.index(source[0]) for source in schedule.source_of.values()}
+        set_after: dict[int, list[tuple[str, str, int, int]]] = {}
+        for i in order:
+            if scenario.multiple(names[i]) > 1:
+                late = [item for item in inputs[i] if position[source_index[item[2]]] >= position[i]]
+                inputs[i] = [item for item in inputs[i] if item not in late]
+                set_after[i] = late
         step: list[Action] = []
         for i in order:
             # one set per type; skipped when unchanged since the last pass (e.g. a plant's torques)
@@ -382,12 +431,16 @@ class GaussSeidel:
             else:
                 step.append(Action(a.kind, a.instance, a.vrs, a.slots,
                                    skip=Skip.FRESH_OUTPUTS if self.skip_fresh_gets else Skip.NEVER))
+        for i, late in set_after.items():
+            step += typed_sets(scenario, names, late, skip=Skip.UNCHANGED_INPUTS)
         holds = _Holds(scenario, schedule, names, slot_names, self.name)
-        step = holds.step(tuple(step))
+        _check_rates_and_holds(scenario, holds)
+        step = holds.step(_rated(scenario, names, step))
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
                         after_initialize=schedule.full + tuple(constants) + holds.after_initialize(),
-                        step=step, record=schedule.record + tuple(changing), record_slots=tuple(record_slots),
+                        step=step, record=_rated(scenario, names, schedule.record + tuple(changing)),
+                        record_slots=tuple(record_slots),
                         notes={"order": [names[i] for i in order], **holds.notes}).check()
 
 
@@ -408,26 +461,36 @@ class OncePerStep:
         # connected outputs, per instance and type (in order of first appearance) in contiguous slots
         gets, out_slot = typed_gets(scenario, names, [(c.source, c.output) for c in scenario.connections],
                                     slot_names)
-        # the values transferred at the last point: what the next step's inputs are set from
-        src_slot: dict[tuple[str, str], int] = {}
+        # the values transferred at the last point: what the next step's inputs are set from;
+        # libcosim transfers a connection when the base step counter is a multiple of the least
+        # common multiple of its FMUs' decimation factors (L), so one transferred slot per L
+        multiples = {n: scenario.multiple(n) for n in names}
+        period = [math.lcm(multiples[c.source], multiples[c.target]) for c in scenario.connections]
+        src_slot: dict[tuple[str, str, int], int] = {}
         for inst, var in out_slot:
-            src_slot[(inst, var)] = len(slot_names)
-            slot_names.append(f"{inst}.{var} (transferred)")
-        transfer = (Action(Kind.COPY, slots=tuple(out_slot.values()), targets=tuple(src_slot.values())),) \
-            if out_slot else ()
-        sets = tuple(typed_sets(scenario, names, [(c.target, c.input, src_slot[(c.source, c.output)], k)
-                                                  for k, c in enumerate(scenario.connections)]))
+            for L in sorted({L for c, L in zip(scenario.connections, period) if (c.source, c.output) == (inst, var)}):
+                src_slot[(inst, var, L)] = len(slot_names)
+                slot_names.append(f"{inst}.{var} (transferred{f' every {L} steps' if L > 1 else ''})")
+        transfer = tuple(Action(Kind.COPY, slots=tuple(out_slot[(i, v)] for i, v, LL in src_slot if LL == L),
+                                targets=tuple(slot for (_, _, LL), slot in src_slot.items() if LL == L),
+                                every=L, at=L - 1)
+                         for L in sorted({L for _, _, L in src_slot}))
+        sets = tuple(typed_sets(scenario, names, [(c.target, c.input, src_slot[(c.source, c.output, L)], k)
+                                                  for k, (c, L) in enumerate(zip(scenario.connections, period))]))
         # recorded variables are read from the FMUs at each recorded point
         record, record_slot = typed_gets(scenario, names, scenario.fmu_record, slot_names)
         record_slots = [record_slot[item] for item in scenario.fmu_record]
         initialize = schedule.full if schedule else ()
         after_initialize = (schedule.full if schedule else ()) + tuple(gets) + (transfer if schedule else ())
-        steps = tuple(Action(Kind.DO_STEP, i) for i in range(len(names)))
+        # rates: an FMU sets its inputs and steps when its step starts, is read when it ends
+        steps = _rated(scenario, names, (Action(Kind.DO_STEP, i) for i in range(len(names))), at_start=True)
+        gets = _rated(scenario, names, gets)
+        record = list(_rated(scenario, names, record))
         if self.inputs_before_record:
             after_initialize += sets
-            step = steps + tuple(gets) + transfer + sets
+            step = steps + gets + transfer + _rated(scenario, names, sets)   # for the next step
         else:
-            step = sets + steps + tuple(gets) + transfer
+            step = _rated(scenario, names, sets, at_start=True) + steps + gets + transfer
         nanoseconds = self.initial_exchange if self.nanosecond_time is None else self.nanosecond_time
         holds = sorted({held(scenario, c) for c in scenario.connections} - {"zero-order"})
         warnings = [f"once-per-step (libcosim's, ecos' and fmpy.ssp's exchange) holds every input constant: the "

@@ -55,15 +55,25 @@ nothing an FMU sees:
 
 After every step the whole bus must be finite (else the run diverged at t_k + H).
 
+Rates (multi-rate plans; every action has ``every`` = m >= 1 and ``at`` in 0..m-1, default 1
+and 0): in the ``step`` and ``record`` phases an action runs at base step k (t_k -> t_k + H)
+only when k mod m = ``at``; the other phases run every action. A DO_STEP with m > 1 steps
+its instance over its own step [t_j, t_j + m H] with j = k - ``at`` (under the nanosecond clock
+t_j rounded to whole ns and the step size m times the rounded H). So an instance whose
+communication points are every m-th base point exchanges (sets, steps, gets) only at those
+base steps, and the executors spend nothing but one comparison per action on the others.
+A plan's :attr:`CallPlan.period` (the least common multiple of the ``every`` of its step
+actions) is the length in base steps after which the pattern repeats.
+
 The input derivatives are how the master's holds reach the FMUs (:mod:`robofmu.cosim.coupling`,
 :mod:`robomodels.holds`): a hold is history COPYs, a stencil per input and the output-derivative
 gets, nothing an executor needs to know about holds. For later issues the enum stays open:
-per-FMU rates (a DO_STEP that runs every m-th step) are new kinds or fields here and a ``case``
-in each executor; an executor refuses a kind it does not know (the C loop with
-RUN_UNSUPPORTED, the Python loop with the same error).
+new kinds or fields here and a ``case`` in each executor; an executor refuses a kind it does not
+know (the C loop with RUN_UNSUPPORTED, the Python loop with the same error).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -119,11 +129,16 @@ class Action:
     order: int = 0                       # derivative actions: the derivative's order
     weights: tuple[float, ...] = ()      # SET_REAL_INPUT_DERIVATIVES: the stencil over each value's slots
     power: int = 0                       # SET_REAL_INPUT_DERIVATIVES: the stencil is divided by h^power
+    every: int = 1                       # rates: runs at base steps k with k mod every == at
+    at: int = 0
 
     def __str__(self) -> str:
         if self.kind == Kind.COPY:
-            return f"COPY {list(self.slots)} -> {list(self.targets)}"
+            rate = f" (every {self.every} steps, at {self.at})" if self.every > 1 else ""
+            return f"COPY {list(self.slots)} -> {list(self.targets)}{rate}"
         what = f"{self.kind.name} #{self.instance}"
+        if self.every > 1:
+            what += f" (every {self.every} steps, at {self.at})"
         if self.kind == Kind.DO_STEP:
             return what
         if self.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
@@ -154,6 +169,11 @@ class CallPlan:
     @property
     def n_slots(self) -> int:
         return len(self.slot_names)
+
+    @property
+    def period(self) -> int:
+        """Base steps after which the step phase's pattern of rates repeats (1: single rate)."""
+        return math.lcm(*(a.every for a in (*self.step, *self.record)), 1)
 
     @property
     def phases(self) -> dict[str, tuple[Action, ...]]:
@@ -192,6 +212,8 @@ class CallPlan:
                     raise ValueError(f"{where}: one sent-values index per value")
                 if a.kind == Kind.DO_STEP and phase != "step":
                     raise ValueError(f"{where}: fmi2DoStep belongs to the step phase")
+                if not (isinstance(a.every, int) and a.every >= 1 and 0 <= a.at < a.every):
+                    raise ValueError(f"{where}: a rate needs every >= 1 and 0 <= at < every")
                 if any(not 0 <= s < self.n_slots for s in (*a.slots, *a.targets)):
                     raise ValueError(f"{where}: slot out of range")
                 if any(not 0 <= i < self.n_inputs for i in a.inputs):

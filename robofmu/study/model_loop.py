@@ -231,16 +231,21 @@ class ModelLoop:
         elif kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
             self.bus[slots] = self._output_derivatives(i, t, a.order)[positions]
         elif kind == Kind.DO_STEP:
-            self._step(i, t, h)
+            if a.every > 1:                            # its own step, ending at t + h (plan.py)
+                self._step(i, t - a.at * h, a.every * h)
+            else:
+                self._step(i, t, h)
             self._cache.pop(i, None)
         elif kind == Kind.COPY:
             self.bus[positions] = self.bus[slots]
         else:
             raise ValueError(f"{self.plan.algorithm} plan: action kind {kind!r} cannot be run over the models")
 
-    def run(self, actions, t: float, h: float = 0.0) -> None:
+    def run(self, actions, t: float, h: float = 0.0, k: int = -1) -> None:
+        """The actions at t; at base step k >= 0 only those due there (rates, plan.py)."""
         for a in actions:
-            self.act(a, t, h)
+            if a.every == 1 or k < 0 or k % a.every == a.at:
+                self.act(a, t, h)
 
     # ------------------------------------------------------------ life cycle
     def initialize(self, t0: float) -> None:
@@ -275,13 +280,15 @@ class ModelLoop:
     def one_step(self, s: np.ndarray, t: float, h: float) -> np.ndarray:
         """From the states s at t (the blocks', then the :func:`memory_slots`): the exchange at t
         (:func:`exchange_of`: for Jacobi and Gauss-Seidel the full feedthrough resolution), then
-        one step of the plan."""
+        one step of the plan; for a multi-rate plan its period of base steps (the lifted map over
+        the slowest FMU's step, from a point where every FMU exchanges)."""
         n = sum(self.sizes)
         self.set_state(s[:n])
         self.bus[self.memory] = s[n:]
         self.derivatives.clear()
         self.run(exchange_of(self.plan), t)
-        self.run(self.plan.step, t, h)
+        for k in range(self.plan.period):              # multi-rate: the lifted map over the period
+            self.run(self.plan.step, t + k * h, h, k)
         return np.concatenate([self.state(), self.bus[self.memory]])
 
     def memory_at_rest(self, t: float) -> np.ndarray:
@@ -382,7 +389,8 @@ class LinearLoop:
 
     def one_step_matrix(self, plan: CallPlan, h: float, integrators: dict[int, str]) -> np.ndarray:
         """d s_{k+1} / d s_k of :meth:`ModelLoop.one_step` for ``plan`` (s: the blocks' states,
-        then the plan's :func:`memory_slots`)."""
+        then the plan's :func:`memory_slots`); for a multi-rate plan over its period (the lifted
+        map: an FMU with a rate steps over its own step with its own discretization)."""
         loop, J = self.loop, self.jacobians
         sizes = loop.sizes
         memory = memory_slots(plan)
@@ -393,10 +401,12 @@ class LinearLoop:
         D: dict[int, list[np.ndarray]] = {}                # pending input derivatives (rows), per instance
         bus = np.zeros((max(1, plan.n_slots), n))
         bus[memory] = np.eye(n)[offsets[-1]:]
-        discrete: dict[tuple[int, bool], tuple] = {}
+        discrete: dict[tuple[int, bool, int], tuple] = {}
+        h_base = h
 
-        def step_maps(i: int, polynomial: bool) -> tuple:
-            if (i, polynomial) not in discrete:
+        def step_maps(i: int, polynomial: bool, every: int = 1) -> tuple:
+            if (i, polynomial, every) not in discrete:
+                h = h_base * every                        # the instance's own step
                 A, B = J[i]["A"], J[i]["B"]
                 if integrators[i] == "euler":            # one Euler step reads the inputs at t only
                     maps = (np.eye(len(A)) + h * A, h * B) + ((0 * B, 0 * B) if polynomial else ())
@@ -404,8 +414,8 @@ class LinearLoop:
                     maps = rk4_linear_polynomial(A, B, h, loop.blocks[i].h_int)
                 else:
                     maps = rk4_linear(A, B, h, loop.blocks[i].h_int)
-                discrete[(i, polynomial)] = maps
-            return discrete[(i, polynomial)]
+                discrete[(i, polynomial, every)] = maps
+            return discrete[(i, polynomial, every)]
 
         def act(a: Action) -> None:
             i = a.instance
@@ -434,7 +444,7 @@ class LinearLoop:
                 pending = D.pop(i, None)
                 if sizes[i]:
                     if pending is None:
-                        Ad, Bd = step_maps(i, False)
+                        Ad, Bd = step_maps(i, False, a.every)
                         X[i] = Ad @ X[i] + Bd @ U[i]
                     else:
                         Ad, B0, B1, B2 = step_maps(i, True)
@@ -446,6 +456,10 @@ class LinearLoop:
             else:
                 raise ValueError(f"{plan.algorithm} plan: action kind {a.kind!r} cannot be linearized")
 
-        for a in (*exchange_of(plan), *plan.step):
+        for a in exchange_of(plan):
             act(a)
+        for k in range(plan.period):                   # multi-rate: the lifted map over the period
+            for a in plan.step:
+                if a.every == 1 or k % a.every == a.at:
+                    act(a)
         return np.vstack(X + [bus[memory]])

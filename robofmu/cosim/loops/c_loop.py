@@ -27,7 +27,8 @@ class ActionStruct(ctypes.Structure):
                 ("targets", ctypes.POINTER(ctypes.c_int)), ("skip", ctypes.c_int),
                 ("inputs", ctypes.POINTER(ctypes.c_int)), ("orders", ctypes.POINTER(ctypes.c_int)),
                 ("weights", ctypes.POINTER(ctypes.c_double)), ("width", ctypes.c_int), ("power", ctypes.c_int),
-                ("buffer", ctypes.c_void_p), ("status_function", ctypes.c_void_p)]
+                ("buffer", ctypes.c_void_p), ("status_function", ctypes.c_void_p),
+                ("every", ctypes.c_int), ("at", ctypes.c_int)]
 
 
 class ActionsStruct(ctypes.Structure):
@@ -119,7 +120,7 @@ class CLoop:
         def action(a) -> ActionStruct:
             struct = ActionStruct(kind=int(a.kind), instance=a.instance, skip=int(a.skip),
                                   n=len(a.slots) if a.kind == Kind.COPY else len(a.vrs),
-                                  width=len(a.weights), power=a.power)
+                                  width=len(a.weights), power=a.power, every=a.every, at=a.at)
             if a.kind in FUNCTIONS:
                 slave = slaves[a.instance]
                 struct.function = ctypes.cast(slave._functions[FUNCTIONS[a.kind]], ctypes.c_void_p)

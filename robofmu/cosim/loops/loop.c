@@ -22,6 +22,9 @@
  *     instance's last executed set or step (`generation` per instance, `got`
  *     per slot).
  *   The memories are kept only when some action of the plan reads them (`track`).
+ *   - rates: in the step and record phases an action with every > 1 runs only
+ *     at base steps k with k % every == at; its DO_STEP steps over its own
+ *     step, from t_{k - at} for every base steps (window(); the others pass).
  *   - after every step the whole bus must be finite; at every record_every-th
  *     step the record actions run, the bus is checked again and the record
  *     slots are copied into the next row of data.
@@ -102,6 +105,8 @@ typedef struct {
     int power;               /* SET_REAL_INPUT_DERIVATIVES: the stencil divided by h^power */
     void *buffer;            /* the other types' gets and sets: n fmi2Integer / fmi2Boolean / fmi2String */
     void *status_function;   /* DO_STEP: fmi2GetBooleanStatus, or NULL */
+    int every;               /* rates: in the step and record phases the action runs at base */
+    int at;                  /* steps k with k % every == at (every 1: always) */
 } Action;
 
 typedef struct {
@@ -420,14 +425,35 @@ static int act(Loop *loop, const Action *a, double t, double h)
 
 /* Every DO_STEP steps from t; any other action reports failures at t until the
  * first DO_STEP of the list, and at t + h after it. */
-static int run_actions(Loop *loop, const Actions *list, double t, double h)
+/* t_k and the step size of `every` base steps from base step k, by the plan's clock. */
+static void window(const Loop *loop, long k, int every, double *t, double *h)
 {
-    int k, result;
+    *t = loop->start + (double)k * loop->step_size;
+    *h = every > 1 ? (double)every * loop->step_size : loop->step_size;
+    if (loop->clock == CLOCK_NANOSECONDS) {
+        double t_ns = rint(*t * 1e9), end_ns = t_ns + (double)every * rint(loop->step_size * 1e9);
+        *t = t_ns / 1e9;
+        *h = end_ns / 1e9 - *t;
+    }
+}
+
+/* Every DO_STEP steps from t; any other action reports failures at t until the
+ * first DO_STEP of the list, and at t + h after it. At base step k >= 0 an action
+ * with a rate runs only when k % every == at, and its DO_STEP spans its own step
+ * (k < 0: outside the steps, every action runs). */
+static int run_actions(Loop *loop, const Actions *list, double t, double h, long k)
+{
+    int j, result;
     double time = t;
-    for (k = 0; k < list->n; ++k) {
-        const Action *a = &list->actions[k];
+    for (j = 0; j < list->n; ++j) {
+        const Action *a = &list->actions[j];
+        if (a->every > 1 && k >= 0 && k % a->every != a->at)
+            continue;
         if (a->kind == KIND_DO_STEP) {
-            if ((result = act(loop, a, t, h)) != RUN_OK)
+            double t_step = t, h_step = h;
+            if (a->every > 1 && k >= 0)
+                window(loop, k - a->at, a->every, &t_step, &h_step);
+            if ((result = act(loop, a, t_step, h_step)) != RUN_OK)
                 return result;
             time = t + h;
         } else if ((result = act(loop, a, time, h)) != RUN_OK) {
@@ -457,7 +483,7 @@ int robofmu_execute(Loop *loop, const Actions *list, double t)
     int result;
     if (loop->seconds)
         loop->mark = now();
-    result = run_actions(loop, list, t, loop->step_size);
+    result = run_actions(loop, list, t, loop->step_size, -1);
     if (loop->seconds)
         *loop->master_seconds += now() - loop->mark;
     return result;
@@ -472,19 +498,14 @@ int robofmu_run_steps(Loop *loop, long k_begin, long k_end, long *rows)
     if (loop->seconds)
         loop->mark = now();
     for (k = k_begin; k < k_end; ++k) {
-        double t = loop->start + (double)k * loop->step_size;
-        double h = loop->step_size;
-        if (loop->clock == CLOCK_NANOSECONDS) {
-            double t_ns = rint(t * 1e9), end_ns = t_ns + rint(h * 1e9);
-            t = t_ns / 1e9;
-            h = end_ns / 1e9 - t;
-        }
-        if ((result = run_actions(loop, &loop->step, t, h)) != RUN_OK
+        double t, h;
+        window(loop, k, 1, &t, &h);
+        if ((result = run_actions(loop, &loop->step, t, h, k)) != RUN_OK
                 || (result = diverged(loop, t + h)) != RUN_OK)
             break;
         if ((k + 1) % loop->record_every == 0 || loop->stopping) {
             double *row = loop->data + (*rows) * loop->n_record;
-            if ((result = run_actions(loop, &loop->record, t + h, h)) != RUN_OK
+            if ((result = run_actions(loop, &loop->record, t + h, h, k)) != RUN_OK
                     || (result = diverged(loop, t + h)) != RUN_OK)
                 break;
             for (j = 0; j < loop->n_record; ++j)
@@ -515,6 +536,7 @@ int robofmu_layout(long *out, int capacity)
         (long)offsetof(Action, targets), (long)offsetof(Action, skip), (long)offsetof(Action, inputs),
         (long)offsetof(Action, orders), (long)offsetof(Action, weights), (long)offsetof(Action, width),
         (long)offsetof(Action, power), (long)offsetof(Action, buffer), (long)offsetof(Action, status_function),
+        (long)offsetof(Action, every), (long)offsetof(Action, at),
         (long)sizeof(Actions), (long)offsetof(Actions, actions), (long)offsetof(Actions, n),
         (long)sizeof(Loop), (long)offsetof(Loop, step), (long)offsetof(Loop, record),
         (long)offsetof(Loop, bus), (long)offsetof(Loop, n_bus), (long)offsetof(Loop, record_slots),

@@ -153,13 +153,31 @@ class PythonLoop:
         if status > 1:                          # fmi2Discard, fmi2Error, fmi2Fatal
             raise LoopFailure(t, a.kind, a.instance, status)
 
-    def _run(self, prepared: list, t: float, h: float) -> None:
+    def _window(self, k: int, every: int = 1) -> tuple[float, float]:
+        """(t_k, the step size) of ``every`` base steps from base step k, by the plan's clock."""
+        t = self.start + k * self.step_size
+        h = every * self.step_size if every > 1 else self.step_size
+        if self.plan.clock == Clock.NANOSECONDS:
+            t_ns = float(round(t * 1e9))
+            end_ns = t_ns + every * float(round(self.step_size * 1e9))
+            t = t_ns / 1e9
+            h = end_ns / 1e9 - t
+        return t, h
+
+    def _run(self, prepared: list, t: float, h: float, k: int = -1) -> None:
         """Every DO_STEP steps from t; any other action reports failures at t until the first
-        DO_STEP of the list, and at t + h after it."""
+        DO_STEP of the list, and at t + h after it. At base step k >= 0 an action with a rate
+        runs only when k mod every == at, and its DO_STEP spans its own step (plan.py)."""
         now = t
         for item in prepared:
-            if item[0].kind == Kind.DO_STEP:
-                self._act(item, t, h)
+            a = item[0]
+            if a.every > 1 and k >= 0 and k % a.every != a.at:
+                continue
+            if a.kind == Kind.DO_STEP:
+                if a.every > 1 and k >= 0:
+                    self._act(item, *self._window(k - a.at, a.every))
+                else:
+                    self._act(item, t, h)
                 now = t + h
             else:
                 self._act(item, now, h)
@@ -186,17 +204,11 @@ class PythonLoop:
         self._mark = time.perf_counter()
         try:
             for k in range(k_begin, k_end):
-                t = self.start + k * self.step_size
-                h = self.step_size
-                if self.plan.clock == Clock.NANOSECONDS:
-                    t_ns = float(round(t * 1e9))
-                    end_ns = t_ns + float(round(h * 1e9))
-                    t = t_ns / 1e9
-                    h = end_ns / 1e9 - t
-                self._run(step, t, h)
+                t, h = self._window(k)
+                self._run(step, t, h, k)
                 self._check(t + h)
                 if (k + 1) % self.record_every == 0 or self.stopping is not None:
-                    self._run(record, t + h, h)
+                    self._run(record, t + h, h, k)
                     self._check(t + h)
                     data[rows] = self.bus[slots]
                     rows += 1
