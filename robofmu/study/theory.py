@@ -26,6 +26,16 @@ Three predictions, unit-tested in tests/test_theory.py, each asked of the models
    amplifies the loop's fast modes (the line through y_k, y_{k-1} doubles a sample-to-sample
    oscillation): the boundary moves to smaller H than the zero-order hold's.
 
+**Two rates** (multi-rate scenarios, e.g. the observer at H_o and the controller at
+H_c = m H_o): the plan's rates make :class:`SampledLoop`'s map the *lifted* map over H_c (the
+plan's period: m base steps from a point where every FMU exchanges; the controller's torque
+held over H_c, the observer stepping m times with q held over H_o each), so its spectral radius
+and :meth:`SampledLoop.stability_boundary` (scanned in the base step with the ratio m fixed)
+give the stability boundary in the (H_o, H_c) plane along the line H_c = m H_o. The hold bias
+is the observer's own: ``bias_coefficients(H_o, ...)``, as the observer's inputs are held over
+its own step only; :func:`predicted_error_integral` turns it into the integral of the
+velocity error (the torque's hold over H_c reaches plant and observer alike and adds no bias).
+
 The hold (:func:`measurement_hold`): what the observer's measurement q is over [t_k, t_k + H],
 as the coupling algorithm's plan gives it (:mod:`robomodels.holds`): under a zero-order hold
 q_k ("start": jacobi, or an observer stepping before the plant) or q_{k+1} ("end": gauss-seidel
@@ -84,6 +94,25 @@ def predicted_floor(observer, H: float, hold: str, integrator: str, vv: float, v
     vv = <q'.q'>, va = <q'.q''>, aa = <q''.q''> (summed over the joints)."""
     bv, ba = observer.bias_coefficients(H, hold, integrator)
     return math.sqrt(max(bv * bv * vv + 2 * bv * ba * va + ba * ba * aa, 0.0))
+
+
+def predicted_error_integral(reference, observer, H: float, hold: str, integrator: str,
+                             t_max: float | None = None) -> float:
+    """The integral of ||dq_hat - dq|| that the hold bias predicts for an observer exchanging at
+    its own step H: the reference's (continuous-time) error e(t) plus the quasi-steady bias
+    beta_v q'(t) + beta_a q''(t) of :func:`predicted_floor` at every point, integrated over the
+    reference frame's time (up to ``t_max``). In a multi-rate run H is the observer's own step
+    (its measurement held over H), whatever the controller's."""
+    from .metrics import integral_abs, signal_columns
+
+    columns = signal_columns(reference)
+    t = reference["time"].to_numpy(dtype=float)
+    keep = t <= (t[-1] if t_max is None else t_max) + 1e-12
+    V = reference[columns["dq"]].to_numpy(dtype=float)
+    E = reference[columns["dq_hat"]].to_numpy(dtype=float) - V
+    bv, ba = observer.bias_coefficients(H, hold, integrator)
+    predicted = E + bv * V + ba * np.gradient(V, t, axis=0)
+    return integral_abs(t[keep], np.linalg.norm(predicted[keep], axis=1))
 
 
 # ----------------------------------------------------------- 2. Euler step limit, rates

@@ -1,0 +1,202 @@
+"""Multi-rate co-simulation (issue 14): each FMU at its own communication step, a whole multiple
+of the base step; only the FMUs whose step ends at a base point exchange there.
+
+Lean on purpose: short runs of khelfi_p2p_roo (0.3 s to 3 s), FMUs built once per session.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from robofmu.cli import main
+from robofmu.cosim.coupling import GaussSeidel, Jacobi, OncePerStep
+from robofmu.cosim.master import simulate
+from robofmu.cosim.plan import Kind
+from robofmu.cosim.scenario import load_scenario, parse_scenario, with_overrides
+from robofmu.errors import RobofmuError
+from robofmu.study import theory
+from robofmu.study.metrics import fitted_order, integral_abs
+from robofmu.study.monolithic import solve
+from robofmu.study.models import study_models, with_role
+
+from test_bad_input import ROO, SCENARIO
+
+
+@pytest.fixture(scope="module")
+def roo(fmu_dir):
+    return load_scenario(ROO, fmu_dir)
+
+
+def velocity_error_integral(frame) -> float:
+    """The integral of ||dq_hat - dq|| over the frame's time."""
+    e = np.linalg.norm(frame[["observer.dq_hat[1]", "observer.dq_hat[2]"]].to_numpy()
+                       - frame[["plant.dq[1]", "plant.dq[2]"]].to_numpy(), axis=1)
+    return integral_abs(frame["time"].to_numpy(), e)
+
+
+# ------------------------------------------------------------------ scenarios
+def test_an_instance_step_is_a_whole_multiple_of_the_base_step(roo, fmu_dir):
+    import tomllib
+
+    data = tomllib.loads(SCENARIO)
+    data["fmus"]["controller"]["step"] = 1e-2
+    assert parse_scenario(data, ROO, fmu_dir).multiples == {"reference": 1, "plant": 1, "observer": 1,
+                                                             "controller": 10}
+    data["fmus"]["controller"]["step"] = "5x"
+    scenario = parse_scenario(data, ROO, fmu_dir)
+    assert scenario.multiple("controller") == 5 and scenario.own_step("controller") == pytest.approx(5e-3)
+    assert with_overrides(scenario, step=1e-4).own_step("controller") == pytest.approx(5e-4)   # "5x" follows
+    for bad, expected in ((1.5e-3, "fmus.controller.step = 0.0015 s: not a whole multiple of the base step"),
+                          (0.0, "fmus.controller.step = 0.0: expected the instance's communication step"),
+                          ("ten", "fmus.controller.step = 'ten': expected"),
+                          (3e-3, "is not a whole number of controller's steps of 0.003 s")):
+        data["fmus"]["controller"]["step"] = bad
+        with pytest.raises(RobofmuError, match="^" + str(ROO).replace(".", r"\.") + ".*" + expected.replace(".", r"\.")
+                           .replace("(", r"\(").replace("'", "'")):
+            parse_scenario(data, ROO, fmu_dir)
+    assert with_overrides(roo, steps={"controller": 1e-2}).multiple("controller") == 10
+    assert with_overrides(roo, settings={"controller.step": "10x"}).multiple("controller") == 10   # --vary
+    with pytest.raises(RobofmuError, match=r"^--set-step controller = 0\.0025 s: not a whole multiple"):
+        with_overrides(roo, steps={"controller": 2.5e-3})
+
+
+def test_cli_set_step_errors_are_one_line_and_exit_2(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "r.csv"
+    assert main(["run", str(ROO), "--fmus", str(fmu_dir), "--stop", "0.1", "--set-step", "controller=1.5e-3",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--set-step controller = 0.0015 s: not a whole multiple" in err
+    assert not out.exists()
+    assert main(["run", str(ROO), "--fmus", str(fmu_dir), "--stop", "0.1", "--set-step", "controller=10x",
+                 "--out", str(out)]) == 0
+    import pandas as pd
+
+    tau = pd.read_csv(out)["controller.tau[1]"].to_numpy()
+    assert len(set(tau[:10])) == 1 and tau[9] != tau[10]      # held over the controller's 10 ms
+
+
+# ---------------------------------------------------------------------- plans
+def test_single_rate_plans_do_not_change_and_rates_only_mark_the_slow_instance(roo):
+    fast = with_overrides(roo, step=1e-4, steps={"controller": "10x"})
+    for algorithm in (Jacobi(), GaussSeidel(), OncePerStep()):
+        single = algorithm.plan(roo)
+        assert single.period == 1 and all(a.every == 1 for a in single.step + single.record)
+        plan = algorithm.plan(fast)
+        assert plan.period == 10
+        rated = {plan.instances[a.instance] for a in plan.step if a.every > 1 and a.kind != Kind.COPY}
+        assert rated == {"controller"}
+        step = next(a for a in plan.step if a.kind == Kind.DO_STEP and plan.instances[a.instance] == "controller")
+        # libcosim steps a decimated FMU when its step starts, robofmu's algorithms when it ends
+        assert (step.every, step.at) == ((10, 0) if algorithm.name == "once-per-step" else (10, 9))
+
+
+@pytest.fixture(scope="module")
+def multi_rate(roo):
+    return with_overrides(roo, stop=0.3, step=1e-4, steps={"controller": "10x"})
+
+
+@pytest.mark.parametrize("algorithm", [Jacobi(), GaussSeidel(), OncePerStep()], ids=lambda a: a.name)
+def test_both_loops_give_the_same_bits_at_several_rates(multi_rate, algorithm):
+    c = simulate(multi_rate, coupling=algorithm, loop="c")
+    python = simulate(multi_rate, coupling=algorithm, loop="python")
+    assert np.array_equal(c.to_numpy(), python.to_numpy())
+    tau = c["controller.tau[1]"].to_numpy()
+    # the controller's torque changes only at its own points, every 10th base point
+    changes = np.flatnonzero(np.diff(tau)) + 1
+    assert len(changes) > 20 and np.all(changes % 10 == 0)
+
+
+def test_a_slow_fmu_costs_no_call_between_its_points(multi_rate):
+    """Profiled: the controller's FMI time at 10x is about a tenth of its time at one rate."""
+    single = simulate(with_overrides(multi_rate, steps={"controller": "1x"}), profile=True).attrs["profile"]
+    slow = simulate(multi_rate, profile=True).attrs["profile"]
+
+    def seconds(rows):
+        return next(r["seconds"] for r in rows if r["part"] == "controller")
+
+    assert seconds(slow) < 0.3 * seconds(single)
+
+
+# ------------------------------------------------------- convergence, theory
+def test_converges_to_the_sampled_data_reference_at_first_order(roo):
+    """Controller at 1 ms, plant and observer at h = 1 ms / m: the error against the monolithic
+    sampled-data reference (continuous plant and observer, the controller's torque held over
+    1 ms) falls like h, the order of the zero-order hold of q between plant and observer."""
+    base = with_overrides(roo, stop=0.5, step=1e-4, steps={"controller": 1e-3})
+    reference = solve(with_overrides(base, step=2.5e-5), sampled=("controller",))
+    at_ms = reference.iloc[::40].reset_index(drop=True)
+    signals = ["plant.q[1]", "plant.q[2]", "observer.dq_hat[1]", "observer.dq_hat[2]"]
+    hs, errors = [2e-4, 1e-4, 5e-5], []
+    for h in hs:
+        run = simulate(with_overrides(base, step=h))
+        run = run.iloc[::round(1e-3 / h)].reset_index(drop=True)
+        errors.append(float(np.max(np.abs(run[signals].to_numpy() - at_ms[signals].to_numpy()))))
+    assert errors[0] > errors[1] > errors[2]
+    assert fitted_order(hs, errors) == pytest.approx(1.0, abs=0.15)
+
+
+def test_observer_ten_times_faster_shrinks_the_excess_error_tenfold_as_predicted(roo):
+    """khelfi_p2p_roo, controller at 1 ms, 3 s: the integral of ||dq_hat - dq|| against the
+    continuous-time one, with the observer (and the plant's measurement) at 1 ms and at 0.1 ms,
+    measured and predicted by the hold bias at the observer's own rate
+    (:func:`theory.predicted_error_integral`)."""
+    short = with_overrides(roo, stop=3.0)
+    continuous = solve(with_overrides(short, step=1e-4))
+    observer = with_role(short, "observer", study_models(short)).study
+    exact = velocity_error_integral(continuous)
+    for ordering, hold, measured_expected in (("jacobi", "start", (2.63, 1.160)),
+                                              ("gauss-seidel", "end", (2.35, 1.084))):
+        measured, predicted = [], []
+        for step, controller in ((1e-3, "1x"), (1e-4, "10x")):
+            run = simulate(with_overrides(short, step=step, ordering=ordering, steps={"controller": controller}))
+            measured.append(velocity_error_integral(run) / exact)
+            predicted.append(theory.predicted_error_integral(continuous, observer, step, hold, "rk4") / exact)
+        assert measured == pytest.approx(measured_expected, rel=0.01)
+        assert predicted == pytest.approx(measured, rel=0.05)
+        shrink, predicted_shrink = ((r[0] - 1) / (r[1] - 1) for r in (measured, predicted))
+        assert shrink == pytest.approx(predicted_shrink, rel=0.1)
+        assert shrink > 9
+
+
+def test_the_lifted_map_over_the_controllers_step(roo):
+    """The sampled loop of a multi-rate plan is the map over the controller's step H_c = m H_o:
+    the linearization agrees with the nonlinear lifted map, and at m = 1 it is the one-rate map."""
+    loop = theory.SampledLoop.from_scenario(with_overrides(roo, steps={"controller": "10x"}))
+    one = theory.SampledLoop.from_scenario(roo)
+    s = loop.equilibrium()
+    s = s + 1e-6 * np.arange(1, len(s) + 1)
+    M = loop.matrix(1e-4, "gauss-seidel")
+    step = loop.step(s, 1e-4, "gauss-seidel") - loop.step(loop.equilibrium(), 1e-4, "gauss-seidel")
+    assert np.allclose(M @ (s - loop.equilibrium()), step, rtol=1e-4, atol=1e-12)
+    assert not np.allclose(M, one.matrix(1e-3, "gauss-seidel"))
+    boundary = loop.stability_boundary("gauss-seidel", H_min=1e-4, H_max=1e-1, points=40)
+    assert math.isfinite(boundary) and boundary < one.stability_boundary("gauss-seidel", H_min=1e-4, H_max=1.0,
+                                                                         points=40)
+
+
+# ------------------------------------------------------------ other tools
+@pytest.mark.parametrize("name, overrides", [
+    ("khelfi_p2p_roo", {"stop": 0.5, "steps": {"controller": 1e-2}}),
+    ("humaloja_vdc2", {"stop": 0.2, "step": 1e-4, "steps": {"controller": 1e-3}}),
+], ids=["khelfi", "vdc"])
+def test_exported_multi_rate_scenarios_run_in_libcosim_with_the_same_rates(name, overrides, fmu_dir, tmp_path):
+    pytest.importorskip("libcosimpy")
+    import zipfile
+
+    from robofmu.engines.libcosim import simulate_libcosim, simulate_once_per_step
+    from robofmu.engines.ssp import SSD_NAME, export_scenario, export_ssp, validate_ssp
+
+    scenario = with_overrides(load_scenario(ROO.parent / f"{name}.toml", fmu_dir), ordering="jacobi", **overrides)
+    exported = export_scenario(scenario)
+    assert exported.own_step("controller") == pytest.approx(scenario.own_step("controller"))
+    ssp = export_ssp(scenario, tmp_path / "multi.ssp")
+    assert validate_ssp(ssp) == []
+    ssd = zipfile.ZipFile(ssp).read(SSD_NAME).decode()
+    assert ssd.count("<osp:StepSizeHint") == 1 and f'value="{scenario.own_step("controller"):g}"' in ssd
+    theirs = simulate_libcosim(scenario)
+    ours = simulate_once_per_step(exported)
+    assert list(theirs.columns) == list(ours.columns) and len(theirs) == len(ours)
+    assert np.allclose(theirs.to_numpy(), ours.to_numpy(), rtol=1e-9, atol=1e-12)
+    tau = theirs["controller.tau[1]"].to_numpy()
+    m = exported.multiple("controller") // exported.record_every
+    assert np.all((np.flatnonzero(np.diff(tau)) + 1) % m == 0)     # libcosim's decimation, as ours
