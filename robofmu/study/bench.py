@@ -195,8 +195,8 @@ def timed(function, *args):
     return time.perf_counter() - started, value
 
 
-STAGES = 8 + len(HELD) + 1 + 5   # the measurements bench() reports progress of (with libcosimpy
-                                 # installed; the last 5: khelfi_p2p_roo profiled, four VDC chains)
+STAGES = 10 + len(HELD) + 1 + 5   # the measurements bench() reports progress of (with libcosimpy
+                                  # installed; the last 5: khelfi_p2p_roo profiled, four VDC chains)
 
 
 def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=print,
@@ -231,6 +231,12 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
         progress("khelfi_p2p_roo jacobi, libcosim")
         ours_jacobi, _ = timed(simulate, with_overrides(scenario, ordering="jacobi"))
         progress("khelfi_p2p_roo jacobi, robofmu")
+    # multi-rate: the same number of base steps of H/10, the controller at one rate and at 10 H/10
+    fine = with_overrides(scenario, step=scenario.step / 10, stop=scenario.start + (scenario.stop - scenario.start) / 10)
+    one_rate, _ = timed(simulate, fine)
+    progress("khelfi_p2p_roo at H/10, one rate")
+    slow_controller, _ = timed(simulate, with_overrides(fine, steps={"controller": "10x"}))
+    progress("khelfi_p2p_roo at H/10, controller at H")
     mono, _ = timed(solve, scenario)
     progress("khelfi_p2p_roo, monolithic solve_ivp")
     with scratch_dir("bench") as tmp:
@@ -258,6 +264,8 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     out(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
     for (hold, ordering), seconds in held.items():
         out(f"  khelfi_p2p_roo, hold {hold}, {ordering}: {seconds:.3f} s  {seconds * us:.1f} us/step")
+    out(f"  khelfi_p2p_roo, H/10, one rate      {one_rate:8.3f} s  {one_rate * us:8.1f} us/step")
+    out(f"  khelfi_p2p_roo, H/10, controller at H {slow_controller:6.3f} s  {slow_controller * us:8.1f} us/step")
     out(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
     out(f"  3 trivial FMUs, robofmu master      {floor_master:8.3f} s  {floor_master * us:8.1f} us/step")
     out(f"  3 trivial FMUs, plain fmpy loop     {floor_fmpy:8.3f} s  {floor_fmpy * us:8.1f} us/step")
@@ -274,6 +282,7 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     for (hold, ordering), seconds in held.items():
         base = real if ordering == scenario.ordering else zero_jacobi
         out(f"  hold {hold} / zero-order ({ordering}): {seconds / base:.2f}")
+    out(f"  controller 10x slower / one rate    {slow_controller / one_rate:8.2f}")
     if libcosim is not None:
         out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
     out("VDC chains (humaloja_vdc<n>, H = 2 ms; us/step of the stepping loop, as run --profile):")
