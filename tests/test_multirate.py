@@ -200,3 +200,26 @@ def test_exported_multi_rate_scenarios_run_in_libcosim_with_the_same_rates(name,
     tau = theirs["controller.tau[1]"].to_numpy()
     m = exported.multiple("controller") // exported.record_every
     assert np.all((np.flatnonzero(np.diff(tau)) + 1) % m == 0)     # libcosim's decimation, as ours
+
+
+def test_a_sweep_varies_the_controllers_step_and_the_report_compares_the_rates(roo, fmu_dir, tmp_path):
+    from robofmu.study.report import write_report
+    from robofmu.study.sweep import read_metrics, sweep
+
+    out = tmp_path / "sweep"
+    result = sweep([ROO], [1e-3, 2e-3], vary={"controller.step": ["1x", "10x"]}, stop=0.2, out=out,
+                   workers=1, fmu_dir=fmu_dir)
+    assert result.counts()["converged"] == 4
+    m = read_metrics(out).sort_values(["rates", "step"], na_position="first")
+    assert list(m["rates"].fillna("")) == ["", "", "controller x10", "controller x10"]
+    assert list(m["slowest_step"]) == pytest.approx([1e-3, 2e-3, 1e-2, 2e-2])
+    fast = m[m["rates"] == "controller x10"]
+    # the hold bias is the observer's own: at H_o = 1 ms the same with the controller at 10 ms
+    observer = with_role(roo, "observer", study_models(roo)).study
+    assert list(fast["theory_bias"]) == pytest.approx([observer.bias_coefficients(h, "end", "rk4")[0]
+                                                       for h in (1e-3, 2e-3)])
+    assert fast["theory_boundary_slowest"].iloc[0] == pytest.approx(10 * fast["theory_boundary"].iloc[0])
+    write_report(out)
+    report = (out / "report.md").read_text()
+    assert "## Rates: the slowest FMU's step H_c" in report and "| controller x10 | 0.01 | 0.001 |" in report
+    assert (out / "figures" / "rates_vs_Hc.png").is_file()

@@ -16,6 +16,11 @@ Writes ``DIR/report.md`` and ``DIR/figures/*.png``:
   ratio of their velocity-error integrals against H per hold, with the paper's claim
   (Khelfi et al.: about half for the same pole, about equal for twice the pole) marked.
 
+* ``rates_vs_Hc.png`` (multi-rate sweeps, ``--vary <instance>.step=...``): the error floor and
+  the spectral radius of the lifted sampled loop against the slowest FMU's step H_c, one line
+  per rate configuration (e.g. the observer at H_c and at H_c / 10), with the measured and
+  predicted stability boundaries in H_c.
+
 Rows are grouped by observer, integrator, ordering and hold (a metrics.csv from before the
 holds counts as zero-order). Every number in the report comes from metrics.csv; the
 comparisons with theory ("agrees" / "disagrees") use the thresholds stated in the report.
@@ -32,7 +37,8 @@ from ..cosim.plotting import TIME_LABEL
 from ..errors import RobofmuError
 
 REQUIRED_COLUMNS = ("scenario", "observer", "integrator", "ordering", "step", "stop", "status", "diverged")
-FIGURES = ("error_vs_time.png", "rate_vs_H.png", "floor_vs_H.png", "stability.png", "claim_vs_H.png")
+FIGURES = ("error_vs_time.png", "rate_vs_H.png", "floor_vs_H.png", "stability.png", "claim_vs_H.png",
+           "rates_vs_Hc.png")
 FLOOR_FIT_MAX_STEP = 1e-2      # the asymptotic range for the fitted orders
 FLOOR_RATIO_TOL = 0.3          # |measured/predicted - 1| within which the floor "agrees"
 ORDER_TOL = 0.25
@@ -253,6 +259,98 @@ def figure_stability(m: pd.DataFrame, out: Path) -> Path:
     return _save(fig, out / "stability.png")
 
 
+def _rate_configurations(m: pd.DataFrame):
+    """Multi-rate sweeps: per scenario, ordering, hold and integrator, each rate configuration's
+    rows by the slowest step H_c (nothing for a sweep at one rate)."""
+    if "slowest_step" not in m.columns or m["slowest_step"].isna().all():
+        return
+    m = m.assign(rates=m["rates"].fillna("") if "rates" in m.columns else "")
+    keys = ["scenario", "integrator", "ordering", "hold"]
+    for key, frame in m[m["slowest_step"].notna()].groupby(keys, sort=False):
+        yield dict(zip(keys, key)), [(rates, part.sort_values("slowest_step"))
+                                     for rates, part in frame.groupby("rates", sort=True)]
+
+
+def _stable_up_to(part: pd.DataFrame) -> tuple[float, float]:
+    from .metrics import largest_stable_step
+
+    steps, diverged = part["slowest_step"].to_numpy(float), part["diverged"].astype(bool).to_numpy()
+    stable = largest_stable_step(steps, diverged)
+    above = steps[diverged & (steps > (stable if math.isfinite(stable) else 0))]
+    return stable, float(above.min()) if len(above) else math.nan
+
+
+def _predicted_boundary_slowest(part: pd.DataFrame) -> float:
+    column = "theory_boundary_slowest" if "theory_boundary_slowest" in part else "theory_boundary"
+    values = part[column].dropna() if column in part else pd.Series(dtype=float)
+    if column == "theory_boundary_slowest" and values.empty and "theory_boundary" in part:
+        values = part["theory_boundary"].dropna()        # the one-rate configuration: H_c is the step
+    return float(values.iloc[0]) if len(values) else math.nan
+
+
+def figure_rates(m: pd.DataFrame, out: Path) -> Path | None:
+    groups = list(_rate_configurations(m))
+    if not groups:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(len(groups), 2, figsize=(11, 3.6 * len(groups)), squeeze=False)
+    for (key, configurations), (ax_floor, ax_rho) in zip(groups, axes):
+        for k, (rates, part) in enumerate(configurations):
+            label = rates or "one rate"
+            ok = part[(part["status"] == "ok") & ~part["diverged"].astype(bool)]
+            ax_floor.loglog(ok["slowest_step"], ok["floor"], "os"[k % 2], color=f"C{k}", mfc="none", ls="none",
+                            label=f"{label}: measured")
+            if "theory_floor" in ok and ok["theory_floor"].notna().any():
+                ax_floor.loglog(ok["slowest_step"], ok["theory_floor"], "-", color=f"C{k}", lw=1,
+                                label=f"{label}: predicted (bias at the observer's step)")
+            if "theory_rho" in part and part["theory_rho"].notna().any():
+                ax_rho.semilogx(part["slowest_step"], part["theory_rho"], "-", color=f"C{k}", lw=1, label=label)
+                d = part["diverged"].astype(bool)
+                ax_rho.plot(part["slowest_step"][~d], part["theory_rho"][~d], "o", color=f"C{k}", ms=3, mfc="none")
+                ax_rho.plot(part["slowest_step"][d], part["theory_rho"][d], "x", color=f"C{k}", ms=6)
+        title = f"{key['scenario']}, {key['integrator']}, {key['ordering']}, {key['hold']}"
+        ax_floor.set_xlabel("slowest FMU's step H_c (s)")
+        ax_rho.set_xlabel("slowest FMU's step H_c (s)")
+        ax_rho.axhline(1.0, color="k", lw=0.8)
+        _label(ax_floor, title, "error floor (rad/s)", grid="both")
+        _label(ax_rho, f"{title}: o stable, x diverged", "spectral radius of the lifted loop")
+    fig.tight_layout()
+    return _save(fig, out / "rates_vs_Hc.png")
+
+
+def _rates_section(m: pd.DataFrame, figure: Path | None) -> list[str]:
+    groups = list(_rate_configurations(m))
+    if not groups:
+        return []
+    lines = ["## Rates: the slowest FMU's step H_c and the observer's rate", "",
+             "Each configuration against H_c, the step of the slowest FMU (the controller): at one rate every FMU "
+             "exchanges at H_c; with `controller x10` the plant and the observer exchange at H_o = H_c / 10. "
+             "Floor: as above, predicted with the hold bias at the observer's own step. Stability: measured, the "
+             "largest swept H_c such that it and every smaller one did not diverge; predicted, the boundary of the "
+             "lifted sampled loop (its map over H_c, spectral radius < 1) along H_c = m H_o.", "",
+             "| scenario | ordering | hold | integrator | rates | H_c (s) | H_o (s) | floor measured | floor predicted | diverged |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    boundaries = []
+    for key, configurations in groups:
+        for rates, part in configurations:
+            for _, r in part.iterrows():
+                lines.append(f"| {key['scenario']} | {key['ordering']} | {key['hold']} | {key['integrator']} | "
+                             f"{rates or 'one rate'} | {_g(r['slowest_step'])} | {_g(r['step'])} | "
+                             f"{_g(r.get('floor', math.nan))} | {_g(r.get('theory_floor', math.nan))} | "
+                             f"{'yes' if r['diverged'] else 'no'} |")
+            stable, first = _stable_up_to(part)
+            boundaries.append((key, rates, stable, first, _predicted_boundary_slowest(part)))
+    lines += ["", "| scenario | ordering | hold | integrator | rates | measured stable up to H_c (s) | "
+                  "first diverged H_c (s) | predicted boundary H_c (s) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for key, rates, stable, first, predicted in boundaries:
+        lines.append(f"| {key['scenario']} | {key['ordering']} | {key['hold']} | {key['integrator']} | "
+                     f"{rates or 'one rate'} | {_g(stable)} | {_g(first)} | {_g(predicted)} |")
+    if figure:
+        lines += ["", "![rates](figures/rates_vs_Hc.png)"]
+    return lines + [""]
+
+
 def claim_ratios(m: pd.DataFrame) -> pd.DataFrame:
     """The paper's comparison: per step, ordering, hold and integrator, the reduced-order
     observer's velocity-error integral (``iae``) over each high-gain observer's whose pole is
@@ -452,6 +550,9 @@ def write_report(directory, out: Path | None = None) -> list[Path]:
         lines.append(f"| {r['observer']} | {r['integrator']} | {r['ordering']} | {r['hold']} | {_g(r['smallest_step'])} | "
                      f"{_g(r['rate_1_smallest_step'])} | {_g(r['predicted_fitted_rate'])} | {_g(r['continuous_rate'])} |")
     lines += ["", "![rate](figures/rate_vs_H.png)", ""]
+    rates_fig = figure_rates(m, figures)
+    paths += [p for p in (rates_fig,) if p]
+    lines += _rates_section(m, rates_fig)
     lines += _claim_section(ratios, claim_fig)
     if error_fig:
         lines += ["## Error against time", "", "![error](figures/error_vs_time.png)", ""]

@@ -359,9 +359,10 @@ class _Theory:
         self.jacobians = None
         self.boundaries: dict[str, float] = {}
         try:
-            self.observer = with_role(scenario, "observer", study_models(scenario)).study
+            observer = with_role(scenario, "observer", study_models(scenario))
         except ValueError:
             return
+        self.observer, self.observer_instance = observer.study, observer.instance
         try:
             self.loop = theory.SampledLoop.from_scenario(scenario)
             self.jacobians = self.loop.continuous_jacobians()
@@ -382,6 +383,8 @@ class _Theory:
         integrator = getattr(observer, "integrator", None)
         if observer is None or integrator not in theory.INTEGRATORS:
             return out
+        base = step
+        step = base * rates_at(self.scenario, base)[self.observer_instance]   # the observer's own step
         if hasattr(observer, "bias_coefficients"):
             signal = theory.measurement_hold(self.scenario, ordering, hold)
             beta_v, beta_a = observer.bias_coefficients(step, signal, integrator)
@@ -401,12 +404,29 @@ class _Theory:
         if integrator == "euler" and hasattr(observer, "design_poles"):
             out["theory_euler_limit"] = theory.euler_step_limit(observer.design_poles())
         if self.loop is not None:
-            out["theory_rho"] = self.loop.spectral_radius(step, ordering, integrator, self.jacobians, hold)
+            # multi-rate: the lifted map over the slowest step, scanned in the base step at the
+            # scenario's ratios (theory.py, "Two rates")
+            out["theory_rho"] = self.loop.spectral_radius(base, ordering, integrator, self.jacobians, hold)
             if (ordering, hold) not in self.boundaries:
                 self.boundaries[(ordering, hold)] = self.loop.stability_boundary(ordering, integrator, H_min=1e-4,
                                                                                   H_max=1.0, points=120, hold=hold)
             out["theory_boundary"] = self.boundaries[(ordering, hold)]
+            if self.scenario.multi_rate:
+                out["theory_boundary_slowest"] = out["theory_boundary"] * max(self.scenario.multiples.values())
         return out
+
+
+def rates_at(scenario, step: float) -> dict[str, int]:
+    """Every instance's multiple of the base step ``step`` (a run of the sweep at that step)."""
+    from ..cosim.scenario import step_multiple
+
+    return {name: step_multiple(inst.step, step, f"{scenario.label}: fmus.{name}.step")
+            for name, inst in scenario.instances.items()}
+
+
+def rates_text(multiples: dict[str, int]) -> str:
+    """``controller x10`` for the instances slower than the base step ("" for one rate)."""
+    return ", ".join(f"{name} x{m}" for name, m in multiples.items() if m > 1)
 
 
 def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, fmu_dir=None,
@@ -449,6 +469,10 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
             overrides = {**settings, **varied}
             scenario = with_overrides(base, stop=run_stop, settings=overrides)
             info = describe_observer(scenario).row()
+            if scenario.multi_rate:     # a configuration of its own in the report
+                info["observer"] = f"{info['observer']} [{rates_text(scenario.multiples)}]"
+            if any(inst.step is not None for inst in scenario.instances.values()):
+                info["rates"] = rates_text(scenario.multiples)
             configs.append({"scenario": scenario, "info": info, "path": str(path)})
             config = len(configs) - 1
             for ordering, hold in itertools.product(orderings or [base.ordering], holds or [None]):
@@ -582,6 +606,9 @@ def _finish(task: Task, outcome: RunOutcome, configs, theory_for, runs_dir: Path
            "hold": task.hold or hold_label(configs[task.config]["scenario"]), "step": task.step,
            "step_requested": task.step_requested, "stop": task.stop,
            "settings": _settings_text(task.settings), "status": outcome.status, "reason": outcome.reason}
+    multiples = rates_at(configs[task.config]["scenario"], task.step)
+    if max(multiples.values()) > 1 or "rates" in info:
+        row.update(rates=rates_text(multiples), slowest_step=task.step * max(multiples.values()))
     for k, v in task.varied.items():
         row[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
     metrics = dict(outcome.metrics)
