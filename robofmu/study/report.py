@@ -309,11 +309,12 @@ def figure_rates(m: pd.DataFrame, out: Path) -> Path | None:
                 ax_rho.plot(part["slowest_step"][~d], part["theory_rho"][~d], "o", color=f"C{k}", ms=3, mfc="none")
                 ax_rho.plot(part["slowest_step"][d], part["theory_rho"][d], "x", color=f"C{k}", ms=6)
         title = f"{key['scenario']}, {key['integrator']}, {key['ordering']}, {key['hold']}"
-        ax_floor.set_xlabel("slowest FMU's step H_c (s)")
-        ax_rho.set_xlabel("slowest FMU's step H_c (s)")
         ax_rho.axhline(1.0, color="k", lw=0.8)
+        ax_rho.set_ylim(0.8, 1.6)
         _label(ax_floor, title, "error floor (rad/s)", grid="both")
         _label(ax_rho, f"{title}: o stable, x diverged", "spectral radius of the lifted loop")
+        for ax in (ax_floor, ax_rho):
+            ax.set_xlabel("slowest FMU's step H_c (s)")
     fig.tight_layout()
     return _save(fig, out / "rates_vs_Hc.png")
 
