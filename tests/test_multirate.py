@@ -223,3 +223,10 @@ def test_a_sweep_varies_the_controllers_step_and_the_report_compares_the_rates(r
     report = (out / "report.md").read_text()
     assert "## Rates: the slowest FMU's step H_c" in report and "| controller x10 | 0.01 | 0.001 |" in report
     assert (out / "figures" / "rates_vs_Hc.png").is_file()
+
+
+def test_holds_other_than_zero_order_are_refused_with_rates(roo):
+    scenario = with_overrides(roo, stop=0.1, hold="interpolate", steps={"controller": "10x"})
+    with pytest.raises(RobofmuError, match=r"^\S+khelfi_p2p_roo\.toml: the hold interpolate with instances at their "
+                                           r"own steps \(multi-rate\) is not supported"):
+        simulate(scenario)
