@@ -95,7 +95,9 @@ def multi_rate(roo):
     return with_overrides(roo, stop=0.3, step=1e-4, steps={"controller": "10x"})
 
 
-@pytest.mark.parametrize("algorithm", [Jacobi(), GaussSeidel(), OncePerStep()], ids=lambda a: a.name)
+@pytest.mark.parametrize("algorithm", [Jacobi(), GaussSeidel(), OncePerStep(),
+                                       GaussSeidel(order=("controller", "reference", "plant", "observer"))],
+                         ids=["jacobi", "gauss-seidel", "once-per-step", "gauss-seidel-controller-first"])
 def test_both_loops_give_the_same_bits_at_several_rates(multi_rate, algorithm):
     c = simulate(multi_rate, coupling=algorithm, loop="c")
     python = simulate(multi_rate, coupling=algorithm, loop="python")
@@ -104,6 +106,13 @@ def test_both_loops_give_the_same_bits_at_several_rates(multi_rate, algorithm):
     # the controller's torque changes only at its own points, every 10th base point
     changes = np.flatnonzero(np.diff(tau)) + 1
     assert len(changes) > 20 and np.all(changes % 10 == 0)
+    if getattr(algorithm, "order", None):
+        # stepping first, the controller's inputs from the FMUs after it are set at the start of
+        # its own step (right after the exchange at its previous point), not one base step old
+        plan = algorithm.plan(multi_rate)
+        late = [a for a in plan.step if a.kind == Kind.SET_REAL and a.skip and plan.instances[a.instance] == "controller"
+                and a.every == 10]
+        assert late and late[-1] is plan.step[-1]
 
 
 def test_a_slow_fmu_costs_no_call_between_its_points(multi_rate):
