@@ -127,21 +127,53 @@ def test_a_slow_fmu_costs_no_call_between_its_points(multi_rate):
 
 
 # ------------------------------------------------------- convergence, theory
-def test_converges_to_the_sampled_data_reference_at_first_order(roo):
-    """Controller at 1 ms, plant and observer at h = 1 ms / m: the error against the monolithic
-    sampled-data reference (continuous plant and observer, the controller's torque held over
-    1 ms) falls like h, the order of the zero-order hold of q between plant and observer."""
+@pytest.fixture(scope="module")
+def sampled_data(roo):
+    """Controller at 1 ms, 0.5 s: the monolithic sampled-data reference (continuous plant and
+    observer, the controller's torque held over 1 ms) at every 1 ms, and the scenario."""
     base = with_overrides(roo, stop=0.5, step=1e-4, steps={"controller": 1e-3})
     reference = solve(with_overrides(base, step=2.5e-5), sampled=("controller",))
-    at_ms = reference.iloc[::40].reset_index(drop=True)
+    return base, reference.iloc[::40].reset_index(drop=True)
+
+
+def _errors_against(sampled_data, hs, held=None, ordering=None):
+    """Max deviation of plant.q and observer.dq_hat at every 1 ms, for base steps hs; ``held``:
+    the hold of the connections plant -> observer (the measurement) only."""
+    from dataclasses import replace
+
+    base, reference = sampled_data
     signals = ["plant.q[1]", "plant.q[2]", "observer.dq_hat[1]", "observer.dq_hat[2]"]
-    hs, errors = [2e-4, 1e-4, 5e-5], []
+    errors = []
     for h in hs:
-        run = simulate(with_overrides(base, step=h))
-        run = run.iloc[::round(1e-3 / h)].reset_index(drop=True)
-        errors.append(float(np.max(np.abs(run[signals].to_numpy() - at_ms[signals].to_numpy()))))
+        scenario = with_overrides(base, step=h, ordering=ordering)
+        if held:
+            scenario = replace(scenario, connections=[replace(c, hold=held) if (c.source, c.target) == (
+                "plant", "observer") else c for c in scenario.connections])
+        run = simulate(scenario).iloc[::round(1e-3 / h)].reset_index(drop=True)
+        errors.append(float(np.max(np.abs(run[signals].to_numpy() - reference[signals].to_numpy()))))
+    return errors
+
+
+def test_converges_to_the_sampled_data_reference_at_first_order(sampled_data):
+    """Controller at 1 ms, plant and observer at h = 1 ms / m: the error against the monolithic
+    sampled-data reference falls like h, the order of the zero-order hold of q between plant
+    and observer (measured: 0.0163, 0.0081, 0.0041)."""
+    hs = [2e-4, 1e-4, 5e-5]
+    errors = _errors_against(sampled_data, hs)
     assert errors[0] > errors[1] > errors[2]
     assert fitted_order(hs, errors) == pytest.approx(1.0, abs=0.15)
+
+
+@pytest.mark.parametrize("ordering, hold", [("gauss-seidel", "interpolate"), ("jacobi", "extrapolate")])
+def test_with_the_measurement_interpolated_at_its_rate_the_order_is_two(sampled_data, ordering, hold):
+    """The same with the holds of issue 11 on the measurement plant.q -> observer.q, built from
+    the samples at the observer's own points: second order (measured: interpolate 1.2e-5,
+    2.9e-6, 7.3e-7; extrapolate 5.6e-5, 1.4e-5, 3.5e-6). The torque keeps its zero-order hold,
+    as in the sampled-data reference."""
+    hs = [2e-4, 1e-4, 5e-5]
+    errors = _errors_against(sampled_data, hs, held=hold, ordering=ordering)
+    assert fitted_order(hs, errors) == pytest.approx(2.0, abs=0.15)
+    assert errors[1] < 1e-4
 
 
 def test_observer_ten_times_faster_shrinks_the_excess_error_tenfold_as_predicted(roo):
@@ -234,8 +266,16 @@ def test_a_sweep_varies_the_controllers_step_and_the_report_compares_the_rates(r
     assert (out / "figures" / "rates_vs_Hc.png").is_file()
 
 
-def test_holds_other_than_zero_order_are_refused_with_rates(roo):
-    scenario = with_overrides(roo, stop=0.1, hold="interpolate", steps={"controller": "10x"})
-    with pytest.raises(RobofmuError, match=r"^\S+khelfi_p2p_roo\.toml: the hold interpolate with instances at their "
-                                           r"own steps \(multi-rate\) is not supported"):
-        simulate(scenario)
+@pytest.mark.parametrize("hold", ["interpolate", "extrapolate-2", "output-derivatives"])
+def test_holds_with_rates_give_the_same_bits_on_both_loops(roo, hold):
+    """The observer at 5 base steps, the controller at 10: each target's history at its own points."""
+    scenario = with_overrides(roo, stop=0.2, step=1e-4, hold=hold, steps={"controller": "10x", "observer": "5x"})
+    plan = GaussSeidel().plan(scenario)
+    copies = {a.every for a in plan.step if a.kind == Kind.COPY}
+    assert {5, 10} <= copies
+    stencils = [a for a in plan.step if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES
+                and plan.instances[a.instance] == "observer"]
+    assert stencils and all((a.every, a.at) == (5, 4) for a in stencils)
+    c = simulate(scenario, loop="c")
+    python = simulate(scenario, loop="python")
+    assert np.array_equal(c.to_numpy(), python.to_numpy())

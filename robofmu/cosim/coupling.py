@@ -35,8 +35,10 @@ exchange at t_j); its part of the feedthrough resolution is done at its points o
 OncePerStep follows libcosim's ``fixed_step_algorithm``: an FMU with decimation factor m sets
 its inputs and steps at the start of its step (base step counter mod m = 0), its outputs are
 read and transferred when the step ends, and a connection transfers at the least common
-multiple of its two FMUs' factors. The holds other than zero-order are not combined with
-rates (a one-line error).
+multiple of its two FMUs' factors. With a hold other than zero-order a target's input
+polynomial is built from its sources' samples at the target's own points (its history moves on
+at the start of its step, the stencils divide by its own step m H), so an observer at H_o
+interpolates or extrapolates its measurement over H_o whatever the controller's rate.
 
 In Jacobi and Gauss-Seidel the same resolution runs in initialisation mode (so that FMUs
 whose initial state follows an input start consistent) and right after it; recorded
@@ -80,7 +82,6 @@ from robomodels.holds import signal_of
 import math
 from dataclasses import replace
 
-from ..errors import RobofmuError
 from .plan import GET, GETS, SET, SETS, Action, CallPlan, Clock, Kind, Skip
 from .scenario import ORDERINGS, Scenario
 from .schedule import Schedule, feedthrough_schedule, stepping_order
@@ -169,13 +170,6 @@ def _rated(scenario: Scenario, names: list[str], actions, at_start: bool = False
     return tuple(out)
 
 
-def _check_rates_and_holds(scenario: Scenario, holds: "_Holds") -> None:
-    if holds.active and scenario.multi_rate:
-        used = sorted({held(scenario, c) for c in scenario.connections} - {"zero-order"})
-        raise RobofmuError(f"{scenario.label}: the hold {', '.join(used)} with instances at their own steps "
-                           "(multi-rate) is not supported: use the zero-order hold (--hold zero-order) or one rate")
-
-
 class _Holds:
     """The scenario's holds added to a zero-order step plan (see the module docstring).
 
@@ -188,7 +182,10 @@ class _Holds:
                  algorithm: str):
         self.scenario, self.schedule, self.names = scenario, schedule, names
         self.slot_names, self.algorithm = slot_names, algorithm
-        self.history: dict[int, list[int]] = {}          # source slot -> [y_k, y_{k-1}, ...] slots
+        # (source slot, the target's multiple m) -> [y_j, y_{j-1}, ...] slots: the samples at the
+        # target's own points (spaced m H; m = 1 at one rate)
+        self.history: dict[tuple[int, int], list[int]] = {}
+        self.multiples = [scenario.multiple(n) for n in names]
         self.derivative_slot: dict[tuple[int, int], int] = {}   # (source slot, order) -> slot
         self.derivative_gets: list[Action] = []
         self.signals: dict[str, str] = {}
@@ -253,13 +250,16 @@ class _Holds:
         self.slot_names.append(name)
         return len(self.slot_names) - 1
 
-    def _sample(self, source_slot: int, node: int, ahead: bool) -> int:
-        """The bus slot of the sample y(t_k + node H) of a source output."""
+    def _sample(self, source_slot: int, node: int, ahead: bool, m: int = 1) -> int:
+        """The bus slot of the sample y(t_j + node m H) of a source output, at the points of a
+        target whose step is m base steps."""
         if node == 1:
             return source_slot
-        past = self.history.setdefault(source_slot, [])
+        past = self.history.setdefault((source_slot, m), [])
         while len(past) <= -node:
-            past.append(self._slot(f"{self.slot_names[source_slot]} (t_k - {len(past)} H)"))
+            step = "H" if m == 1 else f"{m} H"
+            past.append(self._slot(f"{self.slot_names[source_slot]} (t_k - {len(past)} {step})"
+                                   if len(past) else f"{self.slot_names[source_slot]} (t_k{'' if m == 1 else f', every {m} H'})"))
         return past[-node]
 
     # ---------------------------------------------------------------- what each input sees
@@ -301,18 +301,29 @@ class _Holds:
                                        for c in self.extrapolated))
             self._warn(f"hold interpolate under jacobi: no source has stepped when its target steps, so "
                        f"{', '.join(bases)} {'is' if len(bases) == 1 else 'are'} extrapolated instead")
-        shift_from = [p for s, past in self.history.items() for p in zip([s] + past[:-1], past)]
-        shift = (Action(Kind.COPY, slots=tuple(a for a, _ in reversed(shift_from)),
-                        targets=tuple(b for _, b in reversed(shift_from))),) if shift_from else ()
+        shift = []
+        for m in sorted({m for _, m in self.history}):
+            # rates: a target's history moves on at the start of its own step (plan.py)
+            shift_from = [p for (s, mm), past in self.history.items() if mm == m for p in zip([s] + past[:-1], past)]
+            shift.append(Action(Kind.COPY, slots=tuple(a for a, _ in reversed(shift_from)),
+                                targets=tuple(b for _, b in reversed(shift_from)),
+                                every=m, at=0))
         if not self.active:
             return actions                  # zero-order everywhere: the plan as it was
-        return shift + tuple(out) + tuple(self.derivative_gets)
+        gets = tuple(self._rate(a, a.instance) for a in self.derivative_gets)
+        return tuple(shift) + tuple(out) + gets
+
+    def _rate(self, a: Action, instance: int) -> Action:
+        """``a`` at the rate of ``instance``, at the base step where its own step ends."""
+        m = self.multiples[instance]
+        return replace(a, every=m, at=m - 1) if m > 1 else a
 
     def _around_step(self, i: int, fresh: set[int], out: list[Action]) -> tuple[list[Action], list[Action]]:
         """The actions before and after instance i's DO_STEP; may redirect its pre-step set in ``out``."""
         derivatives: dict[tuple, list] = {}     # (order, weights, power) -> [(vr, stencil slots, input)]
         redirect: dict[int, int] = {}           # input vr -> the slot of y_k (source ahead)
         after: list[tuple[int, int, int]] = []  # (vr, source slot, input): set to y_{k+1} after the step
+        m = self.multiples[i]
         for c, vr, slot, index in self.inputs[i]:
             ahead = slot in fresh
             signal = self._signal(c, ahead)
@@ -320,10 +331,10 @@ class _Holds:
             if signal is None:
                 continue
             if ahead:
-                redirect[vr] = self._sample(slot, 0, ahead)
+                redirect[vr] = self._sample(slot, 0, ahead, m)
                 after.append((vr, slot, index))
             for order, weights in enumerate(signal.weights[1:], start=1):
-                stencil = tuple(self._sample(slot, node, ahead) for node in signal.nodes)
+                stencil = tuple(self._sample(slot, node, ahead, m) for node in signal.nodes)
                 derivatives.setdefault((order, tuple(weights), order), []).append((vr, stencil, index))
             for order in range(1, signal.exact_orders + 1):
                 stencil = (self.derivative_slot[(slot, order)],)
@@ -337,20 +348,19 @@ class _Holds:
             last = out[k] if k >= 0 else None
             if last is None or last.kind != Kind.SET_REAL or last.instance != i:
                 raise AssertionError("a source can only be ahead of a target that is set right before its step")
-            out[k] = Action(Kind.SET_REAL, i, last.vrs, tuple(redirect.get(v, s) for v, s in zip(last.vrs, last.slots)),
-                            skip=last.skip, inputs=last.inputs)
-        before = [Action(Kind.SET_REAL_INPUT_DERIVATIVES, i, tuple(v for v, _, _ in items),
-                         tuple(s for _, stencil, _ in items for s in stencil), inputs=tuple(k for _, _, k in items),
-                         order=order, weights=weights, power=power)
+            out[k] = replace(last, slots=tuple(redirect.get(v, s) for v, s in zip(last.vrs, last.slots)))
+        before = [self._rate(Action(Kind.SET_REAL_INPUT_DERIVATIVES, i, tuple(v for v, _, _ in items),
+                                    tuple(s for _, stencil, _ in items for s in stencil),
+                                    inputs=tuple(k for _, _, k in items), order=order, weights=weights, power=power), i)
                   for (order, weights, power), items in sorted(derivatives.items())]
-        post = [Action(Kind.SET_REAL, i, tuple(v for v, _, _ in after), tuple(s for _, s, _ in after),
-                       inputs=tuple(k for _, _, k in after))] if after else []
+        post = [self._rate(Action(Kind.SET_REAL, i, tuple(v for v, _, _ in after), tuple(s for _, s, _ in after),
+                                  inputs=tuple(k for _, _, k in after)), i)] if after else []
         return before, post
 
     def after_initialize(self) -> tuple[Action, ...]:
         """The history filled with the sample at t0 (as if the signal had been constant before),
         and the first output derivatives."""
-        pairs = [(s, p) for s, past in self.history.items() for p in past]
+        pairs = [(s, p) for (s, _), past in self.history.items() for p in past]
         fill = (Action(Kind.COPY, slots=tuple(s for s, _ in pairs), targets=tuple(p for _, p in pairs)),) \
             if pairs else ()
         return fill + tuple(self.derivative_gets)
@@ -366,7 +376,6 @@ class Jacobi:
         slot_names, record_slots, constants, changing = _record_slots(scenario, schedule, names)
         steps = tuple(Action(Kind.DO_STEP, i) for i in range(len(names)))
         holds = _Holds(scenario, schedule, names, slot_names, self.name)
-        _check_rates_and_holds(scenario, holds)
         step = holds.step(_rated(scenario, names, steps + schedule.full))
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,
@@ -434,7 +443,6 @@ class GaussSeidel:
         for i, late in set_after.items():
             step += typed_sets(scenario, names, late, skip=Skip.UNCHANGED_INPUTS)
         holds = _Holds(scenario, schedule, names, slot_names, self.name)
-        _check_rates_and_holds(scenario, holds)
         step = holds.step(_rated(scenario, names, step))
         return CallPlan(self.name, tuple(names), tuple(slot_names), len(schedule.input_index),
                         initialize=schedule.full,

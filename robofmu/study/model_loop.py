@@ -227,7 +227,7 @@ class ModelLoop:
                     d[positions] = 0.0
         elif kind == Kind.SET_REAL_INPUT_DERIVATIVES:
             d = self.derivatives.setdefault(i, (np.zeros(len(self.u[i])), np.zeros(len(self.u[i]))))
-            d[a.order - 1][positions] = stencil_values(a, self.bus, h)
+            d[a.order - 1][positions] = stencil_values(a, self.bus, a.every * h)   # over its own step
         elif kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
             self.bus[slots] = self._output_derivatives(i, t, a.order)[positions]
         elif kind == Kind.DO_STEP:
@@ -438,7 +438,7 @@ class LinearLoop:
             elif a.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
                 position = loop.inputs[i].position
                 d = D.setdefault(i, [np.zeros_like(U[i]), np.zeros_like(U[i])])[a.order - 1]
-                for vr, value in zip(a.vrs, stencil_values(a, bus, h)):
+                for vr, value in zip(a.vrs, stencil_values(a, bus, a.every * h)):
                     d[position[vr]] = value
             elif a.kind == Kind.DO_STEP:
                 pending = D.pop(i, None)
@@ -447,10 +447,11 @@ class LinearLoop:
                         Ad, Bd = step_maps(i, False, a.every)
                         X[i] = Ad @ X[i] + Bd @ U[i]
                     else:
-                        Ad, B0, B1, B2 = step_maps(i, True)
+                        Ad, B0, B1, B2 = step_maps(i, True, a.every)
                         X[i] = Ad @ X[i] + B0 @ U[i] + B1 @ pending[0] + B2 @ pending[1]
                 if pending is not None:                # the inputs hold their value at the step's end
-                    U[i] = U[i] + h * (pending[0] + h * (0.5 * pending[1]))
+                    own = a.every * h
+                    U[i] = U[i] + own * (pending[0] + own * (0.5 * pending[1]))
             elif a.kind == Kind.COPY:
                 bus[list(a.targets)] = bus[list(a.slots)]
             else:

@@ -24,7 +24,8 @@
  *   The memories are kept only when some action of the plan reads them (`track`).
  *   - rates: in the step and record phases an action with every > 1 runs only
  *     at base steps k with k % every == at; its DO_STEP steps over its own
- *     step, from t_{k - at} for every base steps (window(); the others pass).
+ *     step, from t_{k - at} for every base steps (window(); the others pass),
+ *     and its SET_REAL_INPUT_DERIVATIVES divides by that step's size.
  *   - after every step the whole bus must be finite; at every record_every-th
  *     step the record actions run, the bus is checked again and the record
  *     slots are copied into the next row of data.
@@ -456,6 +457,11 @@ static int run_actions(Loop *loop, const Actions *list, double t, double h, long
             if ((result = act(loop, a, t_step, h_step)) != RUN_OK)
                 return result;
             time = t + h;
+        } else if (a->every > 1 && k >= 0 && a->kind == KIND_SET_REAL_INPUT_DERIVATIVES) {
+            double t_own, h_own;         /* a stencil over the instance's own step */
+            window(loop, k - a->at, a->every, &t_own, &h_own);
+            if ((result = act(loop, a, time, h_own)) != RUN_OK)
+                return result;
         } else if ((result = act(loop, a, time, h)) != RUN_OK) {
             return result;
         }

@@ -179,6 +179,8 @@ class PythonLoop:
                 else:
                     self._act(item, t, h)
                 now = t + h
+            elif a.every > 1 and k >= 0 and a.kind == Kind.SET_REAL_INPUT_DERIVATIVES:
+                self._act(item, now, self._window(k - a.at, a.every)[1])   # a stencil over its own step
             else:
                 self._act(item, now, h)
 
