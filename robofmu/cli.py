@@ -188,6 +188,9 @@ def _run(args) -> int:
         from .engines.ssp import export_scenario
 
         scenario = export_scenario(scenario)   # the step libcosim ran at
+    if scenario.multi_rate:
+        ordering += "; " + ", ".join(f"{name} every {m} steps ({m * scenario.step:g} s)"
+                                     for name, m in scenario.multiples.items() if m > 1)
     where = "standard output" if to_stdout else out
     steps = round((frame["time"].iloc[-1] - scenario.start) / scenario.step) if stopped else scenario.n_steps
     print(f"{scenario.label}: {steps} steps of {scenario.step:g} s ({ordering}) "
