@@ -257,9 +257,8 @@ class _Holds:
             return source_slot
         past = self.history.setdefault((source_slot, m), [])
         while len(past) <= -node:
-            step = "H" if m == 1 else f"{m} H"
-            past.append(self._slot(f"{self.slot_names[source_slot]} (t_k - {len(past)} {step})"
-                                   if len(past) else f"{self.slot_names[source_slot]} (t_k{'' if m == 1 else f', every {m} H'})"))
+            step = "H" if m == 1 else f"{m} H"      # a target at m base steps: its own points
+            past.append(self._slot(f"{self.slot_names[source_slot]} (t_k - {len(past)} {step})"))
         return past[-node]
 
     # ---------------------------------------------------------------- what each input sees
