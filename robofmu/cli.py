@@ -345,7 +345,9 @@ COMMANDS = {
     "figures": ("the papers' figures", "Draw the figures of Khelfi et al. (1996), Figs 1-8, and Humaloja et al., "
                 "Figs 2-4, from runs of the shipped scenarios (progress on stderr)."),
     "bench": ("benchmark the master", "Wall time of the master on khelfi_p2p_roo against the cost floor of "
-              "pythonfmu + fmpy (three trivial FMUs), the monolithic reference and libcosim; prints ratios."),
+              "pythonfmu + fmpy (three trivial FMUs), the monolithic reference and libcosim, and the CPU time "
+              "per step under each hold against the zero-order hold (issue 11's target: at most 1.10); "
+              "prints ratios."),
     "sweep": ("communication-step sweep (parallel, resumable)", "Run every scenario at each communication step "
               "H, in each ordering and for each combination of --vary values, in parallel (a local process pool, "
               "or a Dask cluster with --scheduler), and write one row of metrics per run to OUT/metrics.csv and "

@@ -1,8 +1,13 @@
 """``robofmu bench``: wall time of a real scenario against the cost floor of pythonfmu + fmpy.
 
 Prints, measured in one run:
-* the master on ``khelfi_p2p_roo`` (H = 1 ms), also under the holds that give the FMUs input
-  derivatives (:mod:`robomodels.holds`), and their cost against the zero-order hold;
+* the master on ``khelfi_p2p_roo`` (H = 1 ms);
+* the CPU time per step of ``khelfi_p2p_roo`` under the holds that give the FMUs input
+  derivatives (:mod:`robomodels.holds`) against the zero-order hold of the same ordering, and
+  whether that ratio meets issue 11's target (:data:`HOLD_TARGET`): process CPU time, not wall
+  time (the machine may be shared), of a run to ``stop`` minus a run to ``stop / 10`` (so that
+  loading and instantiating the FMUs cancel), the best of :data:`HOLD_REPEATS` rounds in which
+  every configuration runs once, alternating;
 * the monolithic reference of the same scenario (scipy solve_ivp);
 * the master on three trivial FMUs (benchmarks/integrator.py, x' = u in a ring)
   for the same number of steps, a plain fmpy loop over the same three FMUs
@@ -16,6 +21,7 @@ test: it asserts nothing.
 """
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -26,6 +32,34 @@ from ..progress import nothing
 # the holds the bench times on khelfi_p2p_roo, each against the zero-order hold of its ordering
 HELD = (("interpolate", "gauss-seidel"), ("extrapolate", "gauss-seidel"), ("extrapolate", "jacobi"),
         ("output-derivatives", "gauss-seidel"))
+HOLD_TARGET = 1.10      # issue 11: a hold costs at most 10 % more per step than the zero-order hold
+HOLD_REPEATS = 3
+
+
+def hold_costs(scenario, repeats: int = HOLD_REPEATS, progress=nothing) -> dict[tuple[str, str], float]:
+    """CPU seconds per step of ``scenario`` under each (hold, ordering) of :data:`HELD` and the
+    zero-order hold of each of their orderings (module docstring: the difference of a full and a
+    tenth run, best of ``repeats`` alternating rounds)."""
+    import warnings
+
+    from ..cosim.master import simulate
+    from ..cosim.scenario import with_overrides
+
+    configurations = [("zero-order", o) for o in dict.fromkeys(o for _, o in HELD)] + list(HELD)
+    runs = {c: [with_overrides(scenario, hold=c[0], ordering=c[1], stop=stop)
+                for stop in (scenario.stop, scenario.stop / 10)] for c in configurations}
+    steps = runs[configurations[0]][0].n_steps - runs[configurations[0]][1].n_steps
+    best = {c: [math.inf, math.inf] for c in configurations}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")     # the holds' notes (e.g. no output derivatives) are known here
+        for round_ in range(repeats):
+            for c in configurations:
+                for k, run in enumerate(runs[c]):
+                    started = time.process_time()
+                    simulate(run)
+                    best[c][k] = min(best[c][k], time.process_time() - started)
+            progress(f"khelfi_p2p_roo, CPU time under the holds, round {round_ + 1} of {repeats}")
+    return {c: (full - tenth) / steps for c, (full, tenth) in best.items()}
 
 
 def build_trivial(out_dir: Path) -> Path:
@@ -195,8 +229,8 @@ def timed(function, *args):
     return time.perf_counter() - started, value
 
 
-STAGES = 10 + len(HELD) + 1 + 5   # the measurements bench() reports progress of (with libcosimpy
-                                  # installed; the last 5: khelfi_p2p_roo profiled, four VDC chains)
+STAGES = 10 + HOLD_REPEATS + 5   # the measurements bench() reports progress of (with libcosimpy
+                                 # installed; the last 5: khelfi_p2p_roo profiled, four VDC chains)
 
 
 def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=print,
@@ -217,12 +251,7 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
     progress("khelfi_p2p_roo, robofmu master")
-    held = {}
-    for hold, ordering in HELD:
-        held[(hold, ordering)] = timed(simulate, with_overrides(scenario, hold=hold, ordering=ordering))[0]
-        progress(f"khelfi_p2p_roo, hold {hold}, {ordering}")
-    zero_jacobi = timed(simulate, with_overrides(scenario, ordering="jacobi"))[0]
-    progress("khelfi_p2p_roo jacobi, zero-order")
+    cpu = hold_costs(scenario, progress=progress)
     libcosim = ours_jacobi = None
     if importlib.util.find_spec("libcosimpy") is not None:     # libcosimpy is an optional extra
         from ..engines.libcosim import simulate_libcosim
@@ -262,8 +291,6 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     us = 1e6 / n
     out(f"steps: {n} of H = {scenario.step:g} s ({scenario.stop:g} s simulated)")
     out(f"  khelfi_p2p_roo, robofmu master      {real:8.3f} s  {real * us:8.1f} us/step")
-    for (hold, ordering), seconds in held.items():
-        out(f"  khelfi_p2p_roo, hold {hold}, {ordering}: {seconds:.3f} s  {seconds * us:.1f} us/step")
     out(f"  khelfi_p2p_roo, H/10, one rate      {one_rate:8.3f} s  {one_rate * us:8.1f} us/step")
     out(f"  khelfi_p2p_roo, H/10, controller at H {slow_controller:6.3f} s  {slow_controller * us:8.1f} us/step")
     out(f"  khelfi_p2p_roo, monolithic solve_ivp {mono:8.3f} s  {mono * us:8.1f} us/step")
@@ -279,12 +306,17 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     out(f"  real scenario / monolithic          {real / mono:8.2f}")
     out(f"  master floor / plain fmpy floor     {floor_master / floor_fmpy:8.2f}")
     out(f"  master floor / fmpy container       {floor_master / floor_container:8.2f}")
-    for (hold, ordering), seconds in held.items():
-        base = real if ordering == scenario.ordering else zero_jacobi
-        out(f"  hold {hold} / zero-order ({ordering}): {seconds / base:.2f}")
     out(f"  controller 10x slower / one rate    {slow_controller / one_rate:8.2f}")
     if libcosim is not None:
         out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
+    out(f"holds on khelfi_p2p_roo: CPU time per step (best of {HOLD_REPEATS} alternating rounds), "
+        f"and against the zero-order hold (target: at most {HOLD_TARGET:.2f})")
+    for (hold, ordering), seconds in cpu.items():
+        line = f"  {hold + ', ' + ordering:32s} {seconds * 1e6:6.1f} us/step"
+        if hold != "zero-order":
+            ratio = seconds / cpu[("zero-order", ordering)]
+            line += f"  {ratio:5.2f} x zero-order ({'within' if ratio <= HOLD_TARGET else 'NOT within'} the target)"
+        out(line)
     out("VDC chains (humaloja_vdc<n>, H = 2 ms; us/step of the stepping loop, as run --profile):")
     per_step = {}
     for links, (seconds, cost, steps, stop, outcome, _) in chains.items():
