@@ -1,0 +1,100 @@
+"""What the VDC observers can compute from the measured joint angles (Assumption 4.1 grants q
+and tau only): the link "positions" ^{B_i}P that the link observer (17a) compares with.
+
+(17a) needs ^{B_i}P with d/dt ^{B_i}P = ^{B_i}V (section 2.1). Its angular component is a
+function of q: the absolute link angle theta_i = q_1 + ... + q_i. Its linear components are
+not: the body-frame velocity of joint i, v_i = R(theta_i)^T d/dt p_i (p_i the position of joint
+i, the origin of {B_i}, in the base frame {B_0}), is not the derivative of any function of q
+(d(R^T dp) != 0). What is a function of the measured *path* is the line integral
+
+    ^{B_i}P_lin(t) = integral_0^t R(theta_i)^T dp_i,
+
+so the observer accumulates it from the joint angles it is given, chord by chord: between two
+evaluations q_a -> q_b, R(theta_bar_i)^T (p_i(q_b) - p_i(q_a)) with theta_bar_i the mean of the
+two absolute angles (the midpoint rule along the chord: third order in |q_b - q_a| per chord,
+so second order in the step over a run; :class:`LinkPositions`). The angular component is
+exact. The plant's ^{B_i}P output (the integral of the true V) is the limit as the step goes
+to zero; it stays an evaluation-only output.
+
+The authors' Simulink model (lassipau/VDC-observer-simulation, ``LinksVDCR1.slx``) uses a
+function of q instead: P_2 = (sin q_1, cos q_1, q_1 + q_2) for link 2 (l_1 = 1) and only the
+angle q_1 for link 1 (:func:`authors_link_positions`, generalized to n links). Its linear
+derivative is l_1 q_1' (cos q_1, -sin q_1), the true one l_1 q_1' (sin q_2, cos q_2): the right
+length, the wrong direction. The authors' link-2 observer then recomputes its linear outputs
+from q and the link-1 observer's angular rate; fed to (17) and to the controller as they
+stand, these positions leave the tracking error at 5e-2 rad (measured, continuous-time
+closed loop of section 7, t >= 1 s), against 1e-4 with the line integral.
+
+Lists of floats, standard library only: this runs inside the observer FMU.
+"""
+from __future__ import annotations
+
+import math
+
+
+def joint_positions(l, q) -> tuple[list, list, list]:
+    """(x_i, y_i, theta_i): the origin of {B_i} (joint i) in {B_0}, and the absolute angle of link i."""
+    x, y, th = 0.0, 0.0, 0.0
+    xs, ys, ths = [], [], []
+    for li, qi in zip(l, q):
+        th += qi
+        xs.append(x)
+        ys.append(y)
+        ths.append(th)
+        x += li * math.cos(th)
+        y += li * math.sin(th)
+    return xs, ys, ths
+
+
+def position_change(l, q_a, q_b) -> tuple[list, list, list]:
+    """The change of ^{B_i}P (x, y, angle per link) along the chord q_a -> q_b (module docstring)."""
+    xa, ya, ta = joint_positions(l, q_a)
+    xb, yb, tb = joint_positions(l, q_b)
+    dx, dy = [], []
+    for i in range(len(xa)):
+        mid = 0.5 * (ta[i] + tb[i])
+        c, s = math.cos(mid), math.sin(mid)
+        ex, ey = xb[i] - xa[i], yb[i] - ya[i]
+        dx.append(c * ex + s * ey)           # R(theta_bar)^T (p_b - p_a)
+        dy.append(-s * ex + c * ey)
+    return dx, dy, [b - a for a, b in zip(ta, tb)]
+
+
+class LinkPositions:
+    """^{B_i}P accumulated from the measured joint angles (module docstring).
+
+    ``at(q)`` is P at joint angles q reached from the last committed point along the chord;
+    ``commit(q)`` makes q the new starting point. The FMU evaluates ``at`` at every stage of its
+    integrator within a step and commits the step's end point, so P is continuous in time
+    whatever the master's hold does with q (a zero-order hold's jump is one chord).
+    """
+
+    def __init__(self, l, q0):
+        self.l = list(l)
+        n = len(self.l)
+        self.q = list(q0)
+        self.P = ([0.0] * n, [0.0] * n, joint_positions(self.l, self.q)[2])   # ^{B_i}P(0) = (0, 0, theta_i)
+
+    def at(self, q) -> tuple[list, list, list]:
+        dx, dy, dphi = position_change(self.l, self.q, q)
+        Px, Py, Pphi = self.P
+        return ([a + b for a, b in zip(Px, dx)], [a + b for a, b in zip(Py, dy)],
+                [a + b for a, b in zip(Pphi, dphi)])
+
+    def commit(self, q) -> None:
+        self.P = self.at(q)
+        self.q = list(q)
+
+
+def authors_link_positions(l, q) -> tuple[list, list, list]:
+    """The authors' stand-in for ^{B_i}P (module docstring): (sum_{k<i} l_k sin theta_k,
+    sum_{k<i} l_k cos theta_k, theta_i); for 2 links with l_1 = 1, P_2 = (sin q_1, cos q_1, q_1 + q_2)."""
+    _, _, th = joint_positions(l, q)
+    xs, ys = [], []
+    sx = sy = 0.0
+    for li, t in zip(l, th):
+        xs.append(sx)
+        ys.append(sy)
+        sx += li * math.sin(t)
+        sy += li * math.cos(t)
+    return xs, ys, th
