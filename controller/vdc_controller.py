@@ -8,6 +8,14 @@ through. The time derivatives (32) and (38b) need are computed analytically
 qddot_r from the reference acceleration and the observer's qdot_hat (the derivative of its
 q_hat), d/dt ^{B_i}V_r from qddot_r and d/dt U(q) with qdot_hat in place of qdot.
 
+Besides tau it outputs what the observers copy in place of the quantities Assumption 4.1
+does not grant (q and tau only): for the joint observers' tau_a in (25b), tau_a_cmd = the
+actuation torque (15) leaves of the commanded tau at the required motion, tau - I_m qddot_r -
+f_c(qdot_r) = tau_a,r + k (qdot_r - qdot_hat) (the authors' Simulink model uses tau_a,r of (38a),
+also an output); for the link observers' F* in (17b), F_ff = (32) without its feedback term
+K_B (V_r - V_hat), i.e. M_B d/dt V_r + C_B(omega_hat) V_r + G_B (README.md, "What the VDC
+observers are given", has the measured alternatives).
+
 At initialisation the gain conditions of Lemma 5.1, Lemma 5.2 and Theorem 6.3 are checked
 for the velocity bound V_bound; the observer gains L_B, ell enter them and are parameters
 here too (set them equal to the observer's). A violation is a logged warning naming the
@@ -28,6 +36,7 @@ FMU_VARIANTS = {"VDCController2": {"n_joints": 2}, "VDCController4": {"n_joints"
 
 REFERENCE = ("q_ref", "dq_ref", "ddq_ref")
 INPUTS = REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_x", "V_hat_y", "V_hat_omega")
+FEEDFORWARD_INPUTS = REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_omega")   # what (32) reads besides K_B (V_r - V_hat)
 
 
 class VDCController(RobotFmu):
@@ -74,6 +83,19 @@ class VDCController(RobotFmu):
                     depends_on=("q_ref", "dq_ref", "q", "q_hat"))
         self.output("V_r_omega", "rad/s", "Required link angular velocity (30): dq_r,1 + ... + dq_r,i",
                     size=n, depends_on=("q_ref", "dq_ref", "q_hat"))
+        # What the observers copy into (25b) and (17b) in place of the unmeasurable tau_a and F*
+        # (Assumption 4.1 grants q and tau only): the controller's own required quantities.
+        self.output("tau_a_r", "N.m", "Required joint actuation torque tau_a,r,i = z^T B_iF_r (38a)",
+                    size=n, depends_on=INPUTS)
+        self.output("tau_a_cmd", "N.m", "Actuation torque the commanded torque leaves for link i at the "
+                    "required motion, (15) with qddot_r, qdot_r: tau_i - I_m,i qddot_r,i - f_c,i(qdot_r,i) = "
+                    "tau_a,r,i + k_i (qdot_r,i - qdot_hat_i); the joint observer's stand-in for tau_a in (25b)",
+                    size=n, depends_on=INPUTS)
+        for axis, unit, what in (("x", "N", "force, x component in B_i"), ("y", "N", "force, y component in B_i"),
+                                 ("m", "N.m", "moment about joint i")):
+            self.output(f"Fstar_ff_{axis}", unit, f"Required net {what} of link i without the velocity "
+                        "feedback of (32): M_B d/dt B_iV_r + C_B(omega_hat) B_iV_r + G_B; the link observer's "
+                        "stand-in for B_iF* in (17b)", size=n, depends_on=FEEDFORWARD_INPUTS)
         self.warnings: list[str] = []
 
     def setup(self):
@@ -97,9 +119,12 @@ class VDCController(RobotFmu):
     def compute_outputs(self):
         # A static law, computed whenever its inputs were set (the authoring layer calls this
         # only then, and after a step).
-        tau, dq_r, _, V_r, *_ = self.chain.control_of(
+        tau, dq_r, _, V_r, _, _, _, tau_a_r, F_ff, tau_a_cmd = self.chain.control_of(
             *self._gains, self.q, self.q_hat, self.dq_hat, (self.V_hat_x, self.V_hat_y, self.V_hat_omega),
             self.q_ref, self.dq_ref, self.ddq_ref)
         self.tau[:] = tau
         self.dq_r[:] = dq_r
         self.V_r_x[:], self.V_r_y[:], self.V_r_omega[:] = zip(*V_r)
+        self.tau_a_r[:] = tau_a_r
+        self.tau_a_cmd[:] = tau_a_cmd
+        self.Fstar_ff_x[:], self.Fstar_ff_y[:], self.Fstar_ff_m[:] = zip(*F_ff)

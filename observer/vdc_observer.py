@@ -1,28 +1,32 @@
 """Observer FMU ``VDCObserver<n>``: the decentralized velocity observers of Humaloja et al.,
 section 4 -- per link (17), per joint (25) with L_i = ell_i + 1/I_m,i.
 
-State per joint (q_hat_i, z_i), per link (^{B_i}P_hat, ^{B_i}Z). Inputs are the measurements
-of Assumption 4.1 and (17): q, the applied torque tau, and the plant's virtual sensors
-tau_a (14), ^{B_i}F* (11) and ^{B_i}P. Gravity G_B in (17b) is computed from the measured q.
+State per joint (q_hat_i, z_i), per link (^{B_i}P_hat, ^{B_i}Z). Inputs: what Assumption 4.1
+grants, the measured q and the applied torque tau, and the actuation torques tau_a (25b) and
+net forces ^{B_i}F* (17b) the observers copy, which are not measurable: the shipped scenarios
+connect the controller's tau_a_cmd (tau - I_m qddot_r - f_c(qdot_r)) and F_ff ((32) without
+its feedback term) to them (controller/vdc_controller.py; README.md, "What the VDC observers
+are given", says what each choice measures). ^{B_i}P of (17a) is computed here from the
+measured q, as the path integral of the body velocity (:mod:`robomodels.vdc_sensing`);
+gravity G_B in (17b) from the measured q.
 
-Outputs: q_hat (a state: no feedthrough); qdot_hat = z - L (q_hat - q) (25a), which feeds
-the measurement q through; ^{B_i}V_hat = Z - M_B^-1 L_B (P_hat - P) (17a), which feeds P
-through (M_B of (47) is block diagonal, so V_hat_x depends on P_x only and V_hat_y,
-V_hat_omega on P_y, P_phi).
+Outputs: q_hat (a state: no feedthrough); qdot_hat = z - L (q_hat - q) (25a) and
+^{B_i}V_hat = Z - M_B^-1 L_B (P_hat - P) (17a), which feed the measurement q through.
 
 Initial state (the paper gives none besides q_hat(0) = q_d(0) in Theorem 6.3): q_hat(0) =
-q_hat0; z(0) such that qdot_hat(0) = dq_hat0 at the measured q(0); P_hat(0) = P(0) (the
-measurement at the initial communication point); Z(0) = V_hat(0) = the link velocities
+q_hat0; z(0) such that qdot_hat(0) = dq_hat0 at the measured q(0); P_hat(0) = P(0) =
+(0, 0, theta_i(q(0))); Z(0) = V_hat(0) = the link velocities
 that dq_hat0 implies at the measured q(0) by (8).
 
-Measurements over a communication step: the observers multiply the measured q and P by high
+Measurements over a communication step: the observers multiply q and the P they compute from it by high
 gains (L = 210 1/s in (25a), M_B^-1 L_B up to ~520 1/s in (17a)). Held constant over a step H
 they are a staircase that leads or lags the true signal by H/2 on average, and the velocity
 estimates get a bias of about L H/2 qdot (10 % at H = 1 ms; the theory is in
 :mod:`robomodels.vdc_study`). The remedy is the master's: a hold that gives the FMU input
 derivatives (``experiment.hold`` of a scenario, e.g. ``interpolate``), with which every input
-(q, P, tau, tau_a, F*) follows its polynomial over the step (:meth:`RobotFmu.input_polynomials`).
-Held inputs, or q and P linear with the others held (the shipped scenarios' interpolate), run
+(q, tau, tau_a, F*) follows its polynomial over the step (:meth:`RobotFmu.input_polynomials`);
+P follows q along the chord. Held inputs, or q linear with the others held (the shipped
+scenarios' interpolate; P is then taken linear between its values at the step's ends), run
 the float kernel :meth:`robomodels.vdc.Chain.observer_advance` (G_B of (17b) once per step, at
 the angles of the step's midpoint); any other polynomial the generic integrator over the
 observers' right-hand side at each stage's inputs (G_B from q there).
@@ -38,22 +42,24 @@ from robofmu.authoring.vdc_fmu import chain_of, check_gains, declare_robot_model
 from robomodels import vdc
 from robomodels.errors import require_finite
 from robomodels.integrate import check_method, check_step, integrate
+from robomodels.vdc_sensing import LinkPositions
 
 # Built sizes: the paper's 2 links, and 4, 8, 16 links for the chain-length study (one code
 # path for every n; the FMI variables are vectors of n, so n is fixed when the FMU is built).
 FMU_VARIANTS = {"VDCObserver2": {"n_joints": 2}, "VDCObserver4": {"n_joints": 4},
                 "VDCObserver8": {"n_joints": 8}, "VDCObserver16": {"n_joints": 16}}
 
-MEASUREMENTS = ("q", "P_x", "P_y", "P_phi", "tau", "tau_a", "Fstar_x", "Fstar_y", "Fstar_m")
+MEASUREMENTS = ("q", "tau", "tau_a", "Fstar_x", "Fstar_y", "Fstar_m")
 
 
 class VDCObserver(RobotFmu):
     role = "observer"
     study = "robomodels.vdc_study:VDCObserverStudy"
     description = ("Decentralized link (17) and joint (25) velocity observers of Humaloja et al. "
-                   "for virtual decomposition control of a planar n-link chain; uses the joint "
-                   "angles, the applied torques and the plant's virtual sensors tau_a, F*, P; "
-                   "carries its own robot model")
+                   "for virtual decomposition control of a planar n-link chain; uses the measured "
+                   "joint angles (the link positions P are computed from them), the applied torques "
+                   "and the actuation torques tau_a and net forces F* given to it; carries its own "
+                   "robot model")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
@@ -73,30 +79,28 @@ class VDCObserver(RobotFmu):
         self.integrator_parameters()
         self.input("q", "rad", "Measured joint angle", size=n)
         self.input("tau", "N.m", "Applied joint torque tau_i", size=n)
-        self.input("tau_a", "N.m", "Measured joint actuation torque tau_a,i (14)", size=n)
-        self.input("Fstar_x", "N", "Measured net force B_iF* of link i, x component in B_i", size=n)
-        self.input("Fstar_y", "N", "Measured net force B_iF* of link i, y component in B_i", size=n)
-        self.input("Fstar_m", "N.m", "Measured net moment B_iF* of link i about joint i", size=n)
-        self.input("P_x", "m", "Measured link position B_iP, x component", size=n)
-        self.input("P_y", "m", "Measured link position B_iP, y component", size=n)
-        self.input("P_phi", "rad", "Measured link position B_iP, angular component", size=n)
+        self.input("tau_a", "N.m", "Joint actuation torque tau_a,i (14) copied into (25b): not measurable "
+                   "(the shipped scenarios connect the controller's tau_a_cmd)", size=n)
+        self.input("Fstar_x", "N", "Net force B_iF* of link i copied into (17b), x component in B_i: not "
+                   "measurable (the shipped scenarios connect the controller's Fstar_ff_x)", size=n)
+        self.input("Fstar_y", "N", "Net force B_iF* of link i copied into (17b), y component in B_i: not "
+                   "measurable (the shipped scenarios connect the controller's Fstar_ff_y)", size=n)
+        self.input("Fstar_m", "N.m", "Net moment B_iF* of link i about joint i copied into (17b): not "
+                   "measurable (the shipped scenarios connect the controller's Fstar_ff_m)", size=n)
         self.output("q_hat", "rad", "Estimated joint angle q_hat (25)", size=n)
         self.output("dq_hat", "rad/s", "Estimated joint velocity qdot_hat = z - L (q_hat - q) (25a)",
                     size=n, depends_on=("q",))
         self.output("V_hat_x", "m/s", "Estimated link velocity B_iV_hat (17a), x component in B_i",
-                    size=n, depends_on=("P_x",))
+                    size=n, depends_on=("q",))
         self.output("V_hat_y", "m/s", "Estimated link velocity B_iV_hat (17a), y component in B_i",
-                    size=n, depends_on=("P_y", "P_phi"))
+                    size=n, depends_on=("q",))
         self.output("V_hat_omega", "rad/s", "Estimated link angular velocity omega_hat_i (17a)",
-                    size=n, depends_on=("P_y", "P_phi"))
+                    size=n, depends_on=("q",))
         self.state = tuple([0.0] * n for _ in range(8))   # (q_hat, z, P_hat_x/y/phi, Z_x/y/omega)
         self._state_names = [f"{base}[{i + 1}]" for base in ("q_hat", "z", "P_hat_x", "P_hat_y", "P_hat_phi",
                                                               "Z_x", "Z_y", "Z_omega") for i in range(n)]
+        self._positions = LinkPositions([1.0] * n, [0.0] * n)   # ^{B_i}P from the measured q
         self.warnings: list[str] = []
-
-    def _measured(self):
-        """Copies of the measured q and P = (P_x, P_y, P_phi)."""
-        return self.q[:], (self.P_x[:], self.P_y[:], self.P_phi[:])
 
     def setup(self):
         self.chain = chain = chain_of(self)
@@ -108,10 +112,10 @@ class VDCObserver(RobotFmu):
         if self.integrator == "rk4":
             self.warnings += vdc.observer_integration_violations(chain, self.L_B, self.ell, self.h_int)
         if self._in_initialization:
-            measured = self._measured()
+            self._positions = LinkPositions(self.l.tolist(), self.q)
             z0 = self.dq_hat0 + chain.joint_observer_gain(self.ell) * (self.q_hat0 - np.array(self.q))
             V0 = chain.outward(self.q, self.dq_hat0)
-            self.state = (self.q_hat0.tolist(), z0.tolist(), *(p[:] for p in measured[1]),
+            self.state = (self.q_hat0.tolist(), z0.tolist(), *(p[:] for p in self._positions.P),
                           *(V0[:, k].tolist() for k in range(3)))
             self._check_state(self.time)
 
@@ -125,7 +129,7 @@ class VDCObserver(RobotFmu):
             self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
 
     def compute_outputs(self):
-        dq_hat, V_hat = self.chain.observer_outputs_of(self.state, self.q, (self.P_x, self.P_y, self.P_phi),
+        dq_hat, V_hat = self.chain.observer_outputs_of(self.state, self.q, self._positions.at(self.q),
                                                        self._gains)
         self.q_hat[:] = self.state[0]
         self.dq_hat[:] = dq_hat
@@ -134,31 +138,40 @@ class VDCObserver(RobotFmu):
     def advance(self, t, h):
         polynomials = self.input_polynomials(MEASUREMENTS)
         tau, tau_a, F_star = self.tau, self.tau_a, (self.Fstar_x, self.Fstar_y, self.Fstar_m)
+        q = self.q[:]
+        positions = self._positions
+        positions.commit(q)                         # a zero-order hold's jump: one chord
+        P = positions.P
         if polynomials is None:                     # every input held
             zero = [0.0] * self.n_joints
             rates = (zero, (zero, zero, zero))
+            end = q
         elif not any(map(any, (half_d2 for _, _, half_d2 in polynomials))) and \
-                not any(any(d1) for _, d1, _ in polynomials[4:]):
-            # q and P linear over the step (e.g. the master's interpolate), tau, tau_a, F* held
-            rates = (polynomials[0][1], tuple(d1 for _, d1, _ in polynomials[1:4]))
+                not any(any(d1) for _, d1, _ in polynomials[1:]):
+            # q linear over the step (e.g. the master's interpolate), tau, tau_a, F* held; P is
+            # taken linear between its values at the step's ends (second order, as the chord)
+            q_rate = polynomials[0][1]
+            end = [a + h * r for a, r in zip(q, q_rate)]
+            rates = (q_rate, tuple([(b - a) / h for a, b in zip(S, E)] for S, E in zip(P, positions.at(end))))
         else:
             # any other polynomial: the observers' right-hand side at the inputs of each stage
             # (G_B from q there), through the array API; slower, and no shipped scenario needs it
             self._advance_on_polynomials(t, h)
             return
-        q, P = self._measured()
         self.state = self.chain.observer_advance(self.state, self.integrator, h, self.h_int, q, rates[0], P,
                                                  rates[1], tau, tau_a, F_star, self._gains)
+        positions.commit(end)
         self._check_state(t + h)
 
     def _advance_on_polynomials(self, t, h):
         chain, n, inputs = self.chain, self.n_joints, self.step_inputs(MEASUREMENTS, t)
 
         def rhs(s, x):
-            q, P_x, P_y, P_phi, tau, tau_a, F_x, F_y, F_m = inputs(s)
-            return chain.observer_rates(x, q, tau, tau_a, np.array([F_x, F_y, F_m]).T, np.array([P_x, P_y, P_phi]).T,
-                                        self.ell, self.L_B)
+            q, tau, tau_a, F_x, F_y, F_m = inputs(s)
+            return chain.observer_rates(x, q, tau, tau_a, np.array([F_x, F_y, F_m]).T,
+                                        np.array(self._positions.at(q)).T, self.ell, self.L_B)
 
         x = integrate(self.integrator, rhs, t, vdc.flat_observer_state(self.state), h, self.h_int)
+        self._positions.commit(inputs(t + h)[0])
         self.state = vdc.observer_state(x, n)
         self._check_state(t + h)

@@ -10,26 +10,27 @@ State x = (q, qdot, ^{B_i}P), integrated with fixed-step RK4 in ceil(H/h_int) eq
 substeps per communication step, torque held over the step or following the input
 derivatives the master gives for the step (:meth:`robomodels.vdc.Chain.plant_step`).
 
-Virtual sensors (what the observer design assumes, Assumption 4.1 and (17)): besides the
-joint angles q, the plant outputs
+Measured output: the joint angles q (Assumption 4.1 grants q and the applied torque tau).
+Evaluation-only outputs (their descriptions begin "Evaluation only"; no shipped scenario
+connects them to an observer or controller input, tests/test_vdc_fidelity.py checks it):
 
+* dq and the link velocities ^{B_i}V: what the observers estimate;
 * the joint actuation torques tau_a,i = z_tau^T ^{B_i}F (14), i.e. the torque the joint
-  transmits to link i (a joint torque sensor between actuator and link);
-* each link's net force/moment ^{B_i}F* (11) in its frame {B_i} (the resultant of all
-  forces on the link except gravity, as a 6-axis wrench sensor pair would measure);
+  transmits to link i, and each link's net force/moment ^{B_i}F* (11) in its frame {B_i}
+  (they contain qddot: no function of q and tau); the observers copy the controller's
+  tau_a_cmd and F_ff instead (controller/vdc_controller.py);
 * each link's "position" ^{B_i}P with d/dt ^{B_i}P = ^{B_i}V, integrated inside the plant
-  from ^{B_i}P(0) = (0, 0, theta_i(0)). Its angular component is the absolute link
-  angle theta_i; its linear components integrate the body-frame velocity and have no
-  geometric meaning (quasi-coordinates), which is all (17) needs.
+  from ^{B_i}P(0) = (0, 0, theta_i(0)). Its angular component is the absolute link angle
+  theta_i; its linear components integrate the body-frame velocity (not a function of q);
+  the observers integrate the same from the measured q (robomodels.vdc_sensing), which is
+  this output's limit as the communication step goes to zero.
 
 tau_a and F* depend on the applied torque directly (through qddot): they are the plant's
 only direct-feedthrough outputs.
-
 Output derivatives of order 1 (fmi2GetRealOutputDerivatives), with the torque held: q' = dq,
 dq' = qddot, P' = V, V' = dV (the link accelerations), and for tau_a, F* (whose derivatives
 involve the jerk, which the model does not have in closed form) a central difference of the
-output function along the state's own rate, over +-1e-6 s. dq and the link velocities V are true values for
-evaluation; no observer or controller may use them.
+output function along the state's own rate, over +-1e-6 s.
 """
 import math
 
@@ -52,9 +53,9 @@ class VDCRobot(RobotFmu):
     study = "robomodels.vdc_study:VDCRobotStudy"
     description = ("Planar n-link open-chain robot in the vertical plane modelled by virtual "
                    "decomposition (Humaloja et al., sections 3 and 7: link dynamics (11) with (47), "
-                   "joint dynamics (15) with tanh friction); outputs the virtual sensors of "
-                   "Assumption 4.1 and (17): joint actuation torques tau_a, link net "
-                   "forces/moments F* and link positions P; dq and V are for evaluation only")
+                   "joint dynamics (15) with tanh friction); measured output q; for evaluation only "
+                   "(not measurable under Assumption 4.1): dq, the joint actuation torques tau_a, the "
+                   "link net forces/moments F*, link positions P and link velocities V")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=5.0, step_size=1e-3)
     output_derivative_order = 1
 
@@ -69,27 +70,27 @@ class VDCRobot(RobotFmu):
                        "into ceil(H/h_int) equal substeps)")
         self.input("tau", "N.m", "Applied joint torque tau_i (15)", size=n)
         self.output("q", "rad", "Joint angle (measured)", size=n)
-        self.output("dq", "rad/s", "True joint velocity (not measured; for evaluation only)", size=n)
-        self.output("tau_a", "N.m", "Virtual sensor: joint actuation torque tau_a,i = z^T B_iF (14), "
-                    "transmitted from joint i to link i", size=n, depends_on=("tau",))
-        self.output("Fstar_x", "N", "Virtual sensor: net force B_iF* of link i (11), x component in "
+        self.output("dq", "rad/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true joint velocity", size=n)
+        self.output("tau_a", "N.m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): joint actuation torque "
+                    "tau_a,i = z^T B_iF (14), transmitted from joint i to link i", size=n, depends_on=("tau",))
+        self.output("Fstar_x", "N", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): net force B_iF* of link i (11), x component in "
                     "frame B_i (along the link)", size=n, depends_on=("tau",))
-        self.output("Fstar_y", "N", "Virtual sensor: net force B_iF* of link i (11), y component in "
+        self.output("Fstar_y", "N", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): net force B_iF* of link i (11), y component in "
                     "frame B_i (normal to the link)", size=n, depends_on=("tau",))
-        self.output("Fstar_m", "N.m", "Virtual sensor: net moment B_iF* of link i (11) about the "
+        self.output("Fstar_m", "N.m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): net moment B_iF* of link i (11) about the "
                     "origin of B_i (joint i)", size=n, depends_on=("tau",))
-        self.output("P_x", "m", "Virtual sensor: link position B_iP, x component: integral of "
+        self.output("P_x", "m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): link position B_iP, x component: integral of "
                     "B_iV_x from 0 (a quasi-coordinate)", size=n)
-        self.output("P_y", "m", "Virtual sensor: link position B_iP, y component: integral of "
+        self.output("P_y", "m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): link position B_iP, y component: integral of "
                     "B_iV_y from 0 (a quasi-coordinate)", size=n)
-        self.output("P_phi", "rad", "Virtual sensor: link position B_iP, angular component: "
+        self.output("P_phi", "rad", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): link position B_iP, angular component: "
                     "integral of omega_i, i.e. the absolute link angle q_1 + ... + q_i", size=n)
-        self.output("V_x", "m/s", "True link velocity B_iV, x component: velocity of joint i along "
-                    "link i (not measured; for evaluation only)", size=n)
-        self.output("V_y", "m/s", "True link velocity B_iV, y component: velocity of joint i normal "
-                    "to link i (not measured; for evaluation only)", size=n)
-        self.output("V_omega", "rad/s", "True link angular velocity omega_i = dq_1 + ... + dq_i "
-                    "(not measured; for evaluation only)", size=n)
+        self.output("V_x", "m/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true link velocity B_iV, x "
+                    "component: velocity of joint i along link i", size=n)
+        self.output("V_y", "m/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true link velocity B_iV, y "
+                    "component: velocity of joint i normal to link i", size=n)
+        self.output("V_omega", "rad/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true link angular velocity "
+                    "omega_i = dq_1 + ... + dq_i", size=n)
         self.state = ([0.0] * n, [0.0] * n, ([0.0] * n, [0.0] * n, [0.0] * n))   # (q, dq, (P_x, P_y, P_phi))
         self._state_names = [f"{base}[{i + 1}]" for base in ("q", "dq", "P_x", "P_y", "P_phi") for i in range(n)]
         self._outputs_of = None   # (state, tau) the outputs were last computed for

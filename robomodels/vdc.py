@@ -713,8 +713,10 @@ class Chain:
         """The control law (29)-(33), (37)-(38) on floats (V_hat as three lists x, y, omega);
         see :func:`control`.
 
-        Returns (tau, qdot_r, qddot_r, V_r, d/dt V_r + a_g, F_r*, F_r, tau_a_r), V_r and the
-        link quantities as lists of 3-tuples. Gravity: d/dt ^{B_0}V_r starts from the base's
+        Returns (tau, qdot_r, qddot_r, V_r, d/dt V_r + a_g, F_r*, F_r, tau_a_r, F_ff, tau_a_cmd),
+        V_r and the link quantities as lists of 3-tuples; F_ff is (32) without its feedback term
+        K_B (V_r - V_hat) and tau_a_cmd = tau - I_m qddot_r - f_c(qdot_r), the observers'
+        stand-ins for F* and tau_a (see :func:`control`). Gravity: d/dt ^{B_0}V_r starts from the base's
         upward acceleration g (see _articulated), so M_B times the carried acceleration is
         M_B d/dt V_r + G_B of (32).
         """
@@ -722,18 +724,19 @@ class Chain:
         dq_r = [a + l * (b - c) for a, l, b, c in zip(dq_d, lam, q_d, q_hat)]        # (29)
         ddq_r = [a + l * (b - c) for a, l, b, c in zip(ddq_d, lam, dq_d, dq_hat)]
         V_r, A_r = self._outward(cs, dq_r, ddq_r, dq_hat, (0.0, self.g, 0.0))          # (30), (31)
-        F_r_star = []
+        F_r_star, F_ff = [], []
         for (vx, vy, w), (ax, ay, aw), (m, ml, J, _, _, _), hx, hy, hw, K in zip(V_r, A_r, self._dynamics, *V_hat, K_B):
             hwvx = hw * vx                             # C_B(omega_hat) V_r
-            F_r_star.append((m * ax - hw * (m * vy + ml * w) + K * (vx - hx),              # (32)
-                             m * ay + ml * aw + m * hwvx + K * (vy - hy),
-                             ml * ay + J * aw + ml * hwvx + K * (w - hw)))
+            fx, fy, fm = (m * ax - hw * (m * vy + ml * w), m * ay + ml * aw + m * hwvx, ml * ay + J * aw + ml * hwvx)
+            F_ff.append((fx, fy, fm))
+            F_r_star.append((fx + K * (vx - hx), fy + K * (vy - hy), fm + K * (w - hw)))   # (32)
         F_r = self._backward(cs, F_r_star)                                              # (33)
         tau_a_r = [f[2] for f in F_r]                                                  # (38a)
         tau = [Im * ddr + Fc * math.tanh(dr * idqc) + ta + kk * (dr - dh)                # (38b)
                for (_, _, _, Im, Fc, idqc), ddr, dr, ta, kk, dh in zip(self._dynamics, ddq_r, dq_r,
                                                                        tau_a_r, k, dq_hat)]
-        return tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r
+        tau_a_cmd = [ta + kk * (dr - dh) for ta, kk, dr, dh in zip(tau_a_r, k, dq_r, dq_hat)]   # (15) at qddot_r, qdot_r
+        return tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r, F_ff, tau_a_cmd
 
 
 def _cos_sin(q) -> list:
@@ -791,6 +794,8 @@ class ControlOutput:
     F_r_star: np.ndarray  # (32), (n, 3)
     F_r: np.ndarray      # (33), (n, 3)
     tau_a_r: np.ndarray  # (38a)
+    F_ff: np.ndarray     # (32) without K_B (V_r - V_hat), (n, 3): the link observers' stand-in for F*
+    tau_a_cmd: np.ndarray  # tau - I_m qddot_r - f_c(qdot_r): the joint observers' stand-in for tau_a
 
 
 def control(chain: Chain, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d) -> ControlOutput:
@@ -811,11 +816,11 @@ def control(chain: Chain, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d
     floats = [np.asarray(x, dtype=float).ravel().tolist()
               for x in (lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d)]
     floats[6] = _link_lists(floats[6])
-    tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r = chain.control_of(*floats)
+    tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r, F_ff, tau_a_cmd = chain.control_of(*floats)
     a_g = chain.gravity(floats[3]) / chain.m[:, None]      # the base's gravity acceleration in {B_i}
     a_g[:, 2] = 0.0
     return ControlOutput(*(np.array(x) for x in (tau, dq_r, ddq_r, V_r)), np.array(A_r) - a_g,
-                         *(np.array(x) for x in (F_r_star, F_r, tau_a_r)))
+                         *(np.array(x) for x in (F_r_star, F_r, tau_a_r, F_ff, tau_a_cmd)))
 
 
 # ------------------------------------------------------------ gain conditions

@@ -22,8 +22,9 @@ angle q_1 for link 1 (:func:`authors_link_positions`, generalized to n links). I
 derivative is l_1 q_1' (cos q_1, -sin q_1), the true one l_1 q_1' (sin q_2, cos q_2): the right
 length, the wrong direction. The authors' link-2 observer then recomputes its linear outputs
 from q and the link-1 observer's angular rate; fed to (17) and to the controller as they
-stand, these positions leave the tracking error at 5e-2 rad (measured, continuous-time
-closed loop of section 7, t >= 1 s), against 1e-4 with the line integral.
+stand, these positions leave the tracking error at 5e-2 rad (measured on a continuous-time
+closed loop of section 7's models, t >= 1 s, with the plant's true F* and tau_a), against
+1.3e-4 with the exact integral (README.md, "What the VDC observers are given").
 
 Lists of floats, standard library only: this runs inside the observer FMU.
 """
@@ -46,10 +47,10 @@ def joint_positions(l, q) -> tuple[list, list, list]:
     return xs, ys, ths
 
 
-def position_change(l, q_a, q_b) -> tuple[list, list, list]:
-    """The change of ^{B_i}P (x, y, angle per link) along the chord q_a -> q_b (module docstring)."""
-    xa, ya, ta = joint_positions(l, q_a)
-    xb, yb, tb = joint_positions(l, q_b)
+def _chord(start, end) -> tuple[list, list, list]:
+    """The change of ^{B_i}P along the chord between two joint_positions() results."""
+    xa, ya, ta = start
+    xb, yb, tb = end
     dx, dy = [], []
     for i in range(len(xa)):
         mid = 0.5 * (ta[i] + tb[i])
@@ -60,30 +61,46 @@ def position_change(l, q_a, q_b) -> tuple[list, list, list]:
     return dx, dy, [b - a for a, b in zip(ta, tb)]
 
 
+def position_change(l, q_a, q_b) -> tuple[list, list, list]:
+    """The change of ^{B_i}P (x, y, angle per link) along the chord q_a -> q_b (module docstring)."""
+    return _chord(joint_positions(l, q_a), joint_positions(l, q_b))
+
+
 class LinkPositions:
     """^{B_i}P accumulated from the measured joint angles (module docstring).
 
     ``at(q)`` is P at joint angles q reached from the last committed point along the chord;
-    ``commit(q)`` makes q the new starting point. The FMU evaluates ``at`` at every stage of its
-    integrator within a step and commits the step's end point, so P is continuous in time
-    whatever the master's hold does with q (a zero-order hold's jump is one chord).
+    ``commit(q)`` makes q the new starting point. The FMU evaluates ``at`` for the ends of each
+    step and commits the step's end point, so P is continuous in time whatever the master's
+    hold does with q (a zero-order hold's jump is one chord). The last point asked for is
+    remembered: committing it, or asking for the committed point, computes nothing.
     """
 
     def __init__(self, l, q0):
         self.l = list(l)
         n = len(self.l)
         self.q = list(q0)
-        self.P = ([0.0] * n, [0.0] * n, joint_positions(self.l, self.q)[2])   # ^{B_i}P(0) = (0, 0, theta_i)
+        self._joints = joint_positions(self.l, self.q)
+        self.P = ([0.0] * n, [0.0] * n, list(self._joints[2]))   # ^{B_i}P(0) = (0, 0, theta_i)
+        self._asked = None   # (q, joint_positions(q), P(q)) of the last at()
 
     def at(self, q) -> tuple[list, list, list]:
-        dx, dy, dphi = position_change(self.l, self.q, q)
+        if q == self.q:
+            return self.P
+        asked = self._asked
+        if asked is not None and asked[0] == q:
+            return asked[2]
+        joints = joint_positions(self.l, q)
+        dx, dy, dphi = _chord(self._joints, joints)
         Px, Py, Pphi = self.P
-        return ([a + b for a, b in zip(Px, dx)], [a + b for a, b in zip(Py, dy)],
-                [a + b for a, b in zip(Pphi, dphi)])
+        P = ([a + b for a, b in zip(Px, dx)], [a + b for a, b in zip(Py, dy)], [a + b for a, b in zip(Pphi, dphi)])
+        self._asked = (list(q), joints, P)
+        return P
 
     def commit(self, q) -> None:
-        self.P = self.at(q)
-        self.q = list(q)
+        if q != self.q:
+            self.at(q)                    # leaves (q, its joint positions, P(q)) in _asked
+            self.q, self._joints, self.P = self._asked
 
 
 def authors_link_positions(l, q) -> tuple[list, list, list]:

@@ -5,7 +5,8 @@ monolithic reference), and the observers' hold-bias theory.
 **Hold bias of the joint observer (25).** With e = q_hat - q and zeta = z - q', the measured q
 seen over a step as q + delta(s) (the hold's error, :func:`robomodels.holds.measurement_error`),
 and the friction linearized with slope phi = f_c'(q') (the joint dynamics (15) cancel the model
-terms exactly, tau and tau_a as the plant has them):
+terms exactly, tau and tau_a as the plant has them; the shipped scenarios' stand-in for tau_a
+adds a forcing that does not depend on the hold, :func:`robomodels.vdc_theory.joint_observer_forced_error`):
 
     e'    = zeta - L e + L delta
     zeta' = ((phi L - ell) e - phi zeta + (ell - phi L) delta) / I_m
@@ -21,7 +22,8 @@ phi = Fc/dq_c (the largest slope of tanh friction); tau_a's own hold is left out
 through 1/I_m, not through the high gain).
 
 **Hold bias of the link observer (17).** With the velocity error eps = Z - Gamma (P_hat - P) - V,
-Gamma = M_B^-1 L_B and the Coriolis terms linearized at rest (zero), the held P = P + delta gives
+Gamma = M_B^-1 L_B and the Coriolis terms linearized at rest (zero), the held P = P + delta (P
+computed from the held q, robomodels.vdc_sensing) gives
 eps' = -Gamma eps - Gamma^2 delta: per link the reduced-order observer's structure with the
 matrix pole -Gamma (:func:`link_bias_coefficients`; Gamma's eigenvalues go up to ~520 1/s for the
 paper's numbers). F*'s hold is left out (it enters through M_B^-1, not the gain).
@@ -32,7 +34,7 @@ from itertools import accumulate
 
 import numpy as np
 
-from . import control_laws, vdc
+from . import control_laws, vdc, vdc_sensing
 from .holds import euler_view, quasi_steady_bias, check_signal
 
 
@@ -106,6 +108,7 @@ class VDCObserverStudy:
         self.gains = (self.L.tolist(), self.ell.tolist(), self.L_B.tolist())
         self.pole = float(-min(abs(np.linalg.eigvals(self.error_matrix()))))   # the slower joint pole
         self.label = f"vdc ell={self.ell[0]:g} L_B={self.L_B[0]:g}"
+        self._start(np.zeros(n))
 
     @classmethod
     def from_parameters(cls, p) -> "VDCObserverStudy":
@@ -154,22 +157,31 @@ class VDCObserverStudy:
                                                image=-Gamma[:, j])
         return B[0], B[1]
 
-    # the block
+    # the block. ^{B_i}P comes from the measured q as in the FMU (robomodels.vdc_sensing), but a
+    # block has no memory of the path: P is the chord from the q the block started at (or is
+    # linearized about), exact to first order about that point (what the sampled loop's
+    # linearization at rest uses), not along large motions, which the FMU accumulates chord by chord.
+    def _start(self, q) -> vdc_sensing.LinkPositions:
+        self._positions = vdc_sensing.LinkPositions(self.chain.l.tolist(), np.asarray(q, dtype=float).tolist())
+        return self._positions
+
     def initial_state(self, inputs) -> np.ndarray:
         q = np.asarray(inputs["q"], dtype=float)
-        P = np.stack([inputs["P_x"], inputs["P_y"], inputs["P_phi"]], axis=1)
+        P = np.array(self._start(q).P).T
         z0 = self.dq_hat0 + self.L * (self.q_hat0 - q)
         return np.concatenate([self.q_hat0, z0, P.ravel(), self.chain.outward(q, self.dq_hat0).ravel()])
 
     def equilibrium_state(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=float)
+        self._start(q)
         return np.concatenate([q, np.zeros(len(q)), _P_at_rest(q).ravel(), np.zeros(3 * len(q))])
 
     def _measurements(self, inputs):
         as_list = lambda name: np.asarray(inputs[name], dtype=float).tolist()   # noqa: E731
-        P = np.stack([inputs["P_x"], inputs["P_y"], inputs["P_phi"]], axis=1)
+        q = as_list("q")
+        P = np.array(self._positions.at(q)).T
         F = np.stack([inputs["Fstar_x"], inputs["Fstar_y"], inputs["Fstar_m"]], axis=1)
-        return as_list("q"), as_list("tau"), as_list("tau_a"), F.ravel().tolist(), P
+        return q, as_list("tau"), as_list("tau_a"), F.ravel().tolist(), P
 
     def rate(self, t, x, inputs) -> np.ndarray:
         q, tau, tau_a, F_star, P = self._measurements(inputs)
@@ -198,4 +210,5 @@ class VDCControllerStudy(control_laws.StaticBlock):
         out = vdc.control(self.chain, self.lam, self.K_B, self.k, u["q"], u["q_hat"], u["dq_hat"], V_hat,
                           u["q_ref"], u["dq_ref"], u["ddq_ref"])
         return {"tau": out.tau, "dq_r": out.dq_r, "V_r_x": out.V_r[:, 0], "V_r_y": out.V_r[:, 1],
-                "V_r_omega": out.V_r[:, 2]}
+                "V_r_omega": out.V_r[:, 2], "tau_a_r": out.tau_a_r, "tau_a_cmd": out.tau_a_cmd,
+                "Fstar_ff_x": out.F_ff[:, 0], "Fstar_ff_y": out.F_ff[:, 1], "Fstar_ff_m": out.F_ff[:, 2]}

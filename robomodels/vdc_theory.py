@@ -174,3 +174,92 @@ def subsystem_bounds(constants: dict, ell, V_r, V, V_hat, dq_r, dq, dq_hat, q_ha
     joint = (-constants["k_half"] * (np.asarray(dq_r) - dq) ** 2 - constants["m"] * e_dq ** 2 - 0.5 * s ** 2
              + p_A - p_B)
     return link, joint
+
+
+# ------------------------------------------- the observers' error dynamics with stand-ins
+
+
+def _integrate_recorded(t, y0, rate):
+    """RK4 on the recorded time grid t for y' = rate(k, w, y), the recorded signals taken
+    linear between points k and k+1 (w in [0, 1] the position in the interval)."""
+    y = np.array(y0, dtype=float)
+    out = [y]
+    for k in range(len(t) - 1):
+        h = t[k + 1] - t[k]
+        k1 = rate(k, 0.0, y)
+        k2 = rate(k, 0.5, y + 0.5 * h * k1)
+        k3 = rate(k, 0.5, y + 0.5 * h * k2)
+        k4 = rate(k, 1.0, y + h * k3)
+        y = y + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+        out.append(y)
+    return np.array(out)
+
+
+def link_observer_forced_error(chain: vdc.Chain, L_B, t, eps, omega_hat) -> np.ndarray:
+    """The part of eta = V_hat - V_r that the control error eps = V_r - V drives, (T, n, 3).
+
+    With the stand-in F_ff = M_B d/dt V_r + C_B(omega_hat) V_r + G_B for F* in (17b) and the
+    link model (11), the link observer's error delta = V_hat - V obeys
+        M_B delta' = -(L_B + C_B(omega_hat)) delta + M_B eps' + C_B(omega_hat) eps,
+    i.e. for eta = delta - eps:  M_B eta' = -(L_B + C_B(omega_hat)) eta - L_B eps.
+    It is (18) with the forcing of the control error: what is left after subtracting this
+    forced part from the measured eta is the homogeneous response to the initial error, for
+    which v = eta^T M_B eta / 2 has v' = -L_B ||eta||^2 exactly (C_B is skew, (5a)): it decays
+    at least at the rate L_B / max eig M_B (:func:`link_observer_rate`), which is (24) with
+    M_c M_v = 0. This integrates M_B eta_f' = ... from eta_f(0) = 0 along the recorded eps and
+    omega_hat (C_B(omega_hat) of (47) with omega_hat linear between recorded points).
+    """
+    L_B = np.asarray(L_B, dtype=float)
+    eps, omega_hat = np.asarray(eps, dtype=float), np.asarray(omega_hat, dtype=float)
+
+    def rate(k, w, eta):
+        e = (1.0 - w) * eps[k] + w * eps[k + 1] if w else eps[k]
+        omega = (1.0 - w) * omega_hat[k] + w * omega_hat[k + 1] if w else omega_hat[k]
+        return chain.minv_times(-L_B[:, None] * (eta + e) - chain.coriolis_times(omega, eta))
+
+    return _integrate_recorded(t, np.zeros(eps.shape[1:]), rate)
+
+
+def link_observer_rate(chain: vdc.Chain, L_B) -> np.ndarray:
+    """The decay rate of the link observer's homogeneous error, L_B,i / max eig M_B,i (1/s):
+    the slowest eigenvalue of M_B^-1 L_B (76.4 1/s for section 7)."""
+    return np.asarray(L_B, dtype=float) / np.linalg.eigvalsh(chain.M).max(axis=1)
+
+
+def joint_observer_forced_error(chain: vdc.Chain, ell, t, tau_a_error, dq) -> np.ndarray:
+    """The part of e = q_hat - q that the stand-in's error drives, (T, n).
+
+    With a stand-in tau_a,s for tau_a in (25b) (the shipped scenarios: tau - I_m qddot_r -
+    f_c(qdot_r), the controller's tau_a_cmd), subtracting (15) gives (26) with a forcing:
+        I_m e'' + (I_m L + f_c'(qdot)) e' + ell e = tau_a - tau_a,s
+    (friction linearized at the true qdot, L = ell + 1/I_m). This integrates it from rest along
+    the recorded ``tau_a_error`` = tau_a - tau_a,s and qdot; the rest of the measured e is the
+    response to the initial error, decaying at the slower root of (26) (:func:`joint_observer_rate`).
+    """
+    ell = np.asarray(ell, dtype=float)
+    L, Im = chain.joint_observer_gain(ell), chain.I_m
+    slope = chain.m_c / np.cosh(np.asarray(dq, dtype=float) / chain.dq_c) ** 2   # f_c'(qdot)
+    forcing = np.asarray(tau_a_error, dtype=float)
+
+    def rate(k, w, y):
+        d = (1.0 - w) * forcing[k] + w * forcing[k + 1] if w else forcing[k]
+        phi = (1.0 - w) * slope[k] + w * slope[k + 1] if w else slope[k]
+        e, de = y
+        return np.array([de, (d - (Im * L + phi) * de - ell * e) / Im])
+
+    return _integrate_recorded(t, np.zeros((2, len(ell))), rate)[:, 0]
+
+
+def joint_observer_rate(chain: vdc.Chain, ell) -> np.ndarray:
+    """The slower root of (26) linearized at rest, I_m s^2 + (I_m L + m_c) s + ell = 0 (1/s):
+    9.50 1/s for section 7 (ell = 200, I_m = 0.1, m_c = 1)."""
+    ell = np.asarray(ell, dtype=float)
+    b = chain.I_m * chain.joint_observer_gain(ell) + chain.m_c
+    return (b - np.sqrt(b * b - 4.0 * chain.I_m * ell)) / (2.0 * chain.I_m)
+
+
+def decay_rate(t, values, start: float, stop: float) -> float:
+    """The exponential rate (1/s) of ``values`` (a positive signal) fitted over [start, stop]."""
+    t = np.asarray(t, dtype=float)
+    window = (t >= start) & (t <= stop)
+    return float(-np.polyfit(t[window], np.log(np.asarray(values, dtype=float)[window]), 1)[0])

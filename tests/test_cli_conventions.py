@@ -78,16 +78,15 @@ def test_signals_cannot_swallow_a_csv(tmp_path, capsys):
 
 
 def test_interpolation_asked_for_under_jacobi_warns_once_naming_the_connections(fmu_dir, tmp_path, capsys):
-    """The VDC scenarios interpolate q and P ([holds]); under jacobi no source has stepped when
-    its target steps, so the master extrapolates them and says so in one warning (issue 11)."""
+    """The VDC scenarios interpolate q ([holds]); under jacobi no source has stepped when its
+    target steps, so the master extrapolates it and says so in one warning (issue 11)."""
     args = ["run", "humaloja_vdc2", "--stop", "0.004", "--fmus", str(fmu_dir), "--out", str(tmp_path / "r.csv")]
     assert main(args) == 0
     assert "warning" not in capsys.readouterr().err                  # gauss-seidel, plant first: interpolated
     assert main(args + ["--ordering", "jacobi"]) == 0
     warning = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
     assert warning == ["robofmu: warning: hold interpolate under jacobi: no source has stepped when its target "
-                       "steps, so plant.q -> observer.q, plant.P_x -> observer.P_x, plant.P_y -> observer.P_y, "
-                       "plant.P_phi -> observer.P_phi are extrapolated instead"]
+                       "steps, so plant.q -> observer.q is extrapolated instead"]
 
 
 def test_readme_quotes_bracketed_names_in_shell_lines():

@@ -128,8 +128,8 @@ def declares_an_export(path: Path) -> bool:
     return "export" in tomllib.loads(path.read_text())
 
 
-# humaloja_vdc8 and humaloja_vdc16 declare no [export] step (their files say why; export-ssp
-# refuses them, tests/test_ssp.py): the other VDC scenarios, and every other shipped one
+# humaloja_vdc8 and humaloja_vdc16 declare no [export] step (their files say why,
+# tests/test_ssp.py): the other VDC scenarios, and every other shipped one
 VDC = sorted(p for p in (ROOT / "scenarios").glob("humaloja_vdc*.toml") if declares_an_export(p))
 
 
@@ -145,8 +145,9 @@ def test_the_vdc_exports_run_in_libcosim_from_the_ssp_alone_and_track_below_1e3_
     """The VDC scenarios diverge in libcosim at their own step (2 ms: every feedthrough FMU is a
     step late there); the export declares the step of their [export] table, which libcosim reads
     from the SSP. Its run equals robofmu's emulation of the exchange at every recorded point (the
-    first 0.3 s compared) and tracks within section 7's 1e-3 rad after 1 s (measured: vdc2
-    6.0e-4, vdc4 6.4e-4: libcosim holds every input, the scenarios' [holds] do not reach it)."""
+    first 0.3 s compared) and tracks within our 1e-3 rad after 1 s (measured in the emulation,
+    first 2 s: vdc2 5.9e-4, vdc4 9.5e-4: libcosim holds every input, the scenarios' [holds] do not
+    reach it)."""
     scenario = with_overrides(load_scenario(path, fmu_dir), stop=1.2)
     ssp = export_ssp(scenario, tmp_path / f"{path.stem}.ssp")
     exported = export_scenario(scenario)
@@ -164,12 +165,15 @@ def test_the_vdc_exports_run_in_libcosim_from_the_ssp_alone_and_track_below_1e3_
 
 
 def test_an_export_at_a_step_the_exchange_does_not_survive_is_refused(fmu_dir, tmp_path, capsys):
+    """Since the observers take the controller's stand-ins instead of the plant's feedthrough
+    outputs (issue 16) the exchange survives vdc2's own 2 ms; with forward-Euler observers at
+    10 ms (|1 - 524 H| > 1) it diverges within the 0.2 s checked."""
     out = tmp_path / "vdc2.ssp"
-    args = ["export-ssp", str(VDC[0]), "--out", str(out), "--fmus", str(fmu_dir)]
-    assert main([*args, "--step", "2e-3"]) == 2
+    args = ["export-ssp", str(VDC[0]), "--out", str(out), "--fmus", str(fmu_dir), "--set", "observer.integrator=euler"]
+    assert main([*args, "--step", "1e-2"]) == 2
     message = capsys.readouterr().err.strip()
     assert len(message.splitlines()) == 1 and not out.exists()
-    assert "exchange values once per step" in message and "H = 0.002 s" in message
+    assert "exchange values once per step" in message and "H = 0.01 s" in message
     assert "the integration diverged" in message and "export at a smaller step (--step)" in message
 
 

@@ -166,14 +166,12 @@ def test_fmpy_simulates_the_vdc2_export_at_its_declared_step(fmu_dir, tmp_path):
 
 
 @pytest.mark.parametrize("links", [8, 16])
-def test_the_long_vdc_chains_are_not_exported(links, fmu_dir, tmp_path, capsys):
-    """humaloja_vdc8 and vdc16 declare no [export] step: in the once-per-step exchange they
-    diverge in the first 15 ms at every step measured (vdc8 down to 2.5e-5 s, vdc16 to 5e-5 s;
-    see their files), so export-ssp refuses them with the one-line reason."""
+def test_the_long_vdc_chains_declare_no_export_step_and_export_at_their_own(links, fmu_dir, tmp_path, capsys):
+    """humaloja_vdc8 and vdc16 declare no [export] step. Before issue 16 the once-per-step
+    exchange diverged for them at every step measured (through the plant's tau -> tau_a, F*
+    feedthrough into the observers); with the controller's stand-ins it survives their own 2 ms,
+    so export-ssp exports them there, where they track poorly (their files give the numbers)."""
     path = Path(__file__).parent.parent / "scenarios" / f"humaloja_vdc{links}.toml"
     out = tmp_path / f"vdc{links}.ssp"
-    assert main(["export-ssp", str(path), "--out", str(out), "--fmus", str(fmu_dir)]) == 2
-    message = capsys.readouterr().err.strip()
-    assert len(message.splitlines()) == 1 and not out.exists()
-    assert "exchange values once per step" in message and "H = 0.002 s" in message
-    assert "diverged" in message and "export at a smaller step (--step)" in message
+    assert main(["export-ssp", str(path), "--out", str(out), "--fmus", str(fmu_dir)]) == 0
+    assert out.exists() and "step 0.002 s" in capsys.readouterr().out

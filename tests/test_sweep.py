@@ -173,14 +173,15 @@ def test_report_of_a_vdc_sweep_with_the_vdc_observers_theory(fmu_dir, tmp_path):
     write_report(tmp_path / "vdc", tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
     assert "| vdc ell=200 L_B=200 | euler | gauss-seidel | per-connection | 0.002 | 0.05 |" in text
-    # measured 2 ms stable, 50 ms diverged; predicted 24 ms (rk4) and 3.4 ms (euler) between them
+    # measured 2 ms stable, 50 ms diverged; predicted 17.5 ms (rk4; 24 ms when the observers had the
+    # plant's F*, tau_a and P, before issue 16) and 3.8 ms (euler; 3.4 ms before) between them
     for integrator in ("rk4", "euler"):
         assert (f"- stability, vdc ell=200 L_B=200, {integrator}, gauss-seidel, per-connection: predicted boundary "
                 in text)
     assert text.count("**agrees** (the prediction lies between them)") == 2
     summary = pd.read_csv(tmp_path / "report" / "summary.csv").set_index("integrator")
-    assert summary.loc["rk4", "predicted_boundary"] == pytest.approx(0.0243, rel=0.01)
-    assert summary.loc["euler", "predicted_boundary"] == pytest.approx(0.00338, rel=0.01)
+    assert summary.loc["rk4", "predicted_boundary"] == pytest.approx(0.0175, rel=0.01)
+    assert summary.loc["euler", "predicted_boundary"] == pytest.approx(0.00382, rel=0.01)
     assert summary.loc["rk4", "rate_1_smallest_step"] == pytest.approx(summary.loc["rk4", "predicted_fitted_rate"], rel=0.02)
     assert "| vdc ell=200 L_B=200 | euler | gauss-seidel | per-connection | 0.05 | plant: fmi2DoStep failed" in text
 

@@ -71,12 +71,15 @@ def test_vdc_fmus_validate_and_declare_true_feedthrough(fmu_dir, name):
         "VDCRobot": {"q": set(), "dq": set(), "tau_a": {"tau"}, "Fstar_x": {"tau"}, "Fstar_y": {"tau"},
                      "Fstar_m": {"tau"}, "P_x": set(), "P_y": set(), "P_phi": set(), "V_x": set(),
                      "V_y": set(), "V_omega": set()},
-        "VDCObserver": {"q_hat": set(), "dq_hat": {"q"}, "V_hat_x": {"P_x"}, "V_hat_y": {"P_y", "P_phi"},
-                        "V_hat_omega": {"P_y", "P_phi"}},
+        "VDCObserver": {"q_hat": set(), "dq_hat": {"q"}, "V_hat_x": {"q"}, "V_hat_y": {"q"}, "V_hat_omega": {"q"}},
         "VDCController": {"tau": {"q_ref", "dq_ref", "ddq_ref", "q", "q_hat", "dq_hat", "V_hat_x",
                                   "V_hat_y", "V_hat_omega"},
                           "dq_r": {"q_ref", "dq_ref", "q_hat"}, "V_r_x": {"q_ref", "dq_ref", "q", "q_hat"},
-                          "V_r_y": {"q_ref", "dq_ref", "q", "q_hat"}, "V_r_omega": {"q_ref", "dq_ref", "q_hat"}},
+                          "V_r_y": {"q_ref", "dq_ref", "q", "q_hat"}, "V_r_omega": {"q_ref", "dq_ref", "q_hat"},
+                          **{name: {"q_ref", "dq_ref", "ddq_ref", "q", "q_hat", "dq_hat", "V_hat_x", "V_hat_y",
+                                    "V_hat_omega"} for name in ("tau_a_r", "tau_a_cmd")},
+                          **{f"Fstar_ff_{c}": {"q_ref", "dq_ref", "ddq_ref", "q", "q_hat", "dq_hat", "V_hat_omega"}
+                             for c in "xym"}},
     }[base]
     assert set(deps) == {f"{base}[{i}]" for base in expected for i in range(1, n + 1)}
     for output, inputs in deps.items():
@@ -145,12 +148,13 @@ def test_bad_parameters_fail_naming_the_parameter(fmu_dir, tmp_path, name, param
 
 # ------------------------------------------------------------ section 7 claims
 def test_initial_error_decays_and_tracking_is_below_1e3_after_1s(vdc2_fine):
-    """Figs 2-3: e(0) = 0.2 rad (q(0) = 0, q_d(0) = -0.2), |e_i| < 1e-3 rad for t >= 1 s."""
+    """Figs 2-3: e(0) = 0.2 rad (q(0) = 0, q_d(0) = -0.2), |e_i| < 1e-3 rad for t >= 1 s (our own
+    bound: the paper says "virtually zero"; the authors' script draws Fig. 3's detail at +-5e-3 rad)."""
     t = vdc2_fine["time"].to_numpy()
     e = signal(vdc2_fine, "plant.q") - signal(vdc2_fine, "reference.q_ref")
     np.testing.assert_allclose(e[0], [0.2, 0.2], atol=1e-12)
     assert np.all(np.abs(e[t >= 0.5]).max(axis=0) < 0.2 / 10)    # decays within half a second
-    assert np.abs(e[t >= 1.0]).max() < 1e-3                        # Fig. 3
+    assert np.abs(e[t >= 1.0]).max() < 1e-3                        # ours, stricter than Fig. 3's axes
     assert np.abs(e[t >= 1.0]).max() < 2e-4                        # measured: 1.3e-4
     assert np.abs(e[t >= 5.0]).max() < 2e-5                        # measured: 3e-6
 
@@ -164,9 +168,10 @@ def test_velocity_observer_errors_converge(vdc2_fine):
     assert peak > 0.5                                            # the initial peaks of Fig. 4
     assert np.abs(e[t >= 1.0]).max() < 1e-3 * peak               # measured: 1.4e-4 vs 1.7
     assert np.abs(e[t >= 5.0]).max() < 1e-4                      # measured: 1.2e-5
-    # the link observers start exact (P_hat(0) = P(0), V_hat(0) = V(0) = 0) and their error
-    # dynamics (18) do not depend on the control: the error stays at the integration floor
-    assert e_link.max() < 1e-3                                   # measured: 3.4e-4 (t < 1), 1.9e-5
+    # the link observers start exact (P_hat(0) = P(0), V_hat(0) = V(0) = 0), but with F_ff for
+    # the unmeasurable F* their error (18) is forced by the control error (tests/test_vdc_fidelity.py)
+    assert e_link.max() < 0.1                                    # measured: 0.051 at t = 0.021 s
+    assert e_link[t >= 1.0].max() < 1e-4                         # measured: 5.8e-5
     # window maxima decrease until the numerical floor is reached
     windows = [np.abs(e[(t >= a) & (t < a + 0.25)]).max() for a in np.arange(0.0, 1.0, 0.25)]
     assert all(b < a for a, b in zip(windows, windows[1:])), windows

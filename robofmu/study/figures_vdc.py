@@ -89,6 +89,32 @@ def lyapunov_of(frame: pd.DataFrame, scenario) -> np.ndarray:
                         _signal(frame, "observer.q_hat", n), _signal(frame, "plant.q", n))
 
 
+def region_of(frame: pd.DataFrame, scenario) -> tuple[float, float]:
+    """(||x(0)||, the radius of (41)) for a recorded run of ``scenario``: x(0) from its first
+    row, the radius from the models' gains and the reference's bound |q_d'| <= b omega
+    (robomodels.vdc_theory)."""
+    from robomodels import vdc_theory
+
+    from .models import study_models, with_role
+
+    models = study_models(scenario)
+    chain = with_role(scenario, "plant", models).study.chain
+    observer, controller = (with_role(scenario, role, models).study for role in ("observer", "controller"))
+    n = joints(frame)
+    reference = scenario.instances["reference"].real_parameters
+    dq_d_max = [reference[f"b[{i}]"] * reference[f"omega[{i}]"] for i in range(1, n + 1)]
+
+    def link(prefix):
+        return np.stack([_signal(frame, f"{prefix}_{c}", n) for c in ("x", "y", "omega")], axis=2)
+
+    x = vdc_theory.error_vector(observer.ell, link("controller.V_r"), link("plant.V"), link("observer.V_hat"),
+                                _signal(frame, "controller.dq_r", n), _signal(frame, "plant.dq", n),
+                                _signal(frame, "observer.dq_hat", n), _signal(frame, "observer.q_hat", n),
+                                _signal(frame, "plant.q", n))
+    radius = vdc_theory.attraction_radius(chain, observer.L_B, controller.K_B, observer.ell, controller.lam, dq_d_max)
+    return float(np.linalg.norm(x[0])), radius
+
+
 def link_joint_rates(frame: pd.DataFrame, n: int) -> np.ndarray:
     """The joint rates the link observers imply: omega_hat_i - omega_hat_{i-1} (omega_hat_0 = 0),
     what the authors' Fig. 4 plots (module docstring)."""
@@ -147,7 +173,7 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
         dq_d = _signal(frame, "reference.dq_ref", n)
         dq_hat = _signal(frame, "observer.dq_hat", n)
         dq_link = link_joint_rates(frame, n)
-        where = f"{n} links" + (", started as the authors' model" if key == "humaloja_authors" else "")
+        where = f"{n} links" + (", the authors' start" if key == "humaloja_authors" else "")
         limits = AUTHORS_LIMITS if key == "humaloja_authors" else {}
         main = {figure: ylim[0] for figure, ylim in limits.items()}
         detail = {figure: ylim[1] for figure, ylim in limits.items()}
@@ -197,7 +223,9 @@ def vdc_figures(out_dir: Path, fmu_dir: Path | None = None,
     for key, frame in runs.items():
         path = shipped("scenarios") / SCENARIOS[key]
         scenario = load_scenario(path, ensure_fmus(fmu_dir, quiet=True, scenarios=[path]))
-        ax.semilogy(frame["time"], lyapunov_of(frame, scenario), lw=1.2, label=SCENARIOS[key].removesuffix(".toml"))
+        x0, radius = region_of(frame, scenario)
+        ax.semilogy(frame["time"], lyapunov_of(frame, scenario), lw=1.2,
+                    label=f"{SCENARIOS[key].removesuffix('.toml')}: ||x(0)|| = {x0:.3g}, region (41) {radius:.2g}")
     ax.set(xlabel=TIME_LABEL, ylabel="v of (42)", title="Lyapunov function v of (42) along the runs")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
