@@ -125,13 +125,16 @@ class VDCRobot(RobotFmu):
             self.q[:], self.dq[:] = q, dq
             self.P_x[:], self.P_y[:], self.P_phi[:] = P
             self.V_x[:], self.V_y[:], self.V_omega[:] = V
+            # the rates at (state, tau): the first RK4 stage of the next step when tau stays
+            self._rates_at = (state, tau, (ddq, V[0], V[1]))
         else:   # a new tau at the same state: only tau's effect is computed anew
             ddq, V, F, tau_a, self._at_state = self.chain.plant_outputs_at(self._at_state, tau)
+            # not kept as the next step's first stage: they differ from the full evaluation in
+            # the last bits, and the master asks for them only at some points (tau_a and F* are
+            # evaluation-only outputs, got where they are recorded): a run must not depend on that
         self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F
         self.tau_a[:] = tau_a
         self._outputs_of = (state, tau)
-        # the rates at (state, tau): the first RK4 stage of the next step when tau stays
-        self._rates_at = (state, tau, (ddq, V[0], V[1]))
 
     def output_derivatives(self, order):
         q, dq, _ = self.state
