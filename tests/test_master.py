@@ -91,9 +91,10 @@ def test_feedthrough_chain_consistent_at_every_point(fmu_dir, ordering):
 
 
 def test_feedthrough_pass_batches_vector_exchanges(fmu_dir):
-    """A vector output feeding a vector input (controller.tau -> plant.tau) is one set and one
-    get per FMU in the feedthrough pass, whatever the number of links: the FMI calls per step
-    do not grow with n."""
+    """A vector output feeding a vector input (plant.q -> observer.q, the controller's inputs
+    and outputs) is one set and one get per FMU in the feedthrough pass, whatever the number of
+    links: the FMI calls per step do not grow with n. (Since issue 16 no FMU reads the plant's
+    feedthrough outputs tau_a and F*, evaluation-only, so the plant is not in the pass.)"""
     calls = {}
     for n in (2, 4):
         scenario = load_scenario(SCENARIOS / f"humaloja_vdc{n}.toml", fmu_dir)
@@ -101,8 +102,7 @@ def test_feedthrough_pass_batches_vector_exchanges(fmu_dir):
         calls[n] = [(a.kind, names[a.instance], len(a.vrs)) for a in feedthrough_schedule(scenario).feedthrough]
     set_, get = Kind.SET_REAL, Kind.GET_REAL
     assert [c[:2] for c in calls[4]] == [c[:2] for c in calls[2]] == [
-        (set_, "observer"), (get, "observer"), (set_, "controller"), (get, "controller"),
-        (set_, "plant"), (get, "plant")]
+        (set_, "observer"), (get, "observer"), (set_, "controller"), (get, "controller")]
     assert [c[2] for c in calls[4]] == [2 * c[2] for c in calls[2]]
 
 
