@@ -14,9 +14,11 @@ named); every set of a robofmu export carries the system's name
 
 ecos writes its result into its working folder, named after the SSP file (``X.ssp`` gives
 ``X.csv``, whatever the system inside is called; measured with ecos 0.7.2): columns
-``iterations``, ``time`` and ``instance::variable[TYPE]`` for every variable, values with six
-decimals (``%f``), which bounds any comparison at about 5e-7. The wheel's ``ecos`` binary needs Debian's
-``libtbb12`` (``apt-get install libtbb12``) and is installed without its executable bit.
+``iterations``, ``time`` and ``instance::variable[TYPE]`` for every variable (``[REAL]``; a
+String ``[STR]``), values with six decimals (``%f``), which bounds any comparison at about 5e-7.
+:func:`run_ecos` reads Real variables only (a recorded variable of another type is an error
+naming its column). The wheel's ``ecos`` binary needs Debian's ``libtbb12`` (``apt-get install
+libtbb12``) and is installed without its executable bit.
 
 ecos exchanges values like libcosim (initialisation rounds over the connections, then
 Jacobi with one exchange per step); :func:`run_ecos` returns the same frame as robofmu's
