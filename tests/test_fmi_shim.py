@@ -11,7 +11,6 @@ import math
 import shutil
 import sys
 import zipfile
-from ctypes import byref
 from pathlib import Path
 
 import pytest
@@ -20,9 +19,7 @@ fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 
 from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions,  # noqa: E402
-                       fmi2CallbackLoggerTYPE, printLogMessage)
-from fmpy.logging import addLoggerProxy  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from pythonfmu.builder import FmuBuilder  # noqa: E402
 
 from robofmu.build.shim import compile_shim, install_error_shim  # noqa: E402
@@ -67,20 +64,6 @@ class ShimProbe(Fmi2Slave):
 '''
 
 VR_P, VR_U, VR_Y = 0, 1, 2
-
-# fmpy's native logger proxy (it formats the variadic message) has a single
-# process-wide Python target: whoever called addLoggerProxy last receives the
-# messages of every FMU that uses fmpy's default callbacks.  Point it back at
-# fmpy's printer before each test so capfd sees "[STATUS] message" whatever
-# other test modules did.  The ctypes callback must stay alive: module global.
-_PRINT_LOGGER = fmi2CallbackLoggerTYPE(printLogMessage)
-
-
-@pytest.fixture(autouse=True)
-def fmu_logs_to_stdout():
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = _PRINT_LOGGER
-    addLoggerProxy(byref(callbacks))
 
 
 @pytest.fixture(scope="module")

@@ -5,16 +5,19 @@ through the call plan on both loops, and the holds do what the theory says.
 FMI calls are made directly through fmpy (the functions fmi2SetRealInputDerivatives and
 fmi2GetRealOutputDerivatives of the FMU's binary), on FMUs built once per session.
 """
+import gc
 import math
 import zipfile
 import xml.etree.ElementTree as ET
+from ctypes import byref
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.logging import addLoggerProxy
 
 from robofmu.authoring.robot_fmu import derivative_vr
 from robofmu.cosim.compare import compare
@@ -123,6 +126,25 @@ def test_derivatives_apply_to_the_next_step_only_and_a_new_value_resets_them(fmu
     assert not np.allclose(reset, expired)
 
 
+def test_a_logger_that_dies_with_its_test_is_not_called_after_it(fmu_dir):
+    """What tests/test_vdc_closed_loop.py's instantiate does: fmpy's logger proxy gets a logger that
+    lives only as long as the test. The next test (below) logs through fmpy's default callbacks, so
+    through the proxy; without conftest's fmpy_logger_proxy_alive it called this freed ctypes
+    closure and the pytest process died of a segmentation fault."""
+    messages = []
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, category, text: messages.append(text))
+    addLoggerProxy(byref(callbacks))
+    o = Instance(fmu_dir / "ReducedOrderObserver.fmu")
+    with pytest.raises(FMICallException):
+        o.slave.setRealInputDerivatives(o.vrs("q[1]"), [3], [1.0])
+    assert any(b"derivative order 3" in text for text in messages), messages
+    o.close()
+    del callbacks
+    gc.collect()
+
+
+# Runs right after the test above: its first message goes through fmpy's logger proxy.
 def test_an_order_the_fmu_cannot_use_is_an_error_naming_it(fmu_dir, capfd):
     o = Instance(fmu_dir / "ReducedOrderObserver.fmu")
     q = o.vrs("q[1]")
