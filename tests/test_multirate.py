@@ -266,6 +266,28 @@ def test_a_sweep_varies_the_controllers_step_and_the_report_compares_the_rates(r
     assert (out / "figures" / "rates_vs_Hc.png").is_file()
 
 
+def test_a_sweeps_theory_takes_the_ratio_each_run_had_for_a_step_in_seconds(roo, fmu_dir, tmp_path):
+    """The controller at 4 ms in seconds is x4 at H = 1 ms and x2 at H = 2 ms: the theory columns
+    of each run are those of the "4x" and "2x" forms at that H (before the fix both took the
+    scenario's own ratio, x4: theory_rho and the boundaries of x4 at H = 2 ms)."""
+    from robofmu.study.sweep import _Theory, read_metrics, sweep
+
+    out = tmp_path / "sweep"
+    result = sweep([ROO], [1e-3, 2e-3], vary={"controller.step": [4e-3]}, stop=0.2, out=out, workers=1,
+                   fmu_dir=fmu_dir)
+    assert result.counts()["converged"] == 2
+    m = read_metrics(out).sort_values("step")
+    assert list(m["rates"]) == ["controller x4", "controller x2"]
+    assert list(m["slowest_step"]) == pytest.approx([4e-3, 4e-3])
+    columns = ["theory_bias", "theory_rho", "theory_boundary", "theory_boundary_slowest"]
+    for (_, row), h, multiple in zip(m.iterrows(), (1e-3, 2e-3), ("4x", "2x")):
+        equivalent = with_overrides(roo, stop=0.2, steps={"controller": multiple})
+        expected = _Theory(equivalent).columns(h, row["ordering"], {}, None)
+        assert [row[c] for c in columns] == pytest.approx([expected[c] for c in columns], rel=1e-8)   # metrics.csv: 10 digits
+    # the two ratios are two lines in the (H_o, H_c) plane: different boundaries in the base step
+    assert m["theory_boundary"].iloc[1] > 1.2 * m["theory_boundary"].iloc[0]
+
+
 @pytest.mark.parametrize("hold", ["interpolate", "extrapolate-2", "output-derivatives"])
 def test_holds_with_rates_give_the_same_bits_on_both_loops(roo, hold):
     """The observer at 5 base steps, the controller at 10: each target's history at its own points."""

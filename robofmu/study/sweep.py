@@ -347,27 +347,41 @@ class SweepResult:
 class _Theory:
     """Per configuration: what the theory predicts for its observer, as far as the models offer
     it (the hold bias, the linear error dynamics, the sampled loop if the scenario has a
-    set-point and every model its dynamics), and the loop's stability boundaries."""
+    set-point and every model its dynamics), and the loop's stability boundaries.
+
+    The rates are those of each run: an instance step given in seconds is a different multiple
+    of every swept base step (``controller.step = 4e-3``: x4 at H = 1 ms, x2 at H = 2 ms), so the
+    sampled loop (its plan's ``every``) and its boundary are those of the scenario at the run's
+    base step, one per rate pattern (:meth:`_loop_at`), never the scenario's own ratio."""
 
     def __init__(self, scenario):
-        from . import theory
         from .models import study_models, with_role
 
         self.scenario = scenario
         self.observer = None
-        self.loop = None
-        self.jacobians = None
-        self.boundaries: dict[str, float] = {}
+        self._loops: dict[tuple, tuple] = {}     # rate pattern -> (scenario at it, loop, jacobians)
+        self.boundaries: dict[tuple, float] = {}
         try:
             observer = with_role(scenario, "observer", study_models(scenario))
         except ValueError:
             return
         self.observer, self.observer_instance = observer.study, observer.instance
-        try:
-            self.loop = theory.SampledLoop.from_scenario(scenario)
-            self.jacobians = self.loop.continuous_jacobians()
-        except (ValueError, KeyError):
-            self.loop = None
+
+    def _loop_at(self, base: float):
+        """The scenario at the first base step seen with ``base``'s rate pattern (its instances'
+        multiples of ``base``, as the run had them; the plan depends on nothing else), its :class:`~robofmu.study.theory.SampledLoop` (None without one) and Jacobians."""
+        from ..cosim.scenario import with_overrides
+        from . import theory
+
+        pattern = tuple(rates_at(self.scenario, base).items())
+        if pattern not in self._loops:
+            scenario = with_overrides(self.scenario, step=base)
+            try:
+                loop = theory.SampledLoop.from_scenario(scenario)
+                self._loops[pattern] = (scenario, loop, loop.continuous_jacobians())
+            except (ValueError, KeyError):
+                self._loops[pattern] = (scenario, None, None)
+        return self._loops[pattern]
 
     def columns(self, step: float, ordering: str, metrics: dict, n_steps: int | None,
                 hold: str | None = None) -> dict:
@@ -384,9 +398,10 @@ class _Theory:
         if observer is None or integrator not in theory.INTEGRATORS:
             return out
         base = step
-        step = base * rates_at(self.scenario, base)[self.observer_instance]   # the observer's own step
+        scenario, loop, jacobians = self._loop_at(base)      # the rates this run had (any base step of them)
+        step = base * scenario.multiple(self.observer_instance)     # the observer's own step
         if hasattr(observer, "bias_coefficients"):
-            signal = theory.measurement_hold(self.scenario, ordering, hold)
+            signal = theory.measurement_hold(scenario, ordering, hold)
             beta_v, beta_a = observer.bias_coefficients(step, signal, integrator)
             out["theory_bias"] = beta_v
             out["theory_bias_accel"] = beta_a
@@ -403,16 +418,17 @@ class _Theory:
                     out["theory_fitted_rate"] = m.decay_rate(step * np.arange(len(e)), e)
         if integrator == "euler" and hasattr(observer, "design_poles"):
             out["theory_euler_limit"] = theory.euler_step_limit(observer.design_poles())
-        if self.loop is not None:
+        if loop is not None:
             # multi-rate: the lifted map over the slowest step, scanned in the base step at the
-            # scenario's ratios (theory.py, "Two rates")
-            out["theory_rho"] = self.loop.spectral_radius(base, ordering, integrator, self.jacobians, hold)
-            if (ordering, hold) not in self.boundaries:
-                self.boundaries[(ordering, hold)] = self.loop.stability_boundary(ordering, integrator, H_min=1e-4,
-                                                                                  H_max=1.0, points=120, hold=hold)
-            out["theory_boundary"] = self.boundaries[(ordering, hold)]
-            if self.scenario.multi_rate:
-                out["theory_boundary_slowest"] = out["theory_boundary"] * max(self.scenario.multiples.values())
+            # run's ratios (theory.py, "Two rates")
+            out["theory_rho"] = loop.spectral_radius(base, ordering, integrator, jacobians, hold)
+            key = (tuple(scenario.multiples.items()), ordering, hold)
+            if key not in self.boundaries:
+                self.boundaries[key] = loop.stability_boundary(ordering, integrator, H_min=1e-4, H_max=1.0,
+                                                               points=120, hold=hold)
+            out["theory_boundary"] = self.boundaries[key]
+            if self.scenario.multi_rate or scenario.multi_rate:
+                out["theory_boundary_slowest"] = out["theory_boundary"] * max(scenario.multiples.values())
         return out
 
 
