@@ -41,7 +41,7 @@ def test_libcosim_agrees_with_robofmu_at_every_communication_point(path, fmu_dir
     ours = simulate_once_per_step(s)
     columns = [c for c in ours.columns if c != "time"]
     assert list(theirs.columns) == list(ours.columns)
-    assert len(theirs) == len(ours) == s.n_steps + 1
+    assert len(theirs) == len(ours) == s.n_steps // s.record_every + 1
     np.testing.assert_allclose(theirs["time"], ours["time"], rtol=0, atol=1e-12)
     deviation = np.abs(theirs[columns].to_numpy() - ours[columns].to_numpy())
     assert deviation.max() <= 1e-9, f"max deviation {deviation.max():.3g}"
@@ -210,13 +210,16 @@ def ecos(tmp_path_factory):
 def test_ecos_runs_every_exported_scenario_with_all_its_parameters(path, ecos, fmu_dir, tmp_path):
     """ecos (a C++ host: the shim loads Python) at the declared step equals robofmu's emulation of
     its exchange to its CSV's six decimals; one --parameterSet (the system's name) applies the
-    parameters of every component."""
+    parameters of every component. ecos has no decimation (docs/interoperability.md): a
+    multi-rate export (khelfi_p2p_roo_multirate) runs every FMU at the base step, so it is
+    compared with the emulation at one rate."""
     from robofmu.engines.ecos import run_ecos
 
     scenario = with_overrides(load_scenario(path, fmu_dir), stop=0.2)
     exported = export_scenario(scenario)
     theirs = run_ecos(export_ssp(scenario, tmp_path / f"{path.stem}.ssp"), exported)
-    ours = simulate_once_per_step(exported, nanosecond_time=False, inputs_before_record=True)
+    one_rate = with_overrides(exported, steps={name: "1x" for name in exported.instances})
+    ours = simulate_once_per_step(one_rate, nanosecond_time=False, inputs_before_record=True)
     columns = [c for c in ours.columns if c != "time"]
     # ecos counts its steps as int(stop / H) in doubles: its CSV ends at t_N or at t_N-1
     n = len(theirs)

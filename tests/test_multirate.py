@@ -75,6 +75,39 @@ def test_cli_set_step_errors_are_one_line_and_exit_2(fmu_dir, tmp_path, capsys):
     assert len(set(tau[:10])) == 1 and tau[9] != tau[10]      # held over the controller's 10 ms
 
 
+def test_the_shipped_multirate_scenario_runs_by_name_and_reproduces_its_reference(fmu_dir, tmp_path):
+    """khelfi_p2p_roo_multirate (the controller at 1 ms, plant and observer at 0.1 ms, 10 s)
+    run by name from the CLI equals scenarios/reference/khelfi_p2p_roo_multirate.csv (made with
+    ``--every 100``, the 10 ms of the other Khelfi references); and its observer, seeing q every
+    0.1 ms, has less than half khelfi_p2p_roo's velocity-error integral with the same controller
+    step of 1 ms (on the references' 10 ms grid: (0.0376, 0.0321) against (0.0828, 0.0527); the
+    continuous-time loop has (0.0331, 0.0323), tests/test_khelfi_reproduction.py)."""
+    from robofmu.cosim.compare import compare
+    from robofmu.cosim.results import read_result
+
+    references = ROO.parent / "reference"
+    scenario = load_scenario(ROO.parent / "khelfi_p2p_roo_multirate.toml", fmu_dir)
+    assert scenario.multiples == {"reference": 1, "plant": 1, "observer": 1, "controller": 10}
+    assert scenario.own_step("controller") == pytest.approx(1e-3) and scenario.step == pytest.approx(1e-4)
+    out = tmp_path / "mr.csv"
+    assert main(["run", "khelfi_p2p_roo_multirate", "--fmus", str(fmu_dir), "--out", str(out)]) == 0
+    run = read_result(out)
+    assert len(run) == 10001                                    # every 1 ms, the controller's step
+    reference = read_result(references / "khelfi_p2p_roo_multirate.csv")
+    comparison = compare(run, reference, rtol=1e-7, atol=1e-9)
+    assert comparison.within, comparison.table
+    assert len(comparison.table) == 14
+
+    def velocity_error_integrals(frame):
+        t = frame["time"].to_numpy()
+        return np.array([integral_abs(t, (frame[f"observer.dq_hat[{i}]"] - frame[f"plant.dq[{i}]"]).to_numpy())
+                         for i in (1, 2)])
+
+    one_rate = velocity_error_integrals(read_result(references / "khelfi_p2p_roo.csv"))
+    multi_rate = velocity_error_integrals(run.iloc[::10])
+    assert np.all(multi_rate < 0.65 * one_rate) and multi_rate[0] < 0.5 * one_rate[0]
+
+
 # ---------------------------------------------------------------------- plans
 def test_single_rate_plans_do_not_change_and_rates_only_mark_the_slow_instance(roo):
     fast = with_overrides(roo, step=1e-4, steps={"controller": "10x"})
