@@ -169,6 +169,24 @@ def test_an_fmu_that_asks_to_stop_ends_the_run_there(typed_fmus, loop):
     assert frame.attrs["stopped"] == ("c", 0.1 * 3)
 
 
+@pytest.mark.parametrize("ordering", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("loop", ["c", "python"])
+def test_a_stop_in_the_middle_of_a_slower_fmus_step_ends_the_run_there(typed_fmus, loop, ordering):
+    """Multi-rate (issue 14): the echo exchanges every 0.5 s ("5x"), the counter every 0.1 s and
+    asks to stop at t = 0.3, in the middle of the echo's first step: the run ends at 0.3, that
+    point recorded, the echo never stepped (its outputs still those of t = 0, 10 * count(0))."""
+    echo = str(typed_fmus / "TypedEcho.fmu")
+    scenario = parse_scenario({"fmus": {"c": {"fmu": str(typed_fmus / "TypedCounter.fmu"),
+                                              "parameters": {"stop_at": 4}}, "e1": {"fmu": echo, "step": "5x"}},
+                               "connections": CHAIN[:5], "experiment": {"stop": 1.0, "step": 0.1, "ordering": ordering},
+                               "record": {"variables": ["c.count", "e1.n_out"]}}, None)
+    assert scenario.multiples == {"c": 1, "e1": 5}
+    frame = simulate(scenario, loop=loop)
+    assert list(frame["time"]) == pytest.approx([0.0, 0.1, 0.2, 0.3]) and list(frame["c.count"]) == [1, 2, 3, 4]
+    assert list(frame["e1.n_out"]) == [10, 10, 10, 10]
+    assert frame.attrs["stopped"] == ("c", pytest.approx(0.3))
+
+
 def test_a_stop_is_a_clean_end_in_the_cli(typed_fmus, tmp_path):
     path = tmp_path / "stop.toml"
     path.write_text(f'[fmus.c]\nfmu = "{typed_fmus / "TypedCounter.fmu"}"\nparameters = {{ stop_at = 6 }}\n'
