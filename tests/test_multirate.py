@@ -312,6 +312,7 @@ def test_a_sweeps_theory_takes_the_ratio_each_run_had_for_a_step_in_seconds(roo,
     m = read_metrics(out).sort_values("step")
     assert list(m["rates"]) == ["controller x4", "controller x2"]
     assert list(m["slowest_step"]) == pytest.approx([4e-3, 4e-3])
+    assert set(m["observer"]) == {"roo N=-30 [controller 0.004 s]"}     # the configuration, as given
     columns = ["theory_bias", "theory_rho", "theory_boundary", "theory_boundary_slowest"]
     for (_, row), h, multiple in zip(m.iterrows(), (1e-3, 2e-3), ("4x", "2x")):
         equivalent = with_overrides(roo, stop=0.2, steps={"controller": multiple})

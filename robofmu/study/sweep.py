@@ -445,6 +445,14 @@ def rates_text(multiples: dict[str, int]) -> str:
     return ", ".join(f"{name} x{m}" for name, m in multiples.items() if m > 1)
 
 
+def given_rates_text(scenario) -> str:
+    """The slower instances' steps as the configuration gives them, whatever the swept base step:
+    ``controller x10`` ("10x"), ``controller 0.004 s`` (seconds: a different multiple of each
+    swept step, which each row's ``rates`` gives)."""
+    return ", ".join(f"{name} x{scenario.multiple(name)}" if isinstance(inst.step, str) else f"{name} {inst.step:g} s"
+                     for name, inst in scenario.instances.items() if scenario.multiple(name) > 1)
+
+
 def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, fmu_dir=None,
          options=None, holds=None, note=None):
     """Tasks of a sweep, the FMU bundle, and per configuration (scenario x varied values) its
@@ -486,7 +494,7 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
             scenario = with_overrides(base, stop=run_stop, settings=overrides)
             info = describe_observer(scenario).row()
             if scenario.multi_rate:     # a configuration of its own in the report
-                info["observer"] = f"{info['observer']} [{rates_text(scenario.multiples)}]"
+                info["observer"] = f"{info['observer']} [{given_rates_text(scenario)}]"
             if any(inst.step is not None for inst in scenario.instances.values()):
                 info["rates"] = rates_text(scenario.multiples)
             configs.append({"scenario": scenario, "info": info, "path": str(path)})
