@@ -14,8 +14,8 @@ __version__ = "0.1.0"
 
 from .api import (InvalidParameter, RobofmuError, RunFailed, RunInterrupted, build, compare,  # noqa: E402
                   ensure_fmus, export_ssp, load_scenario, model_info, models, run, scenario_path, scenarios,
-                  sweep)
+                  start_warnings, sweep)
 
 __all__ = ["__version__", "build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "model_info", "models",
-           "run", "scenario_path", "scenarios", "sweep", "InvalidParameter", "RobofmuError", "RunFailed",
+           "run", "scenario_path", "scenarios", "start_warnings", "sweep", "InvalidParameter", "RobofmuError", "RunFailed",
            "RunInterrupted"]

@@ -32,7 +32,7 @@ from .locations import default_fmu_dir, shipped
 from .locations import fmu_dir as resolve_fmu_dir
 
 __all__ = ["build", "compare", "ensure_fmus", "export_ssp", "load_scenario", "model_info", "models", "run",
-           "scenario_path", "scenarios", "sweep", "InvalidParameter", "RunFailed", "RunInterrupted", "RobofmuError"]
+           "scenario_path", "scenarios", "start_warnings", "sweep", "InvalidParameter", "RunFailed", "RunInterrupted", "RobofmuError"]
 
 
 # ------------------------------------------------------------------- FMUs
@@ -202,6 +202,18 @@ def default_result_path(scenario, step=None, ordering=None, stop=None, settings:
 
 def _short(value) -> str:
     return format(value, "g") if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+
+
+def start_warnings(scenario, fmu_dir=None) -> list[str]:
+    """What the models say about a scenario's initial point, one line each, naming the scenario
+    (e.g. ``humaloja_vdc2 starts outside Theorem 6.3's guaranteed region (41): ...``; the
+    study's :func:`robofmu.study.theory.start_warnings`). Empty for a scenario whose models
+    have nothing to say (every Khelfi scenario; a VDC run inside the region)."""
+    from .study.theory import start_warnings as models_say
+
+    scenario = load_scenario(scenario, fmu_dir)
+    name = scenario.path.stem if scenario.path else scenario.label
+    return [f"{name} {warning}" for warning in models_say(scenario)]
 
 
 def run(scenario, step: float | None = None, ordering: str | None = None, stop: float | None = None,

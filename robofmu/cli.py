@@ -141,6 +141,8 @@ def _run(args) -> int:
         for kind in ("FAILED", "INTERRUPTED") if args.keep_partial else ("FAILED",):
             check_output(partial_path(out, kind), inputs=inputs)
     report = sys.stderr if to_stdout else sys.stdout
+    for warning in api.start_warnings(scenario):     # e.g. outside Theorem 6.3's region (41)
+        print(f"robofmu run: warning: {warning}", file=sys.stderr)
     started = time.perf_counter()
     try:
         frame = api.run(scenario, loop=args.loop, engine=args.engine, profile=args.profile,

@@ -27,6 +27,11 @@ computed from the held q, robomodels.vdc_sensing) gives
 eps' = -Gamma eps - Gamma^2 delta: per link the reduced-order observer's structure with the
 matrix pole -Gamma (:func:`link_bias_coefficients`; Gamma's eigenvalues go up to ~520 1/s for the
 paper's numbers). F*'s hold is left out (it enters through M_B^-1, not the gain).
+
+**Theorem 6.3's region (41) at the start** (:meth:`VDCControllerStudy.region_41`, the
+controller's ``start_warnings``): x(0) of (41) from the loop's signals at the start time, the radius from
+the plant's robot model, the observers' and the controller's gains and the reference's speed
+bound |q_d'| <= |b| omega (M'_d of Assumption 6.1), :mod:`robomodels.vdc_theory`.
 """
 from __future__ import annotations
 
@@ -34,7 +39,7 @@ from itertools import accumulate
 
 import numpy as np
 
-from . import control_laws, vdc, vdc_sensing
+from . import control_laws, vdc, vdc_sensing, vdc_theory
 from .holds import euler_view, quasi_steady_bias, check_signal
 
 
@@ -204,6 +209,44 @@ class VDCControllerStudy(control_laws.StaticBlock):
     @classmethod
     def from_parameters(cls, p) -> "VDCControllerStudy":
         return cls(chain_from(p), p["lam"], p["K_B"], p["k"])
+
+    def region_41(self, start: dict, models: dict) -> tuple[float, float] | None:
+        """(||x(0)||, the radius of (41)) of this controller's loop, or None when it is not a VDC
+        loop this can evaluate.
+
+        ``models``: the study objects by role (plant, observer, reference); ``start``: each
+        role's outputs at the start time by base name (vectors as arrays: the co-simulation's
+        first point, or the models' own resolution of it, :mod:`robofmu.study.models`). x(0) as
+        :func:`robomodels.vdc_theory.error_vector`; the radius
+        :func:`~robomodels.vdc_theory.attraction_radius` with the plant's robot model, the
+        observer's L_B, ell, this controller's K_B, lambda and M'_d,i = |b_i| omega_i, the bound
+        of the reference q_d = a - b cos(omega t) (:class:`robomodels.control_laws.ReferenceStudy`).
+        """
+        plant, observer, reference = (models.get(r) for r in ("plant", "observer", "reference"))
+        if not (isinstance(plant, VDCRobotStudy) and isinstance(observer, VDCObserverStudy)
+                and isinstance(reference, control_laws.ReferenceStudy)
+                and all(r in start for r in ("plant", "observer", "controller"))):
+            return None
+
+        def link(role, prefix):          # (1, n, 3): one point in time
+            return np.stack([start[role][f"{prefix}_{c}"] for c in ("x", "y", "omega")], axis=-1)[None]
+
+        def joint(role, name):           # (1, n)
+            return np.asarray(start[role][name], dtype=float)[None]
+
+        x = vdc_theory.error_vector(observer.ell, link("controller", "V_r"), link("plant", "V"),
+                                    link("observer", "V_hat"), joint("controller", "dq_r"), joint("plant", "dq"),
+                                    joint("observer", "dq_hat"), joint("observer", "q_hat"), joint("plant", "q"))
+        radius = vdc_theory.attraction_radius(plant.chain, observer.L_B, self.K_B, observer.ell, self.lam,
+                                              np.abs(reference.b) * np.abs(reference.omega))
+        return float(np.linalg.norm(x[0])), radius
+
+    def start_warnings(self, start: dict, models: dict) -> list[str]:
+        """Theorem 6.3 guarantees convergence only from inside the region (41): a run starting
+        outside it is told so, with the numbers (:meth:`region_41`)."""
+        region = self.region_41(start, models)
+        message = region and vdc_theory.region_warning(region[1], region[0])
+        return [message] if message else []
 
     def outputs(self, t, x, u) -> dict:
         V_hat = np.stack([u["V_hat_x"], u["V_hat_y"], u["V_hat_omega"]], axis=1)

@@ -7,7 +7,7 @@ study and the tests; nothing here runs inside an FMU):
 
 * :func:`inertia_bounds` -- alpha_m, alpha_M of (41); :func:`transform_bound` -- M_U of (41);
 * :func:`attraction_radius` -- the right side of (41) (derived, see there: the OCR misplaces
-  the square root);
+  the square root); :func:`region_warning` -- what a run starting outside it is told;
 * :func:`velocity_bounds` -- sup ||^{B_i}V|| that the proof guarantees from ||x(0)||: the
   velocity bound M_v,i derived from the gains and the initial state instead of fitted to a run;
 * :func:`rate_constants` -- M_i,1, M_i,2, m_i of Lemmas 5.1/5.2 and alpha_p of the proof;
@@ -115,12 +115,15 @@ def error_vector(ell, V_r, V, V_hat, dq_r, dq, dq_hat, q_hat, q) -> np.ndarray:
 
 
 def region_warning(radius: float, x0_norm: float) -> str | None:
-    """The warning when a run starts outside the region (41), with the numbers; None inside."""
+    """The warning when a run starts outside the region (41), with the numbers; None inside.
+    It reads after the scenario's name: "<scenario> starts outside ..."."""
     if x0_norm < radius:
         return None
-    return (f"the run starts outside the region (41) of Theorem 6.3: ||x(0)|| = {x0_norm:.4g} >= "
-            f"{radius:.4g} ({x0_norm / radius:.3g} times the guaranteed radius); the theorem does not "
-            f"guarantee convergence from here")
+    ratio = x0_norm / radius
+    times = f"{ratio:.3g}" if ratio < 1000 else f"{ratio:.0f}"
+    return (f"starts outside Theorem 6.3's guaranteed region (41): ||x(0)|| = {x0_norm:.3g} "
+            f"{'>' if x0_norm > radius else '='} {radius:.3g} ({times}x); "
+            f"convergence is not guaranteed by the theorem")
 
 
 def virtual_power_flows(chain: vdc.Chain, q, dV, dF) -> tuple[np.ndarray, np.ndarray]:

@@ -91,28 +91,22 @@ def lyapunov_of(frame: pd.DataFrame, scenario) -> np.ndarray:
 
 def region_of(frame: pd.DataFrame, scenario) -> tuple[float, float]:
     """(||x(0)||, the radius of (41)) for a recorded run of ``scenario``: x(0) from its first
-    row, the radius from the models' gains and the reference's bound |q_d'| <= b omega
-    (robomodels.vdc_theory)."""
-    from robomodels import vdc_theory
+    row, the radius from the models' gains and the reference's bound, asked of the controller's
+    study object (``region_41``, robomodels.vdc_study, the one ``robofmu run`` warns with)."""
+    from .models import by_role, study_models
 
-    from .models import study_models, with_role
-
-    models = study_models(scenario)
-    chain = with_role(scenario, "plant", models).study.chain
-    observer, controller = (with_role(scenario, role, models).study for role in ("observer", "controller"))
-    n = joints(frame)
-    reference = scenario.instances["reference"].real_parameters
-    dq_d_max = [reference[f"b[{i}]"] * reference[f"omega[{i}]"] for i in range(1, n + 1)]
-
-    def link(prefix):
-        return np.stack([_signal(frame, f"{prefix}_{c}", n) for c in ("x", "y", "omega")], axis=2)
-
-    x = vdc_theory.error_vector(observer.ell, link("controller.V_r"), link("plant.V"), link("observer.V_hat"),
-                                _signal(frame, "controller.dq_r", n), _signal(frame, "plant.dq", n),
-                                _signal(frame, "observer.dq_hat", n), _signal(frame, "observer.q_hat", n),
-                                _signal(frame, "plant.q", n))
-    radius = vdc_theory.attraction_radius(chain, observer.L_B, controller.K_B, observer.ell, controller.lam, dq_d_max)
-    return float(np.linalg.norm(x[0])), radius
+    roles = by_role(study_models(scenario))
+    first = frame.iloc[0]
+    start = {}
+    for role, m in roles.items():
+        n = joints(frame)
+        prefix = f"{m.instance}."
+        bases = {c[len(prefix):].split("[")[0] for c in frame.columns if c.startswith(prefix)}
+        start[role] = {b: np.array([first[f"{prefix}{b}[{i}]"] for i in range(1, n + 1)]) for b in bases}
+    region = roles["controller"].study.region_41(start, {role: m.study for role, m in roles.items()})
+    if region is None:
+        raise ValueError(f"{scenario.label}: not a VDC loop: no region (41)")
+    return region
 
 
 def link_joint_rates(frame: pd.DataFrame, n: int) -> np.ndarray:

@@ -307,6 +307,24 @@ class ModelLoop:
         """Every output of every instance at the current states and inputs."""
         return np.concatenate([self._outputs(i, t) for i in range(len(self.blocks))])
 
+    def output_dict(self, i: int, t: float) -> dict:
+        """Instance i's outputs at the current states and inputs, by base name (vectors as arrays)."""
+        return self.outputs[i].as_dict(self._outputs(i, t))
+
+
+def resolved_at_start(scenario: Scenario, blocks: list) -> ModelLoop:
+    """The blocks wired by the scenario's connections, initialised as the master does and the
+    exchange at the start time resolved in feedthrough order (the Jacobi plan's, without holds):
+    the loop's first point, as the monolithic reference starts from it."""
+    from ..cosim.coupling import Jacobi
+    from ..cosim.scenario import with_overrides
+
+    plan = Jacobi().plan(with_overrides(scenario, hold="zero-order"))   # only its resolution is used: no hold
+    loop = ModelLoop(scenario, blocks, plan)
+    loop.initialize(scenario.start)
+    loop.run(plan.initialize, scenario.start)
+    return loop
+
 
 def jacobian(f, x0: np.ndarray, eps: float = 1e-7) -> np.ndarray:
     """Central finite differences of f at x0 (steps eps max(1, |x0_i|))."""

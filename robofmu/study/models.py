@@ -28,6 +28,12 @@ What the study may ask (every item optional; the study leaves out what a model d
   dynamics), ``bias_coefficients(H, hold, integrator)`` (the quasi-steady hold bias; ``hold``
   the signal the observer's measurement sees, :data:`robomodels.holds.SIGNALS`: "start", "end",
   "interpolate", ..., see :func:`robofmu.study.theory.measurement_hold`);
+* any role: ``start_warnings(start, models)``: warnings about the run's initial point, each
+  a phrase that reads after the scenario's name ("starts outside Theorem 6.3's guaranteed
+  region (41): ..."); ``start`` is every role's outputs at the start time by base name,
+  ``models`` every role's study object (roles held by one instance each;
+  :func:`robofmu.study.theory.start_warnings` asks, ``robofmu run`` and ``robofmu sweep``
+  print them);
 * a reference: ``set_point()`` (the constant q_d, or None when it moves) and ``frozen_at(t)``
   (a set-point reference at its value at t: where the sampled loop of a moving reference is
   linearized).
@@ -121,6 +127,12 @@ def with_role(scenario: Scenario, role: str, models: dict[str, StudyModel] | Non
         raise ValueError(f"{scenario.label}: expected one instance with the role {role!r}, found "
                          f"{len(found)} ({', '.join(m.instance for m in found) or 'none'})")
     return found[0]
+
+
+def by_role(models: dict[str, StudyModel]) -> dict[str, StudyModel]:
+    """The instances by role, for the roles that one instance each holds."""
+    roles = [m.role for m in models.values()]
+    return {m.role: m for m in models.values() if m.role and roles.count(m.role) == 1}
 
 
 @dataclass(frozen=True)

@@ -24,10 +24,9 @@ import numpy as np
 import pandas as pd
 from scipy.integrate import solve_ivp
 
-from ..cosim.coupling import Jacobi
-from ..cosim.scenario import Scenario, with_overrides
+from ..cosim.scenario import Scenario
 from ..errors import RobofmuError
-from .model_loop import ModelLoop
+from .model_loop import resolved_at_start
 from .models import study_models
 
 
@@ -40,11 +39,9 @@ def solve(scenario: Scenario, rtol: float = 1e-11, atol: float = 1e-11, sampled:
     if missing:
         raise RobofmuError(f"{scenario.label}: the monolithic reference needs every model's dynamics; "
                            f"not offered by {', '.join(missing)}")
-    plan = Jacobi().plan(with_overrides(scenario, hold="zero-order"))   # only its resolution is used: no hold
-    loop = ModelLoop(scenario, [m.study for m in models.values()], plan)
-    loop.initialize(scenario.start)
-    resolve = plan.initialize
-    held_instances = {plan.instances.index(name) for name in sampled}
+    loop = resolved_at_start(scenario, [m.study for m in models.values()])
+    resolve = loop.plan.initialize
+    held_instances = {loop.plan.instances.index(name) for name in sampled}
     # between sampling instants the sampled instances are neither read nor set: their outputs
     # (bus slots) and inputs stay at the values of the last instant
     between = tuple(a for a in resolve if a.instance not in held_instances)

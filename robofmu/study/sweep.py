@@ -497,7 +497,7 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
                 info["observer"] = f"{info['observer']} [{given_rates_text(scenario)}]"
             if any(inst.step is not None for inst in scenario.instances.values()):
                 info["rates"] = rates_text(scenario.multiples)
-            configs.append({"scenario": scenario, "info": info, "path": str(path)})
+            configs.append({"scenario": scenario, "info": info, "path": str(path), "varied": varied})
             config = len(configs) - 1
             for ordering, hold in itertools.product(orderings or [base.ordering], holds or [None]):
                 if hold == "interpolate" and ordering == "jacobi":
@@ -523,6 +523,24 @@ def plan(scenarios, steps, orderings=None, settings=None, vary=None, stop=None, 
     return tasks, bundle, configs
 
 
+def start_warnings(configs: list[dict]) -> list[str]:
+    """What the models say about the runs' initial points (:func:`robofmu.study.theory.start_warnings`),
+    once per scenario and warning, not once per run: the step, ordering and hold do not change
+    the initial point; the varied values may, and are named when a warning holds for some of a
+    scenario's configurations only."""
+    from .theory import start_warnings as models_say
+
+    said: dict[str, dict[str, list[str]]] = {}
+    configurations: dict[str, int] = {}
+    for config in configs:
+        stem = Path(config["path"]).stem
+        configurations[stem] = configurations.get(stem, 0) + 1
+        for text in models_say(config["scenario"]):
+            said.setdefault(stem, {}).setdefault(text, []).append(_settings_text(config["varied"]))
+    return [f"{stem}{'' if len(where) == configurations[stem] else ' (' + '; '.join(where) + ')'} {text}"
+            for stem, texts in said.items() for text, where in texts.items()]
+
+
 def _settings_text(settings: dict) -> str:
     return " ".join(f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in sorted(settings.items()))
 
@@ -543,6 +561,8 @@ def sweep(scenarios, steps, orderings=None, settings=None, vary=None, stop=None,
         check_scheduler(scheduler)
     emit = log or (lambda line: print(line, file=sys.stderr))
     tasks, bundle, configs = plan(scenarios, steps, orderings, settings, vary, stop, fmu_dir, options, holds, emit)
+    for warning in start_warnings(configs):          # e.g. outside Theorem 6.3's region (41)
+        emit(f"robofmu sweep: warning: {warning}")
     inputs = sorted({p for c in configs for p in c["scenario"].input_files})
     for name in (METRICS_FILE, f"{RUNS_DIR}/{TIMINGS_FILE}"):
         check_output(out / name, inputs=inputs)

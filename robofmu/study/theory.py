@@ -55,8 +55,9 @@ from robomodels.integrate import METHODS
 
 from ..cosim.coupling import for_ordering
 from ..cosim.scenario import ORDERINGS, Scenario, with_overrides
-from .model_loop import LinearLoop, ModelLoop
-from .models import StudyModel, study_models, with_role
+from ..errors import RobofmuError
+from .model_loop import LinearLoop, ModelLoop, resolved_at_start
+from .models import StudyModel, by_role, study_models, with_role
 
 INTEGRATORS = METHODS
 NEUTRAL = 1e-9      # |eigenvalue - 1| below which a mode of the sampled loop does not move at all
@@ -86,6 +87,27 @@ def measurement_hold(scenario: Scenario, ordering: str, hold: str | None = None)
     if len(signals) != 1:
         raise ValueError(f"{scenario.label}: the observer's q sees {sorted(signals) or 'no'} signals, expected one")
     return signals.pop()
+
+
+def start_warnings(scenario: Scenario) -> list[str]:
+    """What the models say about the run's initial point (a study object's ``start_warnings``,
+    :mod:`robofmu.study.models`), each reading after the scenario's name ("starts outside ...").
+    The initial point is the models' own: every block initialised and the exchange at the start
+    resolved (:func:`~robofmu.study.model_loop.resolved_at_start`), as the co-simulation's first
+    point. Nothing is said when no model asks, or when not every instance offers its block."""
+    try:
+        models = study_models(scenario)
+    except (ValueError, RobofmuError):      # parameters bad for the study: the run itself will say so
+        return []
+    if not any(m.offers("start_warnings") for m in models.values()) or not all(m.is_block for m in models.values()):
+        return []
+    loop = resolved_at_start(scenario, [m.study for m in models.values()])
+    roles = by_role(models)
+    index = list(models)
+    start = {role: loop.output_dict(index.index(m.instance), scenario.start) for role, m in roles.items()}
+    studies = {role: m.study for role, m in roles.items()}
+    return [warning for m in models.values() if m.offers("start_warnings")
+            for warning in m.study.start_warnings(start, studies)]
 
 
 # --------------------------------------------------------------------------- 1. bias
