@@ -82,9 +82,10 @@ def test_interpolation_asked_for_under_jacobi_warns_once_naming_the_connections(
     target steps, so the master extrapolates it and says so in one warning (issue 11)."""
     args = ["run", "humaloja_vdc2", "--stop", "0.004", "--fmus", str(fmu_dir), "--out", str(tmp_path / "r.csv")]
     assert main(args) == 0
-    assert "warning" not in capsys.readouterr().err                  # gauss-seidel, plant first: interpolated
+    assert "robofmu: warning" not in capsys.readouterr().err         # gauss-seidel, plant first: interpolated
     assert main(args + ["--ordering", "jacobi"]) == 0
-    warning = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    # (the other warning, of the models, is tests/test_start_warnings.py's)
+    warning = [line for line in capsys.readouterr().err.splitlines() if line.startswith("robofmu: warning")]
     assert warning == ["robofmu: warning: hold interpolate under jacobi: no source has stepped when its target "
                        "steps, so plant.q -> observer.q is extrapolated instead"]
 

@@ -149,7 +149,7 @@ def test_region_41_and_the_velocity_bound(shipped_2):
     dq_d_max = vector(reference, "b", 2) * vector(reference, "omega", 2)
     radius = vdc_theory.attraction_radius(chain, gains["L_B"], gains["K_B"], gains["ell"], gains["lam"], dq_d_max)
     assert radius == pytest.approx(0.0933, abs=1e-4)
-    assert "606 times" in vdc_theory.region_warning(radius, x0)
+    assert "(606x)" in vdc_theory.region_warning(radius, x0)
     proof_bound = vdc_theory.velocity_bounds(chain, gains["ell"], gains["lam"], dq_d_max, x0)
     measured = np.linalg.norm(link_signal(frame, "plant.V"), axis=2).max(axis=0)
     assert np.all(proof_bound > 1000.0) and np.all(measured < gains["V_bound"])   # measured 0.79, 1.60 (20 s)

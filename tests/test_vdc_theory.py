@@ -29,7 +29,8 @@ def test_region_41_for_section_7():
     assert np.max(bound / limit) == pytest.approx(1.0)
     # section 7 starts at ||x(0)|| = |s(0)| sqrt(2) = 200 * 0.2 * sqrt(2) = 56.6: 600 times outside
     message = vdc_theory.region_warning(radius, 40.0 * math.sqrt(2))
-    assert "56.57" in message and "606" in message
+    assert message == ("starts outside Theorem 6.3's guaranteed region (41): ||x(0)|| = 56.6 > 0.0933 (606x); "
+                       "convergence is not guaranteed by the theorem")
     assert vdc_theory.region_warning(radius, 0.5 * radius) is None
 
 
