@@ -169,7 +169,10 @@ def test_report_of_a_vdc_sweep_with_the_vdc_observers_theory(fmu_dir, tmp_path):
                    workers=2, fmu_dir=fmu_dir, log=lines.append)
     assert (result.executed, result.failed) == (4, 1)  # euler at 50 ms diverges
     # rk4 at 50 ms does not fail but its error grows: a divergence too (metrics.divergence)
-    assert lines == [] and result.counts() == {"converged": 2, "diverged": 2, "failed": 0, "error": 0}
+    # the one line: the run starts outside Theorem 6.3's region (41) (tests/test_start_warnings.py)
+    assert [line.split(" (41)")[0] for line in lines] == [
+        "robofmu sweep: warning: humaloja_vdc2 starts outside Theorem 6.3's guaranteed region"]
+    assert result.counts() == {"converged": 2, "diverged": 2, "failed": 0, "error": 0}
     write_report(tmp_path / "vdc", tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
     assert "| vdc ell=200 L_B=200 | euler | gauss-seidel | per-connection | 0.002 | 0.05 |" in text
