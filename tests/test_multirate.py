@@ -148,15 +148,28 @@ def test_both_loops_give_the_same_bits_at_several_rates(multi_rate, algorithm):
         assert late and late[-1] is plan.step[-1]
 
 
-def test_a_slow_fmu_costs_no_call_between_its_points(multi_rate):
-    """Profiled: the controller's FMI time at 10x is about a tenth of its time at one rate."""
-    single = simulate(with_overrides(multi_rate, steps={"controller": "1x"}), profile=True).attrs["profile"]
-    slow = simulate(multi_rate, profile=True).attrs["profile"]
+@pytest.mark.parametrize("loop", ["c", "python"])
+@pytest.mark.parametrize("ordering", ["jacobi", "gauss-seidel"])
+def test_a_slow_fmu_steps_only_at_its_own_points(typed_fmus, loop, ordering):
+    """Counted, not timed (a timing is the bench's: ``robofmu bench``'s slower-controller line):
+    the counter at "5x" beside an echo at the base step takes a step only at its own points, 20
+    in 100 base steps, and its outputs (what the echo reads) change only there. That its gets
+    and sets are planned at its own points only is the plan test above."""
+    from test_types import CHAIN
 
-    def seconds(rows):
-        return next(r["seconds"] for r in rows if r["part"] == "controller")
-
-    assert seconds(slow) < 0.3 * seconds(single)
+    echo = str(typed_fmus / "TypedEcho.fmu")
+    scenario = parse_scenario({"fmus": {"c": {"fmu": str(typed_fmus / "TypedCounter.fmu"), "step": "5x"},
+                                        "e1": {"fmu": echo}},
+                               "connections": CHAIN[:5],
+                               "experiment": {"stop": 1.0, "step": 0.01, "ordering": ordering},
+                               "record": {"variables": ["c.steps", "e1.n_out"]}}, None)
+    frame = simulate(scenario, loop=loop)
+    steps = frame["c.steps"].to_numpy()
+    assert len(frame) == 101 and steps[-1] == 20
+    changed = np.flatnonzero(np.diff(steps)) + 1                # base points where it had stepped
+    assert list(changed) == list(range(5, 101, 5))
+    echoed = np.flatnonzero(np.diff(frame["e1.n_out"].to_numpy())) + 1
+    assert set(echoed) <= set(range(0, 101, 5))
 
 
 # ------------------------------------------------------- convergence, theory
