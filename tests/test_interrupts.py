@@ -154,3 +154,35 @@ def test_an_interrupted_sweep_leaves_no_worker_and_resumes(fmu_dir, tmp_path, re
     metrics = read_metrics(out)
     assert metrics[METRICS].equals(reference_sweep[METRICS])
     assert leftovers(tmp_path) == []
+
+
+# An interrupt raised inside a weakref callback (or a __del__), e.g. while an import runs, is
+# "ignored" by Python: printed with a traceback and lost. Seen once in a sweep's worker.
+_LOST_IN_A_CALLBACK = """
+import os, sys, time, weakref
+from robofmu.cosim import lifetime, parallel
+{setup}
+class Thing:
+    pass
+thing = Thing()
+def callback(ref):
+    raise lifetime.Interrupted(15)
+ref = weakref.ref(thing, callback)
+try:
+    del thing
+    time.sleep(2)
+    print("lost")
+except lifetime.Interrupted as interrupt:
+    print("raised", interrupt.signum)
+"""
+
+
+@pytest.mark.parametrize("where, setup, status, printed", [
+    ("the CLI's process", "lifetime.install()", 0, "raised 15"),
+    ("a sweep's worker", "parallel._worker_init(None, os.getppid())", 143, ""),
+])
+def test_an_interrupt_raised_where_python_cannot_raise_is_not_lost(where, setup, status, printed):
+    child = subprocess.run([sys.executable, "-c", _LOST_IN_A_CALLBACK.format(setup=setup)],
+                           capture_output=True, text=True, timeout=60)
+    assert (child.returncode, child.stdout.strip()) == (status, printed), (where, child.stderr)
+    assert "Exception ignored" not in child.stderr and "Traceback" not in child.stderr, child.stderr

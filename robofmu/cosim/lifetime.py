@@ -11,6 +11,10 @@
   noted; :func:`check` raises it at the next safe point (the master checks between chunks of
   steps), and a failure that follows a noted signal is reported as the interrupt it is
   (:func:`take`). A second signal raises at once.
+* **Where Python cannot raise** (a weakref callback or a ``__del__``, e.g. inside an import):
+  an :class:`Interrupted` raised there would be printed as "Exception ignored" with a traceback
+  and lost; :func:`install` puts a ``sys.unraisablehook`` in place that sends the signal again,
+  so that it is raised where the program can handle it (:func:`raise_again`).
 * **Scratch folders** (:func:`scratch_dir`): temporary folders ``robofmu_<what>_...`` (FMUs
   unzipped for a run, a sweep's FMU copies, ...), each locked (``flock`` on the folder) by the
   process that made it, for its lifetime, and removed when it ends. The lock dies with the
@@ -28,6 +32,7 @@ import fcntl
 import os
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -76,7 +81,22 @@ def install(signals=SIGNALS) -> dict:
     returns the handlers they had, for :func:`restore`."""
     if threading.current_thread() is not threading.main_thread():
         return {}
+    sys.unraisablehook = raise_again
     return {signum: signal.signal(signum, handle) for signum in signals}
+
+
+def raise_again(unraisable) -> None:
+    """``sys.unraisablehook``: an :class:`Interrupted` that the handler raised where Python
+    cannot propagate it (a weakref callback, a ``__del__``) is sent again as its signal, to be
+    raised at the next point that can (a lost Ctrl-C would let a run or sweep carry on);
+    anything else is reported as Python does."""
+    if isinstance(unraisable.exc_value, Interrupted):
+        # from another thread, a moment later: a signal sent from here would be handled, and its
+        # exception raised, inside this hook, where it is lost once more
+        pid, signum = os.getpid(), unraisable.exc_value.signum
+        threading.Timer(0.001, os.kill, (pid, signum)).start()
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 def restore(previous: dict) -> None:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -51,7 +52,17 @@ def _worker_init(shared, parent: int) -> None:
     for signum in (signal.SIGTERM, signal.SIGHUP, PARENT_DIED):
         signal.signal(signum, _worker_signal)
     lifetime.die_with_parent(parent, PARENT_DIED)
+    sys.unraisablehook = _worker_unraisable
     _SHARED[0] = shared
+
+
+def _worker_unraisable(unraisable) -> None:
+    """An interrupt raised where Python cannot propagate it (a weakref callback, a ``__del__``,
+    e.g. inside an import) would be printed and lost, and the worker would run on until the hard
+    stop: it leaves now instead, as it does between runs (lifetime.raise_again does the parent's)."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        _leave(getattr(unraisable.exc_value, "signum", signal.SIGTERM))
+    sys.__unraisablehook__(unraisable)
 
 
 def _worker_signal(signum, frame) -> None:
