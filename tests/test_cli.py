@@ -175,3 +175,22 @@ def test_a_dask_scheduler_without_dask_is_one_line_naming_the_extra(fmu_dir, tmp
     monkeypatch.setitem(sys.modules, "distributed", None)          # as if robofmu[dask] were not installed
     with pytest.raises(api.RobofmuError, match=r"pip install 'robofmu\[dask\]'"):
         api.sweep(["khelfi_p2p_roo"], [1e-2], stop=0.1, out=tmp_path, scheduler="tcp://127.0.0.1:1", fmu_dir=fmu_dir)
+
+
+def test_bench_builds_every_fmu_it_runs_on_a_fresh_machine(tmp_path):
+    """From an empty folder with an empty user cache (a fresh machine): the bench builds the
+    Khelfi and the VDC chains' FMUs itself (it once built only the Khelfi ones and stopped at
+    the VDC chains with "unknown FMU 'VDCRobot2'"). Short stops: the numbers are not the point."""
+    import os
+
+    work = tmp_path / "empty"
+    work.mkdir()
+    child = subprocess.run([sys.executable, "-m", "robofmu", "bench", "--stop", "0.1", "--vdc-stop", "0.02"],
+                           cwd=work, capture_output=True, text=True,
+                           env={**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}, timeout=600)
+    assert child.returncode == 0, child.stderr[-2000:]
+    assert "humaloja_vdc2 / khelfi_p2p_roo per step" in child.stdout
+    for links in (2, 4):
+        assert f"humaloja_vdc{links} (0.02 s) against scenarios/reference/humaloja_vdc{links}.csv" in child.stdout
+    assert sorted(p.stem for p in (tmp_path / "cache" / "robofmu" / "fmus").glob("VDCRobot*.fmu")) == [
+        "VDCRobot16", "VDCRobot2", "VDCRobot4", "VDCRobot8"]

@@ -247,7 +247,9 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     from .monolithic import solve
 
     path = shipped("scenarios") / "khelfi_p2p_roo.toml"
-    scenario = with_overrides(load_scenario(path, ensure_fmus(fmu_dir, scenarios=[path])), stop=stop)
+    chain_paths = [shipped("scenarios") / f"humaloja_vdc{n}.toml" for n in VDC_LINKS]
+    fmu_dir = ensure_fmus(fmu_dir, scenarios=[path, *chain_paths])     # every FMU the bench runs
+    scenario = with_overrides(load_scenario(path, fmu_dir), stop=stop)
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
     progress("khelfi_p2p_roo, robofmu master")
