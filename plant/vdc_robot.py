@@ -129,9 +129,10 @@ class VDCRobot(RobotFmu):
             self._rates_at = (state, tau, (ddq, V[0], V[1]))
         else:   # a new tau at the same state: only tau's effect is computed anew
             ddq, V, F, tau_a, self._at_state = self.chain.plant_outputs_at(self._at_state, tau)
-            # not kept as the next step's first stage: they differ from the full evaluation in
-            # the last bits, and the master asks for them only at some points (tau_a and F* are
-            # evaluation-only outputs, got where they are recorded): a run must not depend on that
+            # not kept as the next step's first stage: that stage runs this same part of the
+            # recursion itself, over what the full evaluation above left in the chain (comment
+            # above robomodels.vdc.Chain._articulated), so a run does not depend on whether
+            # the master asked for tau_a and F* (evaluation-only outputs, got where recorded)
         self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F
         self.tau_a[:] = tau_a
         self._outputs_of = (state, tau)

@@ -194,7 +194,11 @@ class Chain:
                                    self.Fc.tolist(), (1.0 / self.dq_c).tolist()))
         # the same and l_i, for the plant's recursion (_articulated)
         self._plant_links = tuple(d + (li,) for d, li in zip(self._dynamics, l))
-        self._inertias = tuple((d[0], d[2], d[3]) for d in self._dynamics)   # (m, M_B[3,3], I_m)
+        # (m, M_B[3,3], I_m) from the tip, for the inward passes
+        self._inertias_tip_first = tuple((d[0], d[2], d[3]) for d in reversed(self._dynamics))
+        # the factors of a stage with no acceleration (_stage): the first stage's 'previous'
+        self._at_rest = ((0.0,) * 8,) * n
+        self._memo = None   # the plant's last full recursion (comment above _articulated)
         # M_B^-1 of (47): block diagonal x | (y, omega), the 2x2 block's determinant is m I:
         # (1/m, J/(m I), -l/I, 1/I) = (M^-1[1,1], M^-1[2,2], M^-1[2,3], M^-1[3,3])
         self._mass_inverse = tuple((1.0 / m[i], J[i] / (m[i] * I[i]), -l[i] / I[i], 1.0 / I[i])
@@ -315,8 +319,34 @@ class Chain:
         return np.array(self._backward(_cos_sin(np.asarray(q, dtype=float).tolist()), F_star))
 
     # ------------------------------------------------- the plant's model
-    def _articulated(self, q, dq, tau, signals=True, stage=None):
-        """Joint accelerations of the link-level model by the articulated-body recursion, O(n).
+    #
+    # The plant's recursion (_articulated's docstring) is three passes over the links: outward
+    # (kinematics), inward (articulated inertias and biases), outward (accelerations); a
+    # communication step evaluates it for its outputs and for each of RK4's four stages.
+    # Measured per link and pass at n = 2 and 16 (CPython 3.11, this project's machine):
+    # outward 0.53 us, inward 0.58, accelerations 0.16, i.e. at ~10 ns a float operation,
+    # the arithmetic itself; so the step is cut where work repeats or loops can be shared:
+    # * the inward pass has a part that depends on q only (IA_i, D_i, h_i / D_i, Ia_i:
+    #   ``inertia``) and a part affine in the velocity terms and tau (pA_i, u_i / D_i:
+    #   _bias). The outputs after a step are a full recursion at (q, qdot) and the next
+    #   step's first RK4 stage is one at the same (q, qdot) with the torque the controller
+    #   set since: _articulated keeps the kinematics and ``inertia`` (self._memo) and that
+    #   stage runs only _bias over them, which is also plant_outputs_at (a new tau at the
+    #   same state). Both are the same operations as a full recursion (_stage's inward pass
+    #   is _inertia and _bias written as one loop, operation for operation), so a result
+    #   does not depend on whether the memo was there, i.e. on whether a host read the
+    #   outputs before stepping (tests/test_vdc_model.py checks the bits).
+    # * each stage's last pass (the accelerations) goes base to tip, as does the next stage's
+    #   first, and link i's stage state needs only link i's acceleration: _stage runs the
+    #   two as one loop, and plant_step the fourth stage's with the RK4 combination (one
+    #   loop and its per-link tuple unpacking saved a stage; the four list comprehensions
+    #   of the combination were ~1 us a link and step).
+    # A pass hands the next its per-link values as one tuple per link (packing and unpacking
+    # costs less than a list per quantity).
+
+    def _articulated(self, q, dq, tau):
+        """Joint accelerations of the link-level model by the articulated-body recursion, O(n),
+        with the plant's signals.
 
         The plant is the links (11) with (47), coupled by (8), (12)-(14), and the joints (15).
         Eliminating link by link from the tip is Featherstone's articulated-body algorithm;
@@ -338,21 +368,14 @@ class Chain:
         a_i = w_i + z_tau qddot_i.
         Gravity enters as an upward acceleration g of the base: M_B,i times it, seen in {B_i},
         is G_B,i (module docstring), so the recursion carries a_i + (0, g, 0).
-        ``stage`` = (kq, ka, c) evaluates it at the RK4 stage (q + c kq, qdot + c ka) instead,
-        formed link by link in the first pass (measured: the four list comprehensions a
-        step spent on forming its stages cost more than the rest of its RK4 arithmetic).
-        Returns (qddot, V_x, V_y, the stage's qdot) (the rates the plant's RK4 needs), or with ``signals``
-        (qddot, ^{B_i}V, ^{B_i}F*, tau_a, per link a_i + gravity, the recursion's factors for
-        :meth:`plant_outputs_at`), V and F* as three lists each (x, y, omega / x, y, m).
+        Returns (qddot, ^{B_i}V, ^{B_i}F*, tau_a, per link a_i + gravity), V and F* as three
+        lists each (x, y, omega / x, y, m), and keeps the q, qdot-dependent part in self._memo
+        (comment above).
         """
         cos, sin, tanh = math.cos, math.sin, math.tanh
-        # outward: velocities of the joints, the centripetal terms
-        kin, Vx, Vy, Vw, dq_stage = [], [], [], [], []
+        kin, Vx, Vy, Vw = [], [], [], []
         vx = vy = w = theta = rx = ry = 0.0
-        kq, ka, step = stage if stage is not None else (dq, dq, 0.0)   # x + 0.0 y = x for finite y
-        for (m, ml, J, Im, Fc, idqc, l), qi, d, dqi, dai, ti in zip(self._plant_links, q, dq, kq, ka, tau):
-            qi, d = qi + step * dqi, d + step * dai
-            dq_stage.append(d)
+        for (m, ml, J, Im, Fc, idqc, l), qi, d in zip(self._plant_links, q, dq):
             vx, vy = vx - w * ry, vy + w * rx
             w2 = w * w
             w += d
@@ -360,20 +383,20 @@ class Chain:
             c, s = cos(theta), sin(theta)
             Vx.append(c * vx + s * vy)                                 # ^{B_i}V (8)
             Vy.append(c * vy - s * vx)
-            if signals:
-                Vw.append(w)
+            Vw.append(w)
             b = -ml * w * w
-            friction = Fc * tanh(d * idqc)                             # f_c,i (15)
             kin.append((rx, ry, -w2 * rx, -w2 * ry, ml * s, ml * c, b * c, b * s,
-                        ti - friction, c, s, friction))
+                        Fc * tanh(d * idqc), c, s))                    # f_c,i (15)
             rx, ry = l * c, l * s
-        # inward: t.. is the child's S Ia S^T, p. its S pa
-        t11 = t12 = t13 = t22 = t23 = t33 = px = py = pz = 0.0
-        inertias = self._inertias
-        inward = [None] * self.n
-        for i in range(self.n - 1, -1, -1):
-            rx, ry, cx, cy, mls, mlc, bx, by, u0, _, _, _ = kin[i]
-            m, J, Im = inertias[i]
+        memo = self._memo = (q[:], dq[:], kin, self._inertia(kin), (Vx, Vy, Vw))
+        return self._signals(memo, tau)
+
+    def _inertia(self, kin):
+        """The part of the inward pass that depends on q only, per link tip first:
+        (D, h / D, the entries of IA that pA needs, Ia's upper block, Ia's last column)."""
+        t11 = t12 = t13 = t22 = t23 = t33 = 0.0
+        inertia = []
+        for (rx, ry, _, _, mls, mlc, _, _, _, _, _), (m, J, Im) in zip(reversed(kin), self._inertias_tip_first):
             A11 = m + t11
             A13 = t13 - mls
             A22 = m + t22
@@ -381,42 +404,50 @@ class Chain:
             A33 = J + t33
             D = A33 + Im
             if not D > 0.0:
-                raise _joint_failure(i)
+                raise _joint_failure(self.n - 1 - len(inertia))
             k1, k2, k3 = A13 / D, A23 / D, A33 / D              # h / D_i
-            ud = (u0 - pz) / D                                  # u_i / D_i
-            inward[i] = (k1, k2, k3, ud, D)
-            if not i:
-                break
             # Ia = IA - h h^T / D (its last column is h (1 - A33 / D) = h I_m / D; the upper
-            # 2x2 block is the shifted t11, t12, t22 as it stands) and pa = pA + Ia c + h u / D,
-            # then both shifted to joint i-1, S = [[1, 0, 0], [0, 1, 0], [-r_y, r_x, 1]]
+            # 2x2 block is the shifted t11, t12, t22 as it stands), then shifted to joint i-1,
+            # S = [[1, 0, 0], [0, 1, 0], [-r_y, r_x, 1]] (for link 1 this is not used)
             t11 = A11 - k1 * A13
             t12 = t12 - k1 * A23
             t22 = A22 - k2 * A23
             r = Im / D
             e13, e23, f = A13 * r, A23 * r, A33 * r
-            px = bx + px + t11 * cx + t12 * cy + A13 * ud
-            py = by + py + t12 * cx + t22 * cy + A23 * ud
-            pz = pz + e13 * cx + e23 * cy + A33 * ud + rx * py - ry * px
+            inertia.append((D, k1, k2, k3, A13, A23, A33, t11, t12, t22, e13, e23))
             t13 = e13 - ry * t11 + rx * t12
             t23 = e23 - ry * t12 + rx * t22
             t33 = f - ry * (e13 + t13) + rx * (e23 + t23)
-        # outward: accelerations from the base's (0, g, 0)
-        ddq = []
+        return inertia
+
+    @staticmethod
+    def _bias(kin, inertia, tau):
+        """The rest of the inward pass over _inertia's result: pa = pA + Ia c + h u / D,
+        shifted to joint i-1. Returns the factors the accelerations pass needs, per link tip
+        first: (r_x, r_y, c_x, c_y, h / D, u / D)."""
+        px = py = pz = 0.0
+        factors = []
+        for (rx, ry, cx, cy, _, _, bx, by, friction, _, _), (D, k1, k2, k3, A13, A23, A33, t11, t12, t22, e13, e23), \
+                ti in zip(reversed(kin), inertia, reversed(tau)):
+            ud = (ti - friction - pz) / D                       # u_i / D_i
+            factors.append((rx, ry, cx, cy, k1, k2, k3, ud))
+            px = bx + px + t11 * cx + t12 * cy + A13 * ud
+            py = by + py + t12 * cx + t22 * cy + A23 * ud
+            pz = pz + e13 * cx + e23 * cy + A33 * ud + rx * py - ry * px
+        return factors
+
+    def _signals(self, memo, tau):
+        """The accelerations pass with the virtual sensors, at the torque tau over a memo of
+        _articulated: (qddot, V, F*, tau_a, per link a_i + gravity)."""
+        _, _, kin, inertia, V = memo
+        factors = self._bias(kin, inertia, tau)
+        # F*_i = M_B,i d/dt V_i + C_B,i V_i + G_B,i (11), i.e. M_W,i a_i + b_i (gravity
+        # carried in a_i) turned into {B_i}; tau_a,i from the joint (15): tau_i - I_m,i
+        # qddot_i - f_c,i(qdot_i), which is z_tau^T ^{B_i}F (14)
+        ddq, Fx, Fy, Fm, tau_a, accelerations = [], [], [], [], [], []
         ax, ay, aw = 0.0, self.g, 0.0
-        if not signals:
-            for (rx, ry, cx, cy, _, _, _, _, _, _, _, _), (k1, k2, k3, ud, _) in zip(kin, inward):
-                ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
-                dd = ud - (k1 * ax + k2 * ay + k3 * aw)
-                aw += dd
-                ddq.append(dd)
-            return ddq, Vx, Vy, dq_stage
-        # ... and the virtual sensors: F*_i = M_B,i d/dt V_i + C_B,i V_i + G_B,i (11), i.e.
-        # M_W,i a_i + b_i (gravity carried in a_i) turned into {B_i}; tau_a,i from the joint
-        # (15): tau_i - I_m,i qddot_i - f_c,i(qdot_i), which is z_tau^T ^{B_i}F (14)
-        Fx, Fy, Fm, tau_a, accelerations = [], [], [], [], []
-        for (rx, ry, cx, cy, mls, mlc, bx, by, _, c, s, friction), (k1, k2, k3, ud, _), (m, _, J, Im, _, _, _), t in zip(
-                kin, inward, self._plant_links, tau):
+        for (_, _, _, _, mls, mlc, bx, by, friction, c, s), (rx, ry, cx, cy, k1, k2, k3, ud), \
+                (m, _, J, Im, _, _, _), t in zip(kin, reversed(factors), self._plant_links, tau):
             ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
             dd = ud - (k1 * ax + k2 * ay + k3 * aw)
             aw += dd
@@ -428,90 +459,150 @@ class Chain:
             Fy.append(c * fy - s * fx)
             Fm.append(mlc * ay - mls * ax + J * aw)
             tau_a.append(t - Im * dd - friction)
-        return ddq, (Vx, Vy, Vw), (Fx, Fy, Fm), tau_a, accelerations, (kin, inward)
+        return ddq, V, (Fx, Fy, Fm), tau_a, accelerations
+
+    def _stage(self, q, dq, tau, step, kq, previous):
+        """One RK4 stage's outward and inward passes at (q + step kq, qdot + step a), where a,
+        the previous stage's qddot, comes from ``previous``, that stage's factors (_bias), by
+        its accelerations pass run in this stage's outward loop (comment above). A given
+        acceleration a_i is the factors (0, ..., 0, a_i). Returns (the factors, the previous
+        stage's qddot, this stage's qdot, V_x, V_y)."""
+        cos, sin, tanh = math.cos, math.sin, math.tanh
+        kin, Vx, Vy, v, a = [], [], [], [], []
+        vx = vy = w = theta = rx = ry = 0.0
+        ax, ay, aw = 0.0, self.g, 0.0
+        for (m, ml, J, Im, Fc, idqc, l), qi, d, vi, ti, (prx, pry, pcx, pcy, k1, k2, k3, ud) in zip(
+                self._plant_links, q, dq, kq, tau, reversed(previous)):
+            ax, ay = ax - aw * pry + pcx, ay + aw * prx + pcy          # the previous stage's a_i
+            dd = ud - (k1 * ax + k2 * ay + k3 * aw)
+            aw += dd
+            a.append(dd)
+            qi, d = qi + step * vi, d + step * dd                      # this stage's state
+            v.append(d)
+            vx, vy = vx - w * ry, vy + w * rx
+            w2 = w * w
+            w += d
+            theta += qi
+            c, s = cos(theta), sin(theta)
+            Vx.append(c * vx + s * vy)                                 # ^{B_i}V (8)
+            Vy.append(c * vy - s * vx)
+            b = -ml * w * w
+            kin.append((rx, ry, -w2 * rx, -w2 * ry, ml * s, ml * c, b * c, b * s, ti - Fc * tanh(d * idqc)))
+            rx, ry = l * c, l * s
+        # inward: _inertia and _bias in one loop, operation for operation
+        t11 = t12 = t13 = t22 = t23 = t33 = px = py = pz = 0.0
+        factors = []
+        for (rx, ry, cx, cy, mls, mlc, bx, by, u0), (m, J, Im) in zip(reversed(kin), self._inertias_tip_first):
+            A11 = m + t11
+            A13 = t13 - mls
+            A22 = m + t22
+            A23 = mlc + t23
+            A33 = J + t33
+            D = A33 + Im
+            if not D > 0.0:
+                raise _joint_failure(self.n - 1 - len(factors))
+            k1, k2, k3 = A13 / D, A23 / D, A33 / D
+            ud = (u0 - pz) / D
+            factors.append((rx, ry, cx, cy, k1, k2, k3, ud))
+            t11 = A11 - k1 * A13
+            t12 = t12 - k1 * A23
+            t22 = A22 - k2 * A23
+            r = Im / D
+            e13, e23, f = A13 * r, A23 * r, A33 * r
+            px = bx + px + t11 * cx + t12 * cy + A13 * ud
+            py = by + py + t12 * cx + t22 * cy + A23 * ud
+            pz = pz + e13 * cx + e23 * cy + A33 * ud + rx * py - ry * px
+            t13 = e13 - ry * t11 + rx * t12
+            t23 = e23 - ry * t12 + rx * t22
+            t33 = f - ry * (e13 + t13) + rx * (e23 + t23)
+        return factors, a, v, Vx, Vy
+
+    @staticmethod
+    def _given(ddq) -> list:
+        """Given joint accelerations as the factors of a stage (_stage): (0, ..., 0, qddot_i)."""
+        return [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, a) for a in reversed(ddq)]
 
     def plant_rates(self, q, dq, tau, stage=None):
         """(qddot, V_x, V_y, qdot) of the plant: the right-hand side of its RK4 (see
         _articulated), d/dt (q, qdot, ^{B_i}P_x, ^{B_i}P_y) = (qdot, qddot, V_x, V_y), at (q,
         qdot) or at the RK4 ``stage`` = (kq, ka, c): (q + c kq, qdot + c ka)."""
-        return self._articulated(q, dq, tau, signals=False, stage=stage)
+        kq, ka, step = stage if stage is not None else (dq, None, 0.0)   # x + 0.0 y = x for finite y
+        factors, _, v, Vx, Vy = self._stage(q, dq, tau, step, kq, self._at_rest if ka is None else self._given(ka))
+        return self._accelerations(factors), Vx, Vy, v
+
+    def _accelerations(self, factors) -> list:
+        """The accelerations pass alone (as _stage runs it): qddot from a stage's factors."""
+        ddq = []
+        ax, ay, aw = 0.0, self.g, 0.0
+        for rx, ry, cx, cy, k1, k2, k3, ud in reversed(factors):
+            ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+            dd = ud - (k1 * ax + k2 * ay + k3 * aw)
+            aw += dd
+            ddq.append(dd)
+        return ddq
 
     def plant_step(self, q, dq, P, tau, step, h_max, rates=None, torque=None, t=0.0):
         """The plant's state (q, qdot, ^{B_i}P as three lists) after ``step`` with tau held, or
         with ``torque(s)`` the torque at time s in [t, t + step] (the input derivatives a master
         gave; torque(t) is tau): classical RK4 in ceil(step/h_max) substeps on
         :meth:`plant_rates` (stage times as :func:`robomodels.integrate.rk4`'s); ``rates`` are the
-        rates at (q, qdot, tau) if known (the first stage). The same arithmetic as
-        :func:`robomodels.integrate.rk4` on the flat state (q, qdot, P_x, P_y), written out
-        here because P is needed by no stage, only its rate V is summed, and the stages hand
-        lists of n from one recursion to the next (measured: the generic rk4 with its list
-        comprehensions over the whole state and the flat state's slicing cost 1.4 us a link
-        and step, this 0.6). The angular component P_phi integrates omega_i = qdot_1 + ... +
+        rates at (q, qdot, tau) if known (the first stage; else the first stage reuses what
+        :meth:`plant_outputs` computed at this (q, qdot), if that was the last evaluation).
+        The same arithmetic as :func:`robomodels.integrate.rk4` on the flat state (q, qdot,
+        P_x, P_y), written out here because P is needed by no stage, only its rate V is
+        summed, and the stages hand their factors from one recursion to the next (comment
+        above _articulated). The angular component P_phi integrates omega_i = qdot_1 + ... +
         qdot_i from theta_i(0), so it is theta_i = q_1 + ... + q_i (RK4 is linear in the
         rates): the running sum of q, not a fifth RK4 sum."""
         Px, Py, _ = P
         n_sub = substeps(step, h_max)
         h = step / n_sub
         half, sixth = 0.5 * h, h / 6.0
-        f = self.plant_rates
+        stage, g, memo = self._stage, self.g, self._memo
         tau_1 = tau_2 = tau_4 = tau
         for k in range(n_sub):
             if torque is not None:
                 tk = t + k * h
                 tau_1, tau_2, tau_4 = torque(tk), torque(tk + half), torque(tk + h)
-            a1, X1, Y1 = rates[:3] if (rates is not None and k == 0) else f(q, dq, tau_1)[:3]
-            a2, X2, Y2, v2 = f(q, dq, tau_2, (dq, a1, half))
-            a3, X3, Y3, v3 = f(q, dq, tau_2, (v2, a2, half))
-            a4, X4, Y4, v4 = f(q, dq, tau_4, (v3, a3, h))
-            q = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(q, dq, v2, v3, v4)]
-            dq = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(dq, a1, a2, a3, a4)]
-            Px = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(Px, X1, X2, X3, X4)]
-            Py = [x + sixth * (b1 + 2.0 * (b2 + b3) + b4) for x, b1, b2, b3, b4 in zip(Py, Y1, Y2, Y3, Y4)]
+            if k == 0 and rates is not None:
+                f1, (_, X1, Y1) = self._given(rates[0]), rates[:3]
+            elif k == 0 and memo is not None and memo[0] == q and memo[1] == dq:
+                f1, X1, Y1 = self._bias(memo[2], memo[3], tau_1), memo[4][0], memo[4][1]
+            else:
+                f1, _, _, X1, Y1 = stage(q, dq, tau_1, 0.0, dq, self._at_rest)
+            f2, a1, v2, X2, Y2 = stage(q, dq, tau_2, half, dq, f1)
+            f3, a2, v3, X3, Y3 = stage(q, dq, tau_2, half, v2, f2)
+            f4, a3, v4, X4, Y4 = stage(q, dq, tau_4, h, v3, f3)
+            # the fourth stage's accelerations pass with the RK4 combination
+            q_new, dq_new, Px_new, Py_new = [], [], [], []
+            ax, ay, aw = 0.0, g, 0.0
+            for ((rx, ry, cx, cy, k1, k2, k3, ud), x, b1, b2, b3, b4, c1, c2, c3, px, x1, x2, x3, x4,
+                 py, y1, y2, y3, y4) in zip(reversed(f4), q, dq, v2, v3, v4, a1, a2, a3,
+                                            Px, X1, X2, X3, X4, Py, Y1, Y2, Y3, Y4):
+                ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+                c4 = ud - (k1 * ax + k2 * ay + k3 * aw)
+                aw += c4
+                q_new.append(x + sixth * (b1 + 2.0 * (b2 + b3) + b4))
+                dq_new.append(b1 + sixth * (c1 + 2.0 * (c2 + c3) + c4))
+                Px_new.append(px + sixth * (x1 + 2.0 * (x2 + x3) + x4))
+                Py_new.append(py + sixth * (y1 + 2.0 * (y2 + y3) + y4))
+            q, dq, Px, Py = q_new, dq_new, Px_new, Py_new
         return q, dq, (Px, Py, list(accumulate(q)))
 
     def plant_outputs(self, q, dq, tau):
         """(qddot, V, F*, tau_a, state) of the plant on floats (V, F* as three lists each:
         x, y, omega / x, y, m); ``state`` serves :meth:`plant_outputs_at` for another tau at
         the same (q, dq)."""
-        ddq, V, F_star, tau_a, _, factors = self._articulated(q, dq, tau)
-        return ddq, V, F_star, tau_a, (tau, ddq, V, F_star, factors)
+        ddq, V, F_star, tau_a, _ = self._articulated(q, dq, tau)
+        return ddq, V, F_star, tau_a, self._memo
 
     def plant_outputs_at(self, state, tau):
         """:meth:`plant_outputs` for a new tau at the (q, dq) of ``state`` (an earlier result):
-        qddot and F* are affine in tau, so they are the earlier ones plus the response to the
-        change of tau alone, (M(q) + I_m)^-1 dtau by the recursion of _articulated at zero
-        velocities and gravity with its articulated inertias (``factors``, which depend on q
-        only): a third of the cost of a new recursion."""
-        tau_0, ddq_0, V, (Fx_0, Fy_0, Fm_0), factors = state
-        kin, inward = factors
-        n = self.n
-        us = [0.0] * n
-        px = py = pz = 0.0
-        for i in range(n - 1, -1, -1):
-            k1, k2, k3, _, _ = inward[i]
-            u = us[i] = tau[i] - tau_0[i] - pz
-            if not i:
-                break
-            rx, ry = kin[i][0], kin[i][1]
-            px, py, pz = px + k1 * u, py + k2 * u, pz + k3 * u
-            pz += rx * py - ry * px
-        ddq, Fx, Fy, Fm, tau_a = [], [], [], [], []
-        ax = ay = aw = 0.0
-        for ((rx, ry, _, _, mls, mlc, _, _, _, c, s, friction), (k1, k2, k3, _, D), u, dd_0, (m, _, J, Im, _, _, _), t,
-             fx_0, fy_0, fm_0) in zip(kin, inward, us, ddq_0, self._plant_links, tau, Fx_0, Fy_0, Fm_0):
-            ax, ay = ax - aw * ry, ay + aw * rx
-            d = u / D - (k1 * ax + k2 * ay + k3 * aw)
-            aw += d
-            dd = dd_0 + d
-            ddq.append(dd)
-            fx = m * ax - mls * aw           # M_W,i times the change of a_i (no velocity terms)
-            fy = m * ay + mlc * aw
-            Fx.append(fx_0 + (c * fx + s * fy))
-            Fy.append(fy_0 + (c * fy - s * fx))
-            Fm.append(fm_0 + (mlc * ay - mls * ax + J * aw))
-            tau_a.append(t - Im * dd - friction)
-        F_star = (Fx, Fy, Fm)
-        return ddq, V, F_star, tau_a, (tau, ddq, V, F_star, factors)
+        only the part of the recursion that depends on tau (_bias, and the accelerations
+        pass) is run again, over the q, qdot-dependent part ``state`` kept; the same
+        operations as a new recursion, at about a third of its cost."""
+        ddq, V, F_star, tau_a, _ = self._signals(state, tau)
+        return ddq, V, F_star, tau_a, state
 
     def plant_signals(self, q, dq, tau) -> dict:
         """Everything the plant outputs at one instant, as numpy arrays.
@@ -521,10 +612,10 @@ class Chain:
         joint actuation torques ``tau_a`` (14).
         """
         q, dq, tau = (np.asarray(x, dtype=float).tolist() for x in (q, dq, tau))
-        ddq, V, F_star, tau_a, accelerations, (kin, _) = self._articulated(q, dq, tau)
+        ddq, V, F_star, tau_a, accelerations = self._articulated(q, dq, tau)
         # d/dt of the {B_i} components: R^T (a_i - (0, g)) + omega_i (v_y, -v_x)
         dV = []
-        for (*_, c, s, _), (ax, ay, aw), vx, vy, w in zip(kin, accelerations, *V):
+        for (*_, c, s), (ax, ay, aw), vx, vy, w in zip(self._memo[2], accelerations, *V):
             ay -= self.g
             dV.append((c * ax + s * ay + w * vy, c * ay - s * ax - w * vx, aw))
         return {"ddq": np.array(ddq), "V": np.array(V).T, "dV": np.array(dV),

@@ -436,8 +436,8 @@ def test_observer_kernel_is_the_integrator_on_the_rates(method, moving, g):
 
 
 def test_plant_torque_response_is_a_new_recursion():
-    """plant_outputs_at (the earlier recursion plus the response to the change of tau) is
-    plant_outputs at the new tau."""
+    """plant_outputs_at (the tau-dependent part of the recursion over the q, qdot-dependent
+    part an earlier one kept) is plant_outputs at the new tau, to the last bit."""
     n = 6
     rng = np.random.default_rng(5)
     chain = random_chain(n, rng)
@@ -445,8 +445,8 @@ def test_plant_torque_response_is_a_new_recursion():
     tau_1, tau_2 = rng.normal(0, 10, n).tolist(), rng.normal(0, 10, n).tolist()
     direct = chain.plant_outputs(q, dq, tau_2)
     via = chain.plant_outputs_at(chain.plant_outputs(q, dq, tau_1)[4], tau_2)
-    for a, b in zip(direct[:4], via[:4]):
-        np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11)
+    assert via[:4] == direct[:4]
+    assert via[0] != chain.plant_outputs(q, dq, tau_1)[0]
 
 
 @pytest.mark.parametrize("h_int", [2e-3, 7e-4])
@@ -466,7 +466,12 @@ def test_plant_step_is_rk4_on_the_flat_state(h_int):
         return x[n:2 * n] + ddq + Vx + Vy
 
     expected = rk4(rates, 0.0, q + dq + P[0] + P[1], H, h_int)
-    for first in (None, chain.plant_rates(q, dq, tau)):
+    # the first stage: given, from scratch, or over what plant_outputs at this (q, qdot) left
+    # (for another tau, as the controller sets a new one after the outputs were read)
+    for first, outputs_at in ((None, None), (chain.plant_rates(q, dq, tau), None),
+                              (None, (q, dq, [2.0 * t for t in tau])), (None, (dq, q, tau))):
+        if outputs_at is not None:
+            chain.plant_outputs(*outputs_at)
         q1, dq1, P1 = chain.plant_step(q, dq, P, tau, H, h_int, first)
         assert q1 + dq1 + P1[0] + P1[1] == expected
     assert expected[:n] != q
