@@ -810,23 +810,50 @@ class Chain:
         stand-ins for F* and tau_a (see :func:`control`). Gravity: d/dt ^{B_0}V_r starts from the base's
         upward acceleration g (see _articulated), so M_B times the carried acceleration is
         M_B d/dt V_r + G_B of (32).
+
+        Two loops over the links: base to tip (29), the outward recursion (30), (31) as
+        :meth:`_outward` and (32) link by link; tip to base the backward recursion (33) as
+        :meth:`_backward` and the joint law (38) joint by joint (the same operations as those
+        methods, to the bit; measured from n = 2 to 16: 1.41 us a link as seven passes, one per
+        quantity, 1.22 as two, and 2 us less for every n).
         """
-        cs = _cos_sin(q)
-        dq_r = [a + l * (b - c) for a, l, b, c in zip(dq_d, lam, q_d, q_hat)]        # (29)
-        ddq_r = [a + l * (b - c) for a, l, b, c in zip(ddq_d, lam, dq_d, dq_hat)]
-        V_r, A_r = self._outward(cs, dq_r, ddq_r, dq_hat, (0.0, self.g, 0.0))          # (30), (31)
-        F_r_star, F_ff = [], []
-        for (vx, vy, w), (ax, ay, aw), (m, ml, J, _, _, _), hx, hy, hw, K in zip(V_r, A_r, self._dynamics, *V_hat, K_B):
-            hwvx = hw * vx                             # C_B(omega_hat) V_r
+        cos, sin, tanh = math.cos, math.sin, math.tanh
+        dq_r, ddq_r, V_r, A_r, F_r_star, F_ff, joints = [], [], [], [], [], [], []
+        vx = vy = w = 0.0
+        ax, ay, aw = 0.0, self.g, 0.0          # d/dt ^{B_0}V_r: the base's upward g
+        for (m, ml, J, Im, Fc, idqc), lp, la, K, kk, qi, qh, dh, hx, hy, hw, qd, dqd, ddqd in zip(
+                self._dynamics, self._l_prev, lam, K_B, k, q, q_hat, dq_hat, *V_hat, q_d, dq_d, ddq_d):
+            dr = dqd + la * (qd - qh)                                   # (29)
+            ddr = ddqd + la * (dqd - dh)
+            dq_r.append(dr)
+            ddq_r.append(ddr)
+            c, s = cos(qi), sin(qi)
+            x = c * vx + s * vy + lp * s * w                            # (30), (31)
+            y = c * vy - s * vx + lp * c * w
+            ax, ay = (c * ax + s * ay + lp * s * aw + dh * y,            # d/dt, qdot_hat for qdot
+                      c * ay - s * ax + lp * c * aw - dh * x)
+            aw += ddr
+            vx, vy, w = x, y, w + dr
+            V_r.append((vx, vy, w))
+            A_r.append((ax, ay, aw))
+            hwvx = hw * vx                                              # C_B(omega_hat) V_r
             fx, fy, fm = (m * ax - hw * (m * vy + ml * w), m * ay + ml * aw + m * hwvx, ml * ay + J * aw + ml * hwvx)
             F_ff.append((fx, fy, fm))
-            F_r_star.append((fx + K * (vx - hx), fy + K * (vy - hy), fm + K * (w - hw)))   # (32)
-        F_r = self._backward(cs, F_r_star)                                              # (33)
-        tau_a_r = [f[2] for f in F_r]                                                  # (38a)
-        tau = [Im * ddr + Fc * math.tanh(dr * idqc) + ta + kk * (dr - dh)                # (38b)
-               for (_, _, _, Im, Fc, idqc), ddr, dr, ta, kk, dh in zip(self._dynamics, ddq_r, dq_r,
-                                                                       tau_a_r, k, dq_hat)]
-        tau_a_cmd = [ta + kk * (dr - dh) for ta, kk, dr, dh in zip(tau_a_r, k, dq_r, dq_hat)]   # (15) at qddot_r, qdot_r
+            fx, fy, fm = fx + K * (vx - hx), fy + K * (vy - hy), fm + K * (w - hw)   # (32)
+            F_r_star.append((fx, fy, fm))
+            joints.append((fx, fy, fm, c, s, lp, Im * ddr + Fc * tanh(dr * idqc), kk * (dr - dh)))
+        F_r, tau, tau_a_r, tau_a_cmd = [], [], [], []
+        fx = fy = mz = 0.0
+        for sx, sy, sz, c, s, lp, joint, feedback in reversed(joints):
+            fx, fy, mz = sx + fx, sy + fy, sz + mz                      # (33)
+            F_r.append((fx, fy, mz))
+            tau_a_r.append(mz)                                          # (38a)
+            tau.append(joint + mz + feedback)                           # (38b)
+            tau_a_cmd.append(mz + feedback)                             # (15) at qddot_r, qdot_r
+            fx, fy = c * fx - s * fy, s * fx + c * fy                   # ^{B_{i-1}}U_{B_i} F_i ...
+            mz += lp * fy                                               # ... with the moment about joint i-1
+        for tip_first in (F_r, tau, tau_a_r, tau_a_cmd):
+            tip_first.reverse()
         return tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r, F_ff, tau_a_cmd
 
 
