@@ -687,19 +687,30 @@ class Chain:
         coefficients and 3.5 us with the rate as a local function), the same method as
         :func:`robomodels.integrate.rk4` (tests/test_vdc_model.py compares them).
         """
-        joints, links = gains
         mid = 0.5 * step
         tanh, sin, cos, g = math.tanh, math.sin, math.cos, self.g
         rk4 = method == "rk4"
         n_sub = substeps(step, h_max) if rk4 else 1
         h = step / n_sub
         half, sixth = 0.5 * h, h / 6.0
-        q_hat_0, z_0, Phx_0, Phy_0, Phw_0, Zx_0, Zy_0, Zw_0 = x
-        q_hat, z = [], []
-        for (L, ell, fc, idqc, iIm), qh, zi, qm, vm, ti, tai in zip(joints, q_hat_0, z_0, q, q_rate, tau, tau_a):
+        q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw = [], [], [], [], [], [], [], []
+        theta = 0.0
+        # joint i's observer (25) and link i's (17) in one loop (two loops, one over the
+        # joints and one over the links, cost 0.15 us a link more: loop and zip overhead)
+        for ((L, ell, fc, idqc, iIm), (Kx, Kyy, Kyw, Kww, ix, iy, iyw, iw, l), qh, zi, qm, vm, ti, tai,
+             px, py, pw, zx, zy, zw, Px, Py, Pw, ux, uy, uw, Fx, Fy, Fw) in zip(
+                *gains, *x[:2], q, q_rate, tau, tau_a, *x[2:], *P, *P_rate, *F_star):
             e = qh - qm                                     # vm: qdot of the measurement
             v = zi - L * e                                  # (25a)
             c0 = (ti - tai) * iIm + L * vm                  # (25b) with (25a): v' = c0 - fc tanh(v/dq_c) - ell e - L v
+            theta += qm + mid * vm
+            ex, ey, ew = px - Px, py - Py, pw - Pw          # u.: P' of the measurement
+            vx = zx - Kx * ex                               # (17a)
+            vy = zy - (Kyy * ey + Kyw * ew)
+            vw = zw - (Kyw * ey + Kww * ew)
+            cx = ix * Fx - g * sin(theta) + Kx * ux         # M_B^-1 (F* - G_B) + K P'
+            cy = iy * Fy + iyw * Fw - g * cos(theta) + (Kyy * uy + Kyw * uw)
+            cw = iyw * Fy + iw * Fw + (Kyw * uy + Kww * uw)
             if rk4:
                 for _ in range(n_sub):
                     a1 = c0 - fc * tanh(v * idqc) - ell * e - L * v
@@ -711,24 +722,7 @@ class Chain:
                     a4 = c0 - fc * tanh(v4 * idqc) - ell * e4 - L * v4
                     e += sixth * (v + 2.0 * (v2 + v3) + v4 - 6.0 * vm)
                     v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
-            else:
-                e, v = e + h * (v - vm), v + h * (c0 - fc * tanh(v * idqc) - ell * e - L * v)
-            q_hat.append(e + (qm + step * vm))
-            z.append(v + L * e)
-        Phx, Phy, Phw, Zx, Zy, Zw = [], [], [], [], [], []
-        theta = 0.0
-        for ((Kx, Kyy, Kyw, Kww, ix, iy, iyw, iw, l), qm, vm, px, py, pw, zx, zy, zw, Px, Py, Pw, ux, uy, uw,
-             Fx, Fy, Fw) in zip(links, q, q_rate, Phx_0, Phy_0, Phw_0, Zx_0, Zy_0, Zw_0, *P, *P_rate, *F_star):
-            theta += qm + mid * vm
-            ex, ey, ew = px - Px, py - Py, pw - Pw          # u.: P' of the measurement
-            vx = zx - Kx * ex                               # (17a)
-            vy = zy - (Kyy * ey + Kyw * ew)
-            vw = zw - (Kyw * ey + Kww * ew)
-            cx = ix * Fx - g * sin(theta) + Kx * ux         # M_B^-1 (F* - G_B) + K P'
-            cy = iy * Fy + iyw * Fw - g * cos(theta) + (Kyy * uy + Kyw * uw)
-            cw = iyw * Fy + iw * Fw + (Kyw * uy + Kww * uw)
-            if rk4:                                         # V_hat' = c + omega (v_y + l omega, -v_x, 0) - K V_hat
-                for _ in range(n_sub):
+                    # V_hat' = c + omega (v_y + l omega, -v_x, 0) - K V_hat
                     ax1 = cx + vw * (vy + l * vw) - Kx * vx
                     ay1 = cy - vw * vx - (Kyy * vy + Kyw * vw)
                     aw1 = cw - (Kyw * vy + Kww * vw)
@@ -751,10 +745,13 @@ class Chain:
                     vy += sixth * (ay1 + 2.0 * (ay2 + ay3) + ay4)
                     vw += sixth * (aw1 + 2.0 * (aw2 + aw3) + aw4)
             else:
+                e, v = e + h * (v - vm), v + h * (c0 - fc * tanh(v * idqc) - ell * e - L * v)
                 px, py, pw, vx, vy, vw = (px + h * vx, py + h * vy, pw + h * vw,
                                           vx + h * (cx + vw * (vy + l * vw) - Kx * vx),
                                           vy + h * (cy - vw * vx - (Kyy * vy + Kyw * vw)),
                                           vw + h * (cw - (Kyw * vy + Kww * vw)))
+            q_hat.append(e + (qm + step * vm))
+            z.append(v + L * e)
             ex, ey, ew = px - (Px + step * ux), py - (Py + step * uy), pw - (Pw + step * uw)
             Phx.append(px)
             Phy.append(py)
@@ -767,11 +764,10 @@ class Chain:
     def observer_outputs_of(self, x, q, P, gains):
         """(qdot_hat (25a), V_hat (17a) as three lists) from the observer state and the
         measured q, P (three lists)."""
-        joints, links = gains
-        q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw = x
-        dq_hat = [zi - joint[0] * (qh - qm) for joint, qh, zi, qm in zip(joints, q_hat, z, q)]
-        Vx, Vy, Vw = [], [], []
-        for (Kx, Kyy, Kyw, Kww, *_), px, py, pw, zx, zy, zw, Px, Py, Pw in zip(links, Phx, Phy, Phw, Zx, Zy, Zw, *P):
+        dq_hat, Vx, Vy, Vw = [], [], [], []
+        for (L, _, _, _, _), (Kx, Kyy, Kyw, Kww, _, _, _, _, _), qh, zi, px, py, pw, zx, zy, zw, qm, Px, Py, Pw in zip(
+                *gains, *x, q, *P):
+            dq_hat.append(zi - L * (qh - qm))
             ex, ey, ew = px - Px, py - Py, pw - Pw
             Vx.append(zx - Kx * ex)
             Vy.append(zy - (Kyy * ey + Kyw * ew))

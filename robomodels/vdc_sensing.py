@@ -47,23 +47,34 @@ def joint_positions(l, q) -> tuple[list, list, list]:
     return xs, ys, ths
 
 
-def _chord(start, end) -> tuple[list, list, list]:
-    """The change of ^{B_i}P along the chord between two joint_positions() results."""
-    xa, ya, ta = start
-    xb, yb, tb = end
-    dx, dy = [], []
-    for i in range(len(xa)):
-        mid = 0.5 * (ta[i] + tb[i])
-        c, s = math.cos(mid), math.sin(mid)
-        ex, ey = xb[i] - xa[i], yb[i] - ya[i]
-        dx.append(c * ex + s * ey)           # R(theta_bar)^T (p_b - p_a)
-        dy.append(-s * ex + c * ey)
-    return dx, dy, [b - a for a, b in zip(ta, tb)]
+def _moved(l, start, P, q) -> tuple[tuple, tuple]:
+    """(joint_positions(l, q), ^{B_i}P moved from P along the chord from the joint positions
+    ``start`` to those of q): R(theta_bar)^T (p_b - p_a) for the linear components, with
+    theta_bar the mean of the two absolute angles. One loop over the links (measured: a third
+    cheaper than the positions, the chord and the sums as five passes)."""
+    cos, sin = math.cos, math.sin
+    x = y = th = 0.0
+    xs, ys, ths, Px, Py, Pphi = [], [], [], [], [], []
+    for li, qi, xa, ya, ta, px, py, pphi in zip(l, q, *start, *P):
+        th += qi
+        xs.append(x)
+        ys.append(y)
+        ths.append(th)
+        mid = 0.5 * (ta + th)
+        c, s = cos(mid), sin(mid)
+        ex, ey = x - xa, y - ya
+        Px.append(px + (c * ex + s * ey))           # R(theta_bar)^T (p_b - p_a)
+        Py.append(py + (-s * ex + c * ey))
+        Pphi.append(pphi + (th - ta))
+        x += li * cos(th)
+        y += li * sin(th)
+    return (xs, ys, ths), (Px, Py, Pphi)
 
 
 def position_change(l, q_a, q_b) -> tuple[list, list, list]:
     """The change of ^{B_i}P (x, y, angle per link) along the chord q_a -> q_b (module docstring)."""
-    return _chord(joint_positions(l, q_a), joint_positions(l, q_b))
+    zero = [0.0] * len(l)
+    return _moved(l, joint_positions(l, q_a), (zero, zero, zero), q_b)[1]
 
 
 class LinkPositions:
@@ -90,10 +101,7 @@ class LinkPositions:
         asked = self._asked
         if asked is not None and asked[0] == q:
             return asked[2]
-        joints = joint_positions(self.l, q)
-        dx, dy, dphi = _chord(self._joints, joints)
-        Px, Py, Pphi = self.P
-        P = ([a + b for a, b in zip(Px, dx)], [a + b for a, b in zip(Py, dy)], [a + b for a, b in zip(Pphi, dphi)])
+        joints, P = _moved(self.l, self._joints, self.P, q)
         self._asked = (list(q), joints, P)
         return P
 
