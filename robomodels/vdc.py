@@ -342,7 +342,8 @@ class Chain:
     #   loop and its per-link tuple unpacking saved a stage; the four list comprehensions
     #   of the combination were ~1 us a link and step).
     # A pass hands the next its per-link values as one tuple per link (packing and unpacking
-    # costs less than a list per quantity).
+    # costs less than a list per quantity); c_i and b_i travel negated (ncx, ncy, nbx, nby):
+    # the same bits (negation is exact) with three float operations less a link and pass.
 
     def _articulated(self, q, dq, tau):
         """Joint accelerations of the link-level model by the articulated-body recursion, O(n),
@@ -384,8 +385,8 @@ class Chain:
             Vx.append(c * vx + s * vy)                                 # ^{B_i}V (8)
             Vy.append(c * vy - s * vx)
             Vw.append(w)
-            b = -ml * w * w
-            kin.append((rx, ry, -w2 * rx, -w2 * ry, ml * s, ml * c, b * c, b * s,
+            b = ml * w * w
+            kin.append((rx, ry, w2 * rx, w2 * ry, ml * s, ml * c, b * c, b * s,
                         Fc * tanh(d * idqc), c, s))                    # f_c,i (15)
             rx, ry = l * c, l * s
         memo = self._memo = (q[:], dq[:], kin, self._inertia(kin), (Vx, Vy, Vw))
@@ -427,13 +428,13 @@ class Chain:
         first: (r_x, r_y, c_x, c_y, h / D, u / D)."""
         px = py = pz = 0.0
         factors = []
-        for (rx, ry, cx, cy, _, _, bx, by, friction, _, _), (D, k1, k2, k3, A13, A23, A33, t11, t12, t22, e13, e23), \
+        for (rx, ry, ncx, ncy, _, _, nbx, nby, friction, _, _), (D, k1, k2, k3, A13, A23, A33, t11, t12, t22, e13, e23), \
                 ti in zip(reversed(kin), inertia, reversed(tau)):
             ud = (ti - friction - pz) / D                       # u_i / D_i
-            factors.append((rx, ry, cx, cy, k1, k2, k3, ud))
-            px = bx + px + t11 * cx + t12 * cy + A13 * ud
-            py = by + py + t12 * cx + t22 * cy + A23 * ud
-            pz = pz + e13 * cx + e23 * cy + A33 * ud + rx * py - ry * px
+            factors.append((rx, ry, ncx, ncy, k1, k2, k3, ud))
+            px = px - nbx - t11 * ncx - t12 * ncy + A13 * ud
+            py = py - nby - t12 * ncx - t22 * ncy + A23 * ud
+            pz = pz - e13 * ncx - e23 * ncy + A33 * ud + rx * py - ry * px
         return factors
 
     def _signals(self, memo, tau):
@@ -446,15 +447,15 @@ class Chain:
         # qddot_i - f_c,i(qdot_i), which is z_tau^T ^{B_i}F (14)
         ddq, Fx, Fy, Fm, tau_a, accelerations = [], [], [], [], [], []
         ax, ay, aw = 0.0, self.g, 0.0
-        for (_, _, _, _, mls, mlc, bx, by, friction, c, s), (rx, ry, cx, cy, k1, k2, k3, ud), \
+        for (_, _, _, _, mls, mlc, nbx, nby, friction, c, s), (rx, ry, ncx, ncy, k1, k2, k3, ud), \
                 (m, _, J, Im, _, _, _), t in zip(kin, reversed(factors), self._plant_links, tau):
-            ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+            ax, ay = ax - aw * ry - ncx, ay + aw * rx - ncy
             dd = ud - (k1 * ax + k2 * ay + k3 * aw)
             aw += dd
             ddq.append(dd)
             accelerations.append((ax, ay, aw))
-            fx = m * ax - mls * aw + bx
-            fy = m * ay + mlc * aw + by
+            fx = m * ax - mls * aw - nbx
+            fy = m * ay + mlc * aw - nby
             Fx.append(c * fx + s * fy)
             Fy.append(c * fy - s * fx)
             Fm.append(mlc * ay - mls * ax + J * aw)
@@ -471,9 +472,9 @@ class Chain:
         kin, Vx, Vy, v, a = [], [], [], [], []
         vx = vy = w = theta = rx = ry = 0.0
         ax, ay, aw = 0.0, self.g, 0.0
-        for (m, ml, J, Im, Fc, idqc, l), qi, d, vi, ti, (prx, pry, pcx, pcy, k1, k2, k3, ud) in zip(
+        for (m, ml, J, Im, Fc, idqc, l), qi, d, vi, ti, (prx, pry, pncx, pncy, k1, k2, k3, ud) in zip(
                 self._plant_links, q, dq, kq, tau, reversed(previous)):
-            ax, ay = ax - aw * pry + pcx, ay + aw * prx + pcy          # the previous stage's a_i
+            ax, ay = ax - aw * pry - pncx, ay + aw * prx - pncy        # the previous stage's a_i
             dd = ud - (k1 * ax + k2 * ay + k3 * aw)
             aw += dd
             a.append(dd)
@@ -486,13 +487,13 @@ class Chain:
             c, s = cos(theta), sin(theta)
             Vx.append(c * vx + s * vy)                                 # ^{B_i}V (8)
             Vy.append(c * vy - s * vx)
-            b = -ml * w * w
-            kin.append((rx, ry, -w2 * rx, -w2 * ry, ml * s, ml * c, b * c, b * s, ti - Fc * tanh(d * idqc)))
+            b = ml * w * w
+            kin.append((rx, ry, w2 * rx, w2 * ry, ml * s, ml * c, b * c, b * s, ti - Fc * tanh(d * idqc)))
             rx, ry = l * c, l * s
         # inward: _inertia and _bias in one loop, operation for operation
         t11 = t12 = t13 = t22 = t23 = t33 = px = py = pz = 0.0
         factors = []
-        for (rx, ry, cx, cy, mls, mlc, bx, by, u0), (m, J, Im) in zip(reversed(kin), self._inertias_tip_first):
+        for (rx, ry, ncx, ncy, mls, mlc, nbx, nby, u0), (m, J, Im) in zip(reversed(kin), self._inertias_tip_first):
             A11 = m + t11
             A13 = t13 - mls
             A22 = m + t22
@@ -503,15 +504,15 @@ class Chain:
                 raise _joint_failure(self.n - 1 - len(factors))
             k1, k2, k3 = A13 / D, A23 / D, A33 / D
             ud = (u0 - pz) / D
-            factors.append((rx, ry, cx, cy, k1, k2, k3, ud))
+            factors.append((rx, ry, ncx, ncy, k1, k2, k3, ud))
             t11 = A11 - k1 * A13
             t12 = t12 - k1 * A23
             t22 = A22 - k2 * A23
             r = Im / D
             e13, e23, f = A13 * r, A23 * r, A33 * r
-            px = bx + px + t11 * cx + t12 * cy + A13 * ud
-            py = by + py + t12 * cx + t22 * cy + A23 * ud
-            pz = pz + e13 * cx + e23 * cy + A33 * ud + rx * py - ry * px
+            px = px - nbx - t11 * ncx - t12 * ncy + A13 * ud
+            py = py - nby - t12 * ncx - t22 * ncy + A23 * ud
+            pz = pz - e13 * ncx - e23 * ncy + A33 * ud + rx * py - ry * px
             t13 = e13 - ry * t11 + rx * t12
             t23 = e23 - ry * t12 + rx * t22
             t33 = f - ry * (e13 + t13) + rx * (e23 + t23)
@@ -534,8 +535,8 @@ class Chain:
         """The accelerations pass alone (as _stage runs it): qddot from a stage's factors."""
         ddq = []
         ax, ay, aw = 0.0, self.g, 0.0
-        for rx, ry, cx, cy, k1, k2, k3, ud in reversed(factors):
-            ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+        for rx, ry, ncx, ncy, k1, k2, k3, ud in reversed(factors):
+            ax, ay = ax - aw * ry - ncx, ay + aw * rx - ncy
             dd = ud - (k1 * ax + k2 * ay + k3 * aw)
             aw += dd
             ddq.append(dd)
@@ -576,10 +577,10 @@ class Chain:
             # the fourth stage's accelerations pass with the RK4 combination
             q_new, dq_new, Px_new, Py_new = [], [], [], []
             ax, ay, aw = 0.0, g, 0.0
-            for ((rx, ry, cx, cy, k1, k2, k3, ud), x, b1, b2, b3, b4, c1, c2, c3, px, x1, x2, x3, x4,
+            for ((rx, ry, ncx, ncy, k1, k2, k3, ud), x, b1, b2, b3, b4, c1, c2, c3, px, x1, x2, x3, x4,
                  py, y1, y2, y3, y4) in zip(reversed(f4), q, dq, v2, v3, v4, a1, a2, a3,
                                             Px, X1, X2, X3, X4, Py, Y1, Y2, Y3, Y4):
-                ax, ay = ax - aw * ry + cx, ay + aw * rx + cy
+                ax, ay = ax - aw * ry - ncx, ay + aw * rx - ncy
                 c4 = ud - (k1 * ax + k2 * ay + k3 * aw)
                 aw += c4
                 q_new.append(x + sixth * (b1 + 2.0 * (b2 + b3) + b4))
