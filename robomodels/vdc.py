@@ -825,10 +825,11 @@ class Chain:
             dq_r.append(dr)
             ddq_r.append(ddr)
             c, s = cos(qi), sin(qi)
-            x = c * vx + s * vy + lp * s * w                            # (30), (31)
-            y = c * vy - s * vx + lp * c * w
-            ax, ay = (c * ax + s * ay + lp * s * aw + dh * y,            # d/dt, qdot_hat for qdot
-                      c * ay - s * ax + lp * c * aw - dh * x)
+            lps, lpc = lp * s, lp * c
+            x = c * vx + s * vy + lps * w                               # (30), (31)
+            y = c * vy - s * vx + lpc * w
+            ax, ay = (c * ax + s * ay + lps * aw + dh * y,               # d/dt, qdot_hat for qdot
+                      c * ay - s * ax + lpc * aw - dh * x)
             aw += ddr
             vx, vy, w = x, y, w + dr
             V_r.append((vx, vy, w))
