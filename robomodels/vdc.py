@@ -335,12 +335,13 @@ class Chain:
     #   same state). Both are the same operations as a full recursion (_stage's inward pass
     #   is _inertia and _bias written as one loop, operation for operation), so a result
     #   does not depend on whether the memo was there, i.e. on whether a host read the
-    #   outputs before stepping (tests/test_vdc_model.py checks the bits).
+    #   outputs before stepping (tests/test_vdc_model.py checks the bits). Measured: _bias
+    #   0.32 us a link, a full stage 1.26.
     # * each stage's last pass (the accelerations) goes base to tip, as does the next stage's
     #   first, and link i's stage state needs only link i's acceleration: _stage runs the
-    #   two as one loop, and plant_step the fourth stage's with the RK4 combination (one
-    #   loop and its per-link tuple unpacking saved a stage; the four list comprehensions
-    #   of the combination were ~1 us a link and step).
+    #   two as one loop, and plant_step the fourth stage's with the RK4 combination (at
+    #   n = 16: 8.0 us against 9.1 for that pass and four list comprehensions).
+    # Together, the outputs and a step after them: 8.4 -> 7.0 us a link (n = 2 to 16).
     # A pass hands the next its per-link values as one tuple per link (packing and unpacking
     # costs less than a list per quantity); c_i and b_i travel negated (ncx, ncy, nbx, nby):
     # the same bits (negation is exact) with three float operations less a link and pass.
