@@ -41,6 +41,7 @@ FEEDFORWARD_INPUTS = REFERENCE + ("q", "q_hat", "dq_hat", "V_hat_omega")   # wha
 
 class VDCController(RobotFmu):
     role = "controller"
+    memoryless = True      # a static law (module docstring)
     study = "robomodels.vdc_study:VDCControllerStudy"
     description = ("Virtual decomposition control with decentralized velocity observers "
                    "(Humaloja et al., (29)-(33), (37)-(38)) for a planar n-link chain: required "

@@ -32,5 +32,5 @@ class HighGainObserver(ObserverFmu):
         self.q_hat[:] = self.state[:N]
         self.dq_hat[:] = self.state[N:]
 
-    def rate(self, t, x_hat):
-        return high_gain.state_rate_of(self.model, self.k1, self.k2, x_hat, self.held_q, self.held_tau)
+    def rate(self, t, x_hat, inputs):
+        return high_gain.state_rate_of(self.model, self.k1, self.k2, x_hat, inputs)

@@ -33,5 +33,5 @@ class ReducedOrderObserver(ObserverFmu):
         self.q_hat[:] = self.q
         self.dq_hat[:] = reduced_order.velocity_estimate_of(self.design, self.state, self.q)
 
-    def rate(self, t, z):
-        return reduced_order.z_rate_of(self.design, self.model, z, self.held_q, self.held_tau)
+    def rate(self, t, z, inputs):
+        return reduced_order.z_rate_of(self.design, self.model, z, inputs)

@@ -16,7 +16,7 @@ from robofmu.authoring.khelfi_fmu import declare_robot_model, robot_model_of
 from robofmu.authoring.robot_fmu import RobotFmu
 from robomodels import bn2dof
 from robomodels.errors import require_finite
-from robomodels.integrate import check_step, rk4
+from robomodels.integrate import check_step, rk4_driven
 
 N = bn2dof.N_JOINTS
 STATE_NAMES = [f"q[{i + 1}]" for i in range(N)] + [f"dq[{i + 1}]" for i in range(N)]
@@ -57,18 +57,13 @@ class BN2DoF(RobotFmu):
         q1, q2, dq1, dq2 = self.state
         return {"q": [dq1, dq2], "dq": bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.tau)}
 
-    def rhs(self, t, x):
+    def rate(self, t, x, tau):
         q1, q2, dq1, dq2 = x
-        return [dq1, dq2, *bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.held_tau)]
+        return [dq1, dq2, *bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, tau[0], tau[1])]
 
     def advance(self, t, h):
-        torque = self.step_inputs(("tau",), t)
-        if torque is None:
-            self.held_tau = self.tau[:]
-            rhs = self.rhs
-        else:
-            def rhs(s, x):
-                self.held_tau, = torque(s)
-                return self.rhs(s, x)
-        self.state = rk4(rhs, t, self.state, h, self.h_int)
+        # tau is the only input: the flat input list of input_derivatives() is tau's
+        derivatives = self.input_derivatives()
+        d1, d2 = (None, None) if derivatives is None else derivatives
+        self.state = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau[:], d1, d2)
         require_finite("x", self.state, t + h, STATE_NAMES)

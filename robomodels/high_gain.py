@@ -34,18 +34,20 @@ def gain(theta: float) -> np.ndarray:
     return (np.linalg.solve(gauthier_S(theta), H_JOINT.T)).ravel()
 
 
-def state_rate_of(model: bn2dof.Coefficients, k1: float, k2: float, x_hat, q, tau) -> list[float]:
-    """x_hat' on floats for the stacked estimate x_hat = (q_hat, dq_hat), gain [k1, k2] per joint."""
+def state_rate_of(model: bn2dof.Coefficients, k1: float, k2: float, x_hat, inputs) -> list[float]:
+    """x_hat' on floats for the stacked estimate x_hat = (q_hat, dq_hat), gain [k1, k2] per joint;
+    ``inputs`` = (q1, q2, tau1, tau2), the measurement y and the torque u (the FMU's flat inputs)."""
     q_hat1, q_hat2, dq_hat1, dq_hat2 = x_hat
-    e1, e2 = q_hat1 - q[0], q_hat2 - q[1]  # H x_hat - y
-    a1, a2 = bn2dof.acceleration_of(model, q_hat1, q_hat2, dq_hat1, dq_hat2, tau[0], tau[1])  # f + h u
+    q1, q2, tau1, tau2 = inputs
+    e1, e2 = q_hat1 - q1, q_hat2 - q2  # H x_hat - y
+    a1, a2 = bn2dof.acceleration_of(model, q_hat1, q_hat2, dq_hat1, dq_hat2, tau1, tau2)  # f + h u
     return [dq_hat1 - k1 * e1, dq_hat2 - k1 * e2, a1 - k2 * e1, a2 - k2 * e2]
 
 
 def state_rate(model: bn2dof.Coefficients, k: np.ndarray, x_hat: np.ndarray, q: np.ndarray,
                tau: np.ndarray) -> np.ndarray:
     """x_hat' (arrays), correction gain k = [k1, k2]."""
-    return np.array(state_rate_of(model, float(k[0]), float(k[1]), list(x_hat), list(q), list(tau)))
+    return np.array(state_rate_of(model, float(k[0]), float(k[1]), list(x_hat), [*q, *tau]))
 
 
 # ---------------------------------------------------------------- the hold bias

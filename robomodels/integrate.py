@@ -66,6 +66,41 @@ def rk4(rhs: Rhs, t: float, x, step: float, h_max: float):
     return x
 
 
+def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=None, d2=None) -> list:
+    """Classical RK4 over [t, t+step] in ceil(step/h_max) equal substeps of x' = rate(t, x, u),
+    the inputs u (a flat list of floats) held, or, given their first derivatives ``d1`` (and
+    second ``d2``; None: zero), following the FMI 2 input polynomial u + w (d1 + w d2/2) of
+    :func:`robomodels.holds.taylor` at each stage's offset w from t.
+
+    Written for the FMUs' step, where it runs every communication step: the inputs are
+    evaluated twice a substep (the mid-point serves stages 2 and 3, a substep's end the next
+    one's start), in one comprehension each, and a held input costs nothing over :func:`rk4`.
+    """
+    n = substeps(step, h_max)
+    h = step / n
+    half, sixth = 0.5 * h, h / 6.0
+    start = u
+    for k in range(n):
+        tk = t + k * h
+        if d1 is None:
+            middle = end = u
+        else:
+            w_middle, w_end = k * h + half, (k + 1) * h
+            if d2 is None:
+                middle = [a + w_middle * b for a, b in zip(u, d1)]
+                end = [a + w_end * b for a, b in zip(u, d1)]
+            else:
+                middle = [a + w_middle * (b + w_middle * (0.5 * c)) for a, b, c in zip(u, d1, d2)]
+                end = [a + w_end * (b + w_end * (0.5 * c)) for a, b, c in zip(u, d1, d2)]
+        k1 = rate(tk, x, start)
+        k2 = rate(tk + half, [a + half * b for a, b in zip(x, k1)], middle)
+        k3 = rate(tk + half, [a + half * b for a, b in zip(x, k2)], middle)
+        k4 = rate(tk + h, [a + h * b for a, b in zip(x, k3)], end)
+        x = [a + sixth * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+        start = end
+    return x
+
+
 def euler(rhs: Rhs, t: float, x, step: float):
     """One forward-Euler step per communication step: the discrete-time observer
     as it would run on a controller sampling at 1/step."""

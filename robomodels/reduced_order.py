@@ -86,24 +86,25 @@ def estimate(d: Design, z: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nd
     return q_hat, dq_hat
 
 
-def z_rate_of(d: Design, model: bn2dof.Coefficients, z, q, tau) -> list[float]:
-    """z' of (14) on floats, with g and j of (18), (19) from the observer's own robot model.
+def z_rate_of(d: Design, model: bn2dof.Coefficients, z, inputs) -> list[float]:
+    """z' of (14) on floats, with g and j of (18), (19) from the observer's own robot model;
+    ``inputs`` = (q1, q2, tau1, tau2), the measurement y and the torque u (the FMU's flat inputs).
 
     g_i + j_i u = R_i2 (alpha_i(x_hat) + b_i(y) u) (section 3.3), and as q_hat = y
     (15) that is R_i2 times the model's acceleration at (y, dq_hat) under u.
     The observer's model is the 2-DoF appendix robot.
     """
     (n1, l1, r1, _), (n2, l2, r2, _) = d.per_joint
-    q1, q2 = q
-    dq_hat1, dq_hat2 = velocity_estimate_of(d, z, q)                      # (15)
-    a1, a2 = bn2dof.acceleration_of(model, q1, q2, dq_hat1, dq_hat2, tau[0], tau[1])
+    q1, q2, tau1, tau2 = inputs
+    dq_hat1, dq_hat2 = velocity_estimate_of(d, z, inputs)                 # (15): zips q only
+    a1, a2 = bn2dof.acceleration_of(model, q1, q2, dq_hat1, dq_hat2, tau1, tau2)
     return [n1 * z[0] + l1 * q1 + r1 * a1, n2 * z[1] + l2 * q2 + r2 * a2]
 
 
 def z_rate(d: Design, model: bn2dof.Coefficients, z: np.ndarray, q: np.ndarray,
            tau: np.ndarray) -> np.ndarray:
     """z' of (14) (arrays)."""
-    return np.array(z_rate_of(d, model, list(z), list(q), list(tau)))
+    return np.array(z_rate_of(d, model, list(z), [*q, *tau]))
 
 
 # ---------------------------------------------------------------- the hold bias

@@ -320,11 +320,15 @@ def test_every_hold_converges_to_the_monolithic_reference_at_its_order(p2p, hold
 def test_the_plan_says_what_each_input_sees(p2p):
     interpolate = GaussSeidel().plan(with_overrides(p2p["roo"], hold="interpolate"))
     signals = interpolate.notes["signals"]
-    assert signals["observer.q[1]"] == signals["controller.dq_hat[2]"] == "interpolate"
+    assert signals["observer.q[1]"] == "interpolate"
     assert signals["plant.tau[1]"] == signals["observer.tau[2]"] == "extrapolate"   # the controller steps last
+    # the controller is memoryless: it steps last, each input is the new sample (as under zero-order)
+    assert signals["controller.dq_hat[2]"] == signals["controller.q_ref[1]"] == "end"
     assert interpolate.notes["warnings"] == []
     jacobi = Jacobi().plan(with_overrides(p2p["roo"], hold="interpolate"))
-    assert set(jacobi.notes["signals"].values()) == {"extrapolate"}
+    # jacobi sets the controller's inputs anew after the steps, before reading its tau
+    assert {v for k, v in jacobi.notes["signals"].items() if not k.startswith("controller.")} == {"extrapolate"}
+    assert {v for k, v in jacobi.notes["signals"].items() if k.startswith("controller.")} == {"start"}
     assert len(jacobi.notes["warnings"]) == 1 and "extrapolated instead" in jacobi.notes["warnings"][0]
     zoh = GaussSeidel().plan(p2p["roo"])
     assert zoh.notes["signals"]["observer.q[1]"] == "end" and zoh.notes["signals"]["plant.tau[1]"] == "start"
@@ -335,6 +339,30 @@ def test_the_plan_says_what_each_input_sees(p2p):
     assert any("controller (PDGravity.fmu) gives no output derivatives" in w for w in derivatives.notes["warnings"])
     assert any("once-per-step" in w for w in OncePerStep().plan(with_overrides(p2p["roo"], hold="extrapolate"))
                .notes["warnings"])
+
+
+def test_the_calls_a_step_with_a_hold_saves(p2p):
+    """No derivatives for the memoryless controller where they could not show, and no set of the
+    observer's interpolated q after its step (robofmu's FMUs end it there), under gauss-seidel;
+    under extrapolate the new sample is still set after the step (the line ends elsewhere); and
+    where a memoryless FMU's outputs are read after its step (it steps before its source), the
+    derivatives are sent."""
+    def calls(plan):
+        return [(a.kind.name, a.instance) for a in plan.phases["step"]
+                if a.kind.name in ("SET_REAL_INPUT_DERIVATIVES", "SET_REAL", "DO_STEP")]
+
+    interpolate = calls(GaussSeidel().plan(with_overrides(p2p["roo"], hold="interpolate")))
+    assert ("SET_REAL_INPUT_DERIVATIVES", 3) not in interpolate
+    after_observer = interpolate[interpolate.index(("DO_STEP", 2)) + 1]
+    assert after_observer == ("SET_REAL", 3)              # straight on to the controller
+    extrapolate = calls(GaussSeidel().plan(with_overrides(p2p["roo"], hold="extrapolate")))
+    assert extrapolate[extrapolate.index(("DO_STEP", 2)) + 1] == ("SET_REAL", 2)
+    controller_first = with_overrides(p2p["roo"], hold="extrapolate")
+    from dataclasses import replace
+    controller_first = replace(controller_first, order=["reference", "controller", "plant", "observer"])
+    plan = GaussSeidel().plan(controller_first)
+    assert plan.notes["signals"]["controller.dq_hat[1]"] == "extrapolate"
+    assert ("SET_REAL_INPUT_DERIVATIVES", 3) in calls(plan)
 
 
 def test_a_plan_breaking_a_derivative_rule_is_refused(p2p):

@@ -12,7 +12,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from robomodels import bn2dof, control_laws
 from robomodels.errors import require_finite
-from robomodels.integrate import check_method, check_step, integrate
+from robomodels.integrate import check_method, check_step, euler, rk4_driven
 
 from .robot_fmu import RobotFmu
 
@@ -69,20 +69,18 @@ class ObserverFmu(RobotFmu):
         check_step(self.h_int)
         check_method(self.integrator)
 
-    def rate(self, t, state):
-        """The observer's state derivative on float lists, the inputs at t in ``self.held_q``/``held_tau``."""
+    def rate(self, t, state, inputs):
+        """The observer's state derivative on float lists; ``inputs`` = (q1, q2, tau1, tau2) at t."""
         raise NotImplementedError
 
     def advance(self, t, h):
-        inputs = self.step_inputs(("q", "tau"), t)
-        if inputs is None:
-            self.held_q, self.held_tau = self.q[:], self.tau[:]
-            rate = self.rate
+        inputs = [*self.q, *self.tau]          # the flat inputs, in the order declared
+        if self.integrator == "euler":         # reads the inputs at t only
+            self.state = euler(lambda s, x: self.rate(s, x, inputs), t, self.state, h)
         else:
-            def rate(s, state):
-                self.held_q, self.held_tau = inputs(s)
-                return self.rate(s, state)
-        self.state = integrate(self.integrator, rate, t, self.state, h, self.h_int)
+            derivatives = self.input_derivatives()
+            d1, d2 = (None, None) if derivatives is None else derivatives
+            self.state = rk4_driven(self.rate, t, self.state, h, self.h_int, inputs, d1, d2)
         require_finite(self.state_name, self.state, t + h, self.state_element_names)
 
 
@@ -90,6 +88,7 @@ class ControllerFmu(RobotFmu):
     """Static output-feedback law: tau is computed from the current inputs (direct feedthrough)."""
 
     role = "controller"
+    memoryless = True
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
 
     def __init__(self, tau_depends_on: tuple[str, ...], **kwargs):

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 from functools import partial
-from itertools import repeat
 from operator import getitem
 from typing import Iterable, Sequence
 from xml.etree.ElementTree import Element, SubElement
@@ -58,7 +57,7 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from robomodels.errors import ModelError
-from robomodels.holds import MAX_INPUT_ORDER, taylor, taylor_of
+from robomodels.holds import MAX_INPUT_ORDER, taylor_of
 
 # The log message of a parameter rejected by setup() starts so (robofmu.cosim.master reads it).
 INVALID_PARAMETER = "invalid parameter: "
@@ -106,6 +105,11 @@ class RobotFmu(Fmi2Slave):
     role: str | None = None      # what the model is to the study: plant, observer, controller, reference
     study: str | None = None     # "module:Class" of its study interface (robofmu.study.models)
     output_derivative_order = 0  # maxOutputDerivativeOrder: output_derivatives(order) answers 1 .. this
+    # Outputs at a communication point that depend on the inputs there only (no state, no past
+    # inputs; a static control law): written as memoryless="true" on the robofmu vendor
+    # annotation's element, from which robofmu's master sends such an FMU no input derivatives
+    # (robofmu.cosim.coupling: nothing in its step could use them).
+    memoryless = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -121,20 +125,19 @@ class RobotFmu(Fmi2Slave):
         self._output_vrs: set[int] = set()
         self._element_of: dict[int, tuple[str, int | None]] = {}   # vr -> (base name, index or None)
         self._input_vrs_by_base: dict[str, list[int]] = {}
-        # Input derivatives (FMI 2.0 section 4.2.1), by hidden value reference (derivative_vr):
-        # for the next step, and the inputs they are for; after that step, the last step's and
-        # the inputs still to be taken to its end (those not set anew since). Kept in sets and
-        # dicts updated by C-level calls: a step costs few Python operations.
-        self._derivatives: dict[int, float] = {}
-        self._derived_inputs: set[int] = set()
-        self._ended: dict[int, float] = {}
-        self._to_advance: set[int] = set()
-        self._moving = False        # either set non-empty: the one test on the zero-order hot paths
-        self._end_step = 0.0
-        self._base_of: dict[int, int] = {}                  # hidden -> input vr
-        self._hidden_of: dict[int, tuple[int, ...]] = {}    # input vr -> its hidden vrs, orders 1 ..
-        self._step_input_layouts: dict[tuple, tuple] = {}
-        self._feedthrough_vrs: frozenset[int] | None = None   # inputs some output depends on directly
+        # Input derivatives (FMI 2.0 section 4.2.1) for the next step: the first and second time
+        # derivatives of every input element, flat in the order the inputs were declared (zero
+        # where none was given), written by the shim's fmi2SetRealInputDerivatives through the
+        # hidden value references (derivative_vr) like any vector, and the highest order given
+        # (0: none, every input is held). The one test on the zero-order hot paths is on that order.
+        self._d1: list[float] = []
+        self._d2: list[float] = []
+        self._derived = 0
+        self._derived_groups: set[int] = set()        # the _input_groups given derivatives
+        self._input_index: dict[int, int] = {}               # input vr -> its element in _d1, _d2
+        self._derivative_elements: dict[int, tuple[list, int]] = {}   # hidden vr -> (_d1 or _d2, element)
+        self._input_groups: list[tuple[str, bool, int, int]] = []   # (name, vector, first, stop) in _d1
+        self._group_of: dict[str, tuple[bool, int, int]] = {}      # name -> (vector, first, stop)
         self._in_initialization = True
         self._outputs_stale = True
 
@@ -173,8 +176,16 @@ class RobotFmu(Fmi2Slave):
                 self._output_vrs.add(vr)
             if causality == Fmi2Causality.input:
                 self._input_vrs_by_base.setdefault(name, []).append(vr)
-                self._hidden_of[vr] = tuple(derivative_vr(vr, order) for order in range(1, MAX_INPUT_ORDER + 1))
-                self._base_of.update((hidden, vr) for hidden in self._hidden_of[vr])
+                element = self._input_index[vr] = len(self._d1)
+                self._d1.append(0.0)
+                self._d2.append(0.0)
+                for order, derivatives in enumerate((self._d1, self._d2)[:MAX_INPUT_ORDER], start=1):
+                    self._derivative_elements[derivative_vr(vr, order)] = (derivatives, element)
+        if causality == Fmi2Causality.input:
+            stop = len(self._d1)
+            self._input_groups.append((name, size is not None, stop - len(names), stop))
+            self._group_of[name] = self._input_groups[-1][1:]
+            self._zeros = [0.0] * stop
 
     def parameter(self, name: str, start, unit: str, description: str, size: int | None = None) -> None:
         """A fixed parameter (scalar, or a vector of ``size`` elements named ``name[i]``)."""
@@ -228,13 +239,21 @@ class RobotFmu(Fmi2Slave):
         position = list(root).index(root.find("CoSimulation")) + 1
         root.insert(position, units)
 
-        if self.role or self.study:
+        # One element (the FMI 2.0 schema allows a Tool one child), read by the study (role,
+        # interface) and by the master (memoryless, inputsEndOnPolynomial: FMI 2.0 leaves open
+        # what an input holds after a step with derivatives; here the polynomial's end value,
+        # _end_input_polynomials).
+        attributes = {"role": self.role} if self.role else {}
+        if self.study:
+            attributes["interface"] = self.study
+        if self.memoryless:
+            attributes["memoryless"] = "true"
+        if self._input_groups:
+            attributes["inputsEndOnPolynomial"] = "true"
+        if attributes:
             # FMI 2.0 orders VendorAnnotations after DefaultExperiment, before ModelVariables
             annotations = Element("VendorAnnotations")
             tool = SubElement(annotations, "Tool", name="robofmu")
-            attributes = {"role": self.role} if self.role else {}
-            if self.study:
-                attributes["interface"] = self.study
             SubElement(tool, "Study", attributes)
             root.insert(list(root).index(root.find("ModelVariables")), annotations)
 
@@ -269,23 +288,29 @@ class RobotFmu(Fmi2Slave):
         raise NotImplementedError
 
     # ------------------------------------------------------- input derivatives
+    def input_derivatives(self):
+        """The inputs' time derivatives for the step about to be taken: None when none was given
+        (every input is held: read the inputs as they are), else (d1, d2): the first and second
+        derivatives of the input elements, flat in the order the inputs were declared (0.0 where
+        none was given; d2 None when no second derivative was), for
+        :func:`robomodels.integrate.rk4` (the lists are the FMU's own: read, do not keep)."""
+        if not self._derived:
+            return None
+        return self._d1, self._d2 if self._derived > 1 else None
+
     def input_polynomials(self, names: tuple[str, ...]):
         """The inputs ``names`` over the next step as polynomials (:func:`robomodels.holds.taylor`):
         None when none of them was given derivatives for this step (they are held: read them as
         they are), else per name (values as set, first derivatives, half second derivatives),
         three lists (of one element for a scalar input)."""
-        if not self._moving or not self._derived_inputs:
+        if not self._derived:
             return None
-        layout = self._step_input_layouts.get(names)
-        if layout is None:
-            layout = self._step_input_layouts[names] = self._step_input_layout(names)
-        groups_of, members = layout
-        if members.isdisjoint(self._derived_inputs):
+        d1, d2, groups = self._d1, self._d2, self._group_of
+        ranges = [groups[name] for name in names]
+        if not any(any(d1[first:stop]) or any(d2[first:stop]) for _, first, stop in ranges):
             return None
-        get, zeros, half = self._derivatives.get, repeat(0.0), (0.5).__mul__
-        return [(getattr(self, name)[:] if vector else [getattr(self, name)], list(map(get, first, zeros)),
-                 list(map(half, map(get, second, zeros))))
-                for name, vector, first, second in groups_of]
+        return [(getattr(self, name)[:] if vector else [getattr(self, name)], d1[first:stop],
+                 [0.5 * x for x in d2[first:stop]]) for name, (vector, first, stop) in zip(names, ranges)]
 
     def step_inputs(self, names: tuple[str, ...], t: float):
         """The inputs ``names`` over the step from ``t``: None when none of them was given
@@ -306,27 +331,18 @@ class RobotFmu(Fmi2Slave):
 
         return at
 
-    def _step_input_layout(self, names: tuple[str, ...]) -> tuple:
-        groups, members = [], set()
-        for name in names:
-            vrs = self._input_vrs_by_base[name]
-            members.update(vrs)
-            groups.append((name, self._element_of[vrs[0]][1] is not None,
-                           [self._hidden_of[vr][0] for vr in vrs], [self._hidden_of[vr][1] for vr in vrs]))
-        return groups, frozenset(members)
-
-    def _take_input_derivatives(self, vrs: Sequence[int], values: Sequence[float]) -> None:
-        """fmi2SetRealInputDerivatives through the shim (hidden value references; the shim checked
-        the orders): for the next step."""
-        if not self._base_of.keys() >= set(vrs):
-            self._derivative_failure(next(v for v in vrs if v not in self._base_of), "is not a derivative of an input")
-        if not all(map(math.isfinite, values)):
+    def _took_input_derivatives(self, order: int, groups: frozenset[int], vrs: Sequence[int],
+                                values: Sequence[float]) -> None:
+        """fmi2SetRealInputDerivatives through the shim (hidden value references of inputs, orders
+        checked by the shim), already written into _d1/_d2 for ``groups`` (of _input_groups): for
+        the next step, if finite."""
+        total = sum(values)
+        if total - total:                     # nan or inf somewhere (inf - inf is nan too)
             hidden, value = next((v, x) for v, x in zip(vrs, values) if not math.isfinite(x))
             self._derivative_failure(hidden, f"= {value}: must be finite")
-        self._derivatives.update(zip(vrs, values))
-        self._derived_inputs.update(map(self._base_of.__getitem__, vrs))
-        self._moving = True
-        self._outputs_stale = True
+        if order > self._derived:
+            self._derived = order
+        self._derived_groups |= groups
 
     def _derivative_failure(self, hidden: int, problem: str) -> None:
         order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
@@ -337,39 +353,36 @@ class RobotFmu(Fmi2Slave):
         raise error
 
     def _reset_input_derivatives(self, vrs: Sequence[int]) -> None:
-        """A new value of an input resets its derivatives (FMI 2.0) and replaces its value at the
-        last step's end."""
-        derived = self._derived_inputs
-        if derived and not derived.isdisjoint(vrs):
-            for vr in derived.intersection(vrs):
-                for hidden in self._hidden_of[vr]:
-                    self._derivatives.pop(hidden, None)
-            derived.difference_update(vrs)
-        self._to_advance.difference_update(vrs)
-        self._moving = bool(derived or self._to_advance)
+        """A new value of an input resets its derivatives (FMI 2.0)."""
+        d1, d2, index = self._d1, self._d2, self._input_index
+        for vr in vrs:
+            if vr in index:
+                d1[index[vr]] = d2[index[vr]] = 0.0
+        self._derived = 2 if any(d2) else 1 if any(d1) else 0
+        if not self._derived:
+            self._derived_groups = set()
 
-    def _end_input_polynomials(self, only: frozenset[int] | None = None) -> None:
-        """After a step with input derivatives each such input takes its value at the step's end
-        (the derivatives applied to that step only). Done when the inputs are next needed, for the
-        inputs not set anew since (a host that sets them right after the step pays nothing):
-        ``only`` the inputs some output depends on when outputs are computed, all of them before
-        the next step or when an input is read."""
-        todo = self._to_advance if only is None else self._to_advance & only
-        if not todo:
-            return
-        getters, setters, get, h = self._getters, self._setters, self._ended.get, self._end_step
-        for vr in list(todo):
-            first, second = self._hidden_of[vr]
-            setters[vr](taylor(getters[vr](), get(first, 0.0), get(second, 0.0), h))
-        self._to_advance.difference_update(todo)
-        self._moving = bool(self._derived_inputs or self._to_advance)
-
-    @property
-    def _feedthrough_inputs(self) -> frozenset[int]:
-        if self._feedthrough_vrs is None:
-            self._feedthrough_vrs = frozenset(vr for inputs in self._dependencies.values() for base in inputs
-                                              for vr in self._input_vrs_by_base.get(base, ()))
-        return self._feedthrough_vrs
+    def _end_input_polynomials(self, h: float) -> None:
+        """After a step with input derivatives each such input holds its value at the step's end
+        (:func:`robomodels.holds.taylor` at w = h), and the derivatives are spent (they applied to
+        that step only)."""
+        d1, d2, second, groups = self._d1, self._d2, self._derived > 1, self._input_groups
+        for g in self._derived_groups:
+            name, vector, first, stop = groups[g]
+            values = getattr(self, name) if vector else [getattr(self, name)]
+            if second:
+                end = [a + h * (b + h * (0.5 * c)) for a, b, c in zip(values, d1[first:stop], d2[first:stop])]
+            else:
+                end = [a + h * b for a, b in zip(values, d1[first:stop])]     # the same bits as with c = 0
+            if vector:
+                values[:] = end
+            else:
+                setattr(self, name, end[0])
+        d1[:] = self._zeros
+        if second:
+            d2[:] = self._zeros
+        self._derived = 0
+        self._derived_groups = set()
 
     def _output_derivative_values(self, vrs: Sequence[int]) -> list[float]:
         """fmi2GetRealOutputDerivatives through the shim: hidden value references (derivative_vr)."""
@@ -422,8 +435,6 @@ class RobotFmu(Fmi2Slave):
         self._outputs_stale = False
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._moving and self._to_advance:
-            self._end_input_polynomials()
         try:
             try:
                 self.advance(current_time, step_size)
@@ -438,18 +449,13 @@ class RobotFmu(Fmi2Slave):
             # the call fail; robofmu's binary shim reports it as fmi2Error.
             self._fail(error)
             raise
-        if self._moving:
-            self._ended, self._to_advance = self._derivatives, self._derived_inputs
-            self._derivatives, self._derived_inputs = {}, set()
-            self._end_step = step_size
-            self._moving = bool(self._to_advance)
+        if self._derived:
+            self._end_input_polynomials(step_size)
         self.time = current_time + step_size
         self._outputs_stale = True
         return True
 
     def _refresh_outputs(self) -> None:
-        if self._moving and self._to_advance:
-            self._end_input_polynomials(self._feedthrough_inputs)
         if self._in_initialization:
             try:
                 self.setup()  # outputs in initialisation mode follow the parameters just set
@@ -479,8 +485,11 @@ class RobotFmu(Fmi2Slave):
         if len(plans) > 1000:   # a host that never asks the same twice: do not grow without bound
             plans.clear()
         runs: list[list] = []
+        # a set of hidden references only: input derivatives into _d1/_d2, a plan (order, runs)
+        derivatives = plans is self._set_plans and key[0] >= PLAIN_VR_LIMIT
+        elements = self._derivative_elements if derivatives else self._elements
         for position, vr in enumerate(key):
-            element = self._elements.get(vr)
+            element = elements.get(vr)
             if element is None:
                 plans[key] = False
                 return False
@@ -490,15 +499,19 @@ class RobotFmu(Fmi2Slave):
                 last[2] += 1
             else:
                 runs.append([values, index, index + 1, position])
-        plan = plans[key] = [(values, None, stop, position) if first == 0 and stop == len(values)
-                             else (values, first, stop, position) for values, first, stop, position in runs]
+        plan = [(values, None, stop, position) if first == 0 and stop == len(values)
+                else (values, first, stop, position) for values, first, stop, position in runs]
+        if derivatives:
+            elements = {self._input_index[vr & (PLAIN_VR_LIMIT - 1)] for vr in key}
+            groups = frozenset(g for g, (_, _, first, stop) in enumerate(self._input_groups)
+                               if not elements.isdisjoint(range(first, stop)))
+            plan = (max(vr >> DERIVATIVE_SHIFT for vr in key), plan, groups)
+        plans[key] = plan
         return plan
 
     def get_real(self, vrs: Sequence[int]) -> list[float]:
         if self._outputs_stale:
             self._refresh_outputs()
-        if self._moving and not self._to_advance.isdisjoint(vrs):   # a host reading an input
-            self._end_input_polynomials()
         key = tuple(vrs)
         plan = self._get_plans.get(key)
         if plan is None:
@@ -526,17 +539,26 @@ class RobotFmu(Fmi2Slave):
             try:
                 for vr, value in zip(vrs, values):
                     setters[vr](value)
-            except KeyError:    # the shim's fmi2SetRealInputDerivatives: only hidden references
+            except KeyError:    # the shim's fmi2SetRealInputDerivatives of a non-input
                 if vrs[0] >= PLAIN_VR_LIMIT:
-                    self._take_input_derivatives(vrs, values)
-                    return
+                    hidden = next(v for v in vrs if v not in self._derivative_elements)
+                    self._derivative_failure(hidden, "is not a derivative of an input")
                 raise
+        elif plan.__class__ is tuple:   # input derivatives (the shim's fmi2SetRealInputDerivatives)
+            order, runs, groups = plan
+            for target, first, stop, position in runs:
+                if first is None:
+                    target[:] = values[position:position + stop]
+                else:
+                    target[first:stop] = values[position:position + stop - first]
+            self._took_input_derivatives(order, groups, vrs, values)
+            return
         else:
             for target, first, stop, position in plan:
                 if first is None:
                     target[:] = values[position:position + stop]
                 else:
                     target[first:stop] = values[position:position + stop - first]
-        if self._moving:
+        if self._derived:
             self._reset_input_derivatives(vrs)
         self._outputs_stale = True

@@ -57,7 +57,9 @@ zero-order plan plus (:class:`_Holds`):
 * under gauss-seidel, where the source has already stepped and its new sample is on the bus
   ("ahead"): the target's inputs are set to y_k before its step (not y_{k+1}, which the
   polynomial reaches at the step's end) and to the new sample y_{k+1} right after it, before
-  its outputs are read;
+  its outputs are read; not after an ``interpolate`` step of a target that says it takes its
+  inputs to the polynomial's value at the step's end (robofmu's FMUs:
+  :attr:`FmuInfo.inputs_end_on_polynomial`), where the input is y_{k+1} already (to the last bits);
 * for ``output-derivatives``: GET_REAL_OUTPUT_DERIVATIVES of the source's outputs after
   initialisation and at the end of every step (at t_k for the next step).
 
@@ -67,8 +69,15 @@ source is ahead when its slot was got after its fmi2DoStep earlier in the same s
 of accuracy): under gauss-seidel for a connection whose source steps after its target (the
 controller's torque, typically; the plan's notes say which), under jacobi for every connection
 (no source is ever ahead), there with one warning naming them, as asking for interpolation
-under jacobi is most likely a mistake. A target that cannot interpolate its inputs
-(``canInterpolateInputs`` false) keeps a zero-order hold; a source without output derivatives
+under jacobi is most likely a mistake. A target that declares itself memoryless (robofmu's
+vendor annotation, :attr:`FmuInfo.memoryless`: its outputs at a point depend on its inputs there
+only, e.g. a static control law) is sent no derivatives for an input whose polynomial could not
+show: where the source is ahead (the input is the new sample at the step's end) or the plan sets
+the input anew after the step before it reads the target's outputs (jacobi); the run is the same
+bit for bit, without the calls. Where its outputs are read after its step before a new set
+(gauss-seidel, the target stepping before its source), they are those at the polynomial's end,
+and the derivatives are sent. A target that cannot
+interpolate its inputs (``canInterpolateInputs`` false) keeps a zero-order hold; a source without output derivatives
 (``maxOutputDerivativeOrder`` 0) under ``output-derivatives`` is extrapolated from its samples
 instead; each with one warning naming the FMU (the plan's ``notes["warnings"]``). ``notes["signals"]`` maps every
 connected input ("target.input") to the signal it sees.
@@ -286,7 +295,7 @@ class _Holds:
         fresh: set[int] = set()          # slots got after their instance stepped in this step
         for k, a in enumerate(actions):
             if a.kind == Kind.DO_STEP:
-                before, after = self._around_step(a.instance, fresh, out)
+                before, after = self._around_step(a.instance, fresh, out, self._set_before_read(actions, k))
                 out += before
                 out.append(a)
                 out += after
@@ -317,21 +326,44 @@ class _Holds:
         m = self.multiples[instance]
         return replace(a, every=m, at=m - 1) if m > 1 else a
 
-    def _around_step(self, i: int, fresh: set[int], out: list[Action]) -> tuple[list[Action], list[Action]]:
-        """The actions before and after instance i's DO_STEP; may redirect its pre-step set in ``out``."""
+    @staticmethod
+    def _set_before_read(actions: tuple[Action, ...], k: int) -> set[int]:
+        """The input vrs of the instance stepping at ``actions[k]`` that the step's plan sets anew
+        after that DO_STEP before it reads any output of the instance (in this step)."""
+        i, reset = actions[k].instance, set()
+        for a in actions[k + 1:]:
+            if a.instance == i and a.kind in (Kind.GET_REAL, Kind.DO_STEP) or a.kind not in (*SETS, Kind.GET_REAL, Kind.DO_STEP):
+                break
+            if a.instance == i and a.kind == Kind.SET_REAL:
+                reset.update(a.vrs)
+        return reset
+
+    def _around_step(self, i: int, fresh: set[int], out: list[Action],
+                     set_before_read: set[int]) -> tuple[list[Action], list[Action]]:
+        """The actions before and after instance i's DO_STEP; may redirect its pre-step set in ``out``.
+        ``set_before_read``: its inputs set anew after the step before its outputs are read."""
         derivatives: dict[tuple, list] = {}     # (order, weights, power) -> [(vr, stencil slots, input)]
         redirect: dict[int, int] = {}           # input vr -> the slot of y_k (source ahead)
         after: list[tuple[int, int, int]] = []  # (vr, source slot, input): set to y_{k+1} after the step
         m = self.multiples[i]
+        target = self.scenario.instances[self.names[i]].fmu
+        memoryless, target_ends_inputs = target.memoryless, target.inputs_end_on_polynomial
         for c, vr, slot, index in self.inputs[i]:
             ahead = slot in fresh
-            signal = self._signal(c, ahead)
+            # a memoryless target's input polynomial can only show in its outputs read after its
+            # step at the end value; not when the input is then the new sample (ahead) or set anew
+            unseen = memoryless and (ahead or vr in set_before_read)
+            signal = None if unseen else self._signal(c, ahead)
             self.signals[f"{c.target}.{c.input}"] = signal.name if signal else ("end" if ahead else "start")
             if signal is None:
                 continue
             if ahead:
                 redirect[vr] = self._sample(slot, 0, ahead, m)
-                after.append((vr, slot, index))
+                # the new sample after the step, unless the target's input is already there:
+                # the interpolating line ends at it, in an FMU that takes its inputs to the
+                # polynomial's end (to the last bits: y_k + H (y_{k+1} - y_k) / H)
+                if not (signal.name == "interpolate" and target_ends_inputs):
+                    after.append((vr, slot, index))
             for order, weights in enumerate(signal.weights[1:], start=1):
                 stencil = tuple(self._sample(slot, node, ahead, m) for node in signal.nodes)
                 derivatives.setdefault((order, tuple(weights), order), []).append((vr, stencil, index))

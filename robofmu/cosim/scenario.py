@@ -156,6 +156,25 @@ class FmuInfo:
         return [n for n, v in self.variables.items() if v.causality == "input"]
 
     @property
+    def memoryless(self) -> bool:
+        """The FMU says its outputs at a communication point depend on its inputs there only
+        (``memoryless="true"`` on the element of its ``<Tool name="robofmu">`` annotation, e.g. a
+        static control law): an input polynomial over its step could change nothing
+        (robofmu.cosim.coupling). The core reads this attribute of that annotation and the next."""
+        return self._robofmu_says("memoryless")
+
+    @property
+    def inputs_end_on_polynomial(self) -> bool:
+        """The FMU says that after a step with input derivatives each such input holds the
+        polynomial's value at the step's end (``inputsEndOnPolynomial="true"`` on the element of
+        its ``<Tool name="robofmu">`` annotation; FMI 2.0 leaves it open): the master need not set
+        an interpolated input to the sample it ends at (robofmu.cosim.coupling)."""
+        return self._robofmu_says("inputsEndOnPolynomial")
+
+    def _robofmu_says(self, attribute: str) -> bool:
+        return any(a.get(attribute) == "true" for _, a in self.tool_annotations.get("robofmu", ()))
+
+    @property
     def outputs(self) -> list[str]:
         return [n for n, v in self.variables.items() if v.causality == "output"]
 
