@@ -64,6 +64,9 @@ class BN2DoF(RobotFmu):
     def advance(self, t, h):
         # tau is the only input: the flat input list of input_derivatives() is tau's
         derivatives = self.input_derivatives()
-        d1, d2 = (None, None) if derivatives is None else derivatives
-        self.state = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau[:], d1, d2)
+        if derivatives is None:
+            self.state, _ = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau)
+        else:
+            self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau, *derivatives)
+            self.inputs_reached(end)
         require_finite("x", self.state, t + h, STATE_NAMES)

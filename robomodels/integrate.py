@@ -66,15 +66,18 @@ def rk4(rhs: Rhs, t: float, x, step: float, h_max: float):
     return x
 
 
-def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=None, d2=None) -> list:
+def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=None, d2=None):
     """Classical RK4 over [t, t+step] in ceil(step/h_max) equal substeps of x' = rate(t, x, u),
     the inputs u (a flat list of floats) held, or, given their first derivatives ``d1`` (and
     second ``d2``; None: zero), following the FMI 2 input polynomial u + w (d1 + w d2/2) of
-    :func:`robomodels.holds.taylor` at each stage's offset w from t.
+    :func:`robomodels.holds.taylor` at each stage's offset w from t. Returns (x at t + step,
+    the inputs there): u when held, else the polynomial at the last substep's end w = n (step/n)
+    (step itself for one substep; else within an ulp of it).
 
     Written for the FMUs' step, where it runs every communication step: the inputs are
     evaluated twice a substep (the mid-point serves stages 2 and 3, a substep's end the next
-    one's start), in one comprehension each, and a held input costs nothing over :func:`rk4`.
+    one's start and, at the last, the FMU's inputs after the step), in one comprehension each,
+    and a held input costs nothing over :func:`rk4`.
     """
     n = substeps(step, h_max)
     h = step / n
@@ -98,7 +101,7 @@ def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=N
         k4 = rate(tk + h, [a + h * b for a, b in zip(x, k3)], end)
         x = [a + sixth * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
         start = end
-    return x
+    return x, start
 
 
 def euler(rhs: Rhs, t: float, x, step: float):

@@ -23,7 +23,7 @@ from robofmu.authoring.robot_fmu import derivative_vr
 from robofmu.cosim.compare import compare
 from robofmu.cosim.coupling import GaussSeidel, Jacobi, OncePerStep
 from robofmu.cosim.master import simulate
-from robofmu.cosim.scenario import load_scenario, parse_scenario, with_overrides
+from robofmu.cosim.scenario import load_scenario, parse_scenario, read_fmu, with_overrides
 from robofmu.errors import RobofmuError
 from robofmu.study.monolithic import solve
 from robomodels import bn2dof, control_laws, reduced_order
@@ -159,6 +159,18 @@ def test_an_order_the_fmu_cannot_use_is_an_error_naming_it(fmu_dir, capfd):
     o.close()
 
 
+def test_a_derivative_of_what_is_not_an_input_is_an_error_naming_it(fmu_dir, capfd):
+    """The shim writes only an input's finite derivatives into the model's array itself; the
+    model names anything else (here an output) and nothing of the call is kept."""
+    o = Instance(fmu_dir / "ReducedOrderObserver.fmu")
+    o.slave.setReal(o.vrs("q[1]", "q[2]"), [0.1, 0.2])
+    o.slave.setRealInputDerivatives(o.vrs("q[1]"), [1], [5.0])      # written by the shim
+    with pytest.raises(FMICallException):
+        o.slave.setRealInputDerivatives(o.vrs("q[2]", "dq_hat[1]"), [1, 1], [1.0, 2.0])
+    assert "the derivative of order 1 of dq_hat[1] is not a derivative of an input" in capfd.readouterr().out
+    o.close()
+
+
 def test_the_hidden_value_references_are_not_reachable_through_set_real(fmu_dir, capfd):
     o = Instance(fmu_dir / "ReducedOrderObserver.fmu")
     hidden = derivative_vr(o.vr["q[1]"], 1)
@@ -228,6 +240,12 @@ def test_model_descriptions_declare_what_the_fmus_can(fmu_dir):
         assert declared["canInterpolateInputs"] == ("true" if has_inputs else "false"), path.name
         order = {"BN2DoF": "1", "VDCRobot": "1", "Reference": "2"}.get(path.stem.rstrip("0123456789"))
         assert declared.get("maxOutputDerivativeOrder") == order, path.name
+        # the robofmu annotation: inputs end on the polynomial (every FMU with inputs), and
+        # the static control laws are memoryless
+        info = read_fmu(path)
+        assert info.inputs_end_on_polynomial == has_inputs, path.name
+        role = dict(info.tool_annotations["robofmu"])["Study"].get("role")
+        assert info.memoryless == (role == "controller" and has_inputs), path.name
 
 
 # --------------------------------------------------------------------- the master

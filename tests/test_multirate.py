@@ -337,11 +337,15 @@ def test_a_sweeps_theory_takes_the_ratio_each_run_had_for_a_step_in_seconds(roo,
 
 @pytest.mark.parametrize("hold", ["interpolate", "extrapolate-2", "output-derivatives"])
 def test_holds_with_rates_give_the_same_bits_on_both_loops(roo, hold):
-    """The observer at 5 base steps, the controller at 10: each target's history at its own points."""
-    scenario = with_overrides(roo, stop=0.2, step=1e-4, hold=hold, steps={"controller": "10x", "observer": "5x"})
+    """The observer at 5 base steps, the plant and the controller at 10: each target's history at
+    its own points (the memoryless controller takes no derivatives: its sources are ahead)."""
+    scenario = with_overrides(roo, stop=0.2, step=1e-4, hold=hold,
+                              steps={"controller": "10x", "observer": "5x", "plant": "10x"})
     plan = GaussSeidel().plan(scenario)
     copies = {a.every for a in plan.step if a.kind == Kind.COPY}
     assert {5, 10} <= copies
+    assert not [a for a in plan.step if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES
+                and plan.instances[a.instance] == "controller"]
     stencils = [a for a in plan.step if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES
                 and plan.instances[a.instance] == "observer"]
     assert stencils and all((a.every, a.at) == (5, 4) for a in stencils)

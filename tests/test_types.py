@@ -396,7 +396,7 @@ def test_holds_and_typed_values_coexist_on_both_loops(typed_fmus, fmu_dir):
         scenario = parse_scenario({**both, "experiment": experiment}, None)
         plan = for_ordering(ordering).plan(scenario)
         held = {plan.instances[a.instance] for a in plan.step if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES}
-        assert held == {"plant", "observer", "controller"}
+        assert held == {"plant", "observer"}        # the controller is memoryless (docs/holds.md)
         assert set(plan.notes["signals"]) == {f"{c.target}.{c.input}" for c in scenario.connections
                                               if scenario.variable(c.target, c.input).type == "Real"}
         c, python = (simulate(scenario, loop=loop) for loop in ("c", "python"))

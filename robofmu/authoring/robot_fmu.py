@@ -22,12 +22,15 @@ pythonfmu leaves out and what users importing the FMUs into other tools need:
   ``canInterpolateInputs="true"``; ``fmi2SetRealInputDerivatives`` of orders 1 and 2 gives an
   input the polynomial :func:`robomodels.holds.taylor` over the next step only (a new
   ``fmi2SetReal`` of the input resets it), the model integrates with it
-  (:meth:`RobotFmu.step_inputs`), and after the step the input holds its value at the step's
-  end. A model whose outputs have known time derivatives declares ``output_derivative_order``
-  (``maxOutputDerivativeOrder``) and implements :meth:`RobotFmu.output_derivatives`, read by
-  ``fmi2GetRealOutputDerivatives``. pythonfmu 0.7 offers neither call: the shim in front of its
-  binary (``robofmu/build/fmi_shim.c``) turns them into fmi2SetReal / fmi2GetReal of hidden
-  value references (:func:`derivative_vr`) that only this class answers;
+  (:meth:`RobotFmu.input_derivatives` with :func:`robomodels.integrate.rk4_driven`, or
+  :meth:`RobotFmu.input_polynomials`), and after the step the input holds its value at the
+  step's end (said in the vendor annotation, ``inputsEndOnPolynomial``). A model whose outputs
+  have known time derivatives declares ``output_derivative_order`` (``maxOutputDerivativeOrder``)
+  and implements :meth:`RobotFmu.output_derivatives`, read by ``fmi2GetRealOutputDerivatives``.
+  pythonfmu 0.7 offers neither call: the shim in front of its binary
+  (``robofmu/build/fmi_shim.c``) turns them into fmi2SetReal / fmi2GetReal of hidden value
+  references (:func:`derivative_vr`) that only this class answers, and writes usable input
+  derivatives straight into the model's array (:data:`DERIVATIVE_BUFFER`), no Python call;
 * what the study may ask the model (:mod:`robofmu.study.models`): a class names its
   ``role`` ("plant", "observer", "controller", "reference") and its ``study`` interface
   (``"module:Class"``, a class of the model math that is built from the FMU's parameter
@@ -47,6 +50,7 @@ A model declares its variables in ``__init__`` and implements
 from __future__ import annotations
 
 import math
+from array import array
 from functools import partial
 from operator import getitem
 from typing import Iterable, Sequence
@@ -91,6 +95,23 @@ DERIVATIVE_SHIFT = 28
 PLAIN_VR_LIMIT = 1 << DERIVATIVE_SHIFT
 
 
+# The shim asks for the address of the input-derivative array once, by fmi2GetReal of this
+# hidden value reference (order 7, above any derivative order; pythonfmu passes value references
+# as signed 32-bit integers), and from then on writes
+# fmi2SetRealInputDerivatives into it itself (keep in sync with fmi_shim.c). Layout, in doubles,
+# for the m input elements in the order declared (derivative_buffer): m, their m value
+# references, the highest order given for the next step (0: none), the m first derivatives, the
+# m second derivatives. The array is never resized once the shim knows it (all inputs are
+# declared in __init__), and lives as long as the instance.
+DERIVATIVE_BUFFER = 7 << DERIVATIVE_SHIFT
+
+
+def derivative_buffer(input_vrs: list[int]) -> array:
+    """A zeroed input-derivative array for the inputs ``input_vrs`` (see DERIVATIVE_BUFFER)."""
+    m = len(input_vrs)
+    return array("d", [float(m), *map(float, input_vrs), 0.0]) + array("d", [0.0]) * (2 * m)
+
+
 def derivative_vr(vr: int, order: int) -> int:
     """The hidden value reference of the ``order``-th time derivative of variable ``vr``: what the
     shim passes to fmi2SetReal / fmi2GetReal for fmi2SetRealInputDerivatives /
@@ -125,18 +146,15 @@ class RobotFmu(Fmi2Slave):
         self._output_vrs: set[int] = set()
         self._element_of: dict[int, tuple[str, int | None]] = {}   # vr -> (base name, index or None)
         self._input_vrs_by_base: dict[str, list[int]] = {}
-        # Input derivatives (FMI 2.0 section 4.2.1) for the next step: the first and second time
-        # derivatives of every input element, flat in the order the inputs were declared (zero
-        # where none was given), written by the shim's fmi2SetRealInputDerivatives through the
-        # hidden value references (derivative_vr) like any vector, and the highest order given
-        # (0: none, every input is held). The one test on the zero-order hot paths is on that order.
-        self._d1: list[float] = []
-        self._d2: list[float] = []
-        self._derived = 0
-        self._derived_groups: set[int] = set()        # the _input_groups given derivatives
-        self._input_index: dict[int, int] = {}               # input vr -> its element in _d1, _d2
-        self._derivative_elements: dict[int, tuple[list, int]] = {}   # hidden vr -> (_d1 or _d2, element)
-        self._input_groups: list[tuple[str, bool, int, int]] = []   # (name, vector, first, stop) in _d1
+        # Input derivatives (FMI 2.0 section 4.2.1) for the next step, in one array of doubles
+        # that the shim writes directly (see DERIVATIVE_BUFFER): no Python call per
+        # fmi2SetRealInputDerivatives. The one test on the zero-order hot paths is on its order.
+        self._input_index: dict[int, int] = {}               # input vr -> its element (flat, as declared)
+        self._buffer = array("d", [0.0, 0.0])                # m = 0 inputs, order 0
+        self._order_at = 1
+        self._inputs_at_end: list[float] | None = None       # inputs_reached()
+        self._vector_inputs: list[tuple[list, int, int]] = []   # (values, first, stop) of the flat elements
+        self._input_groups: list[tuple[str, bool, int, int]] = []   # (name, vector, first, stop) of the flat elements
         self._group_of: dict[str, tuple[bool, int, int]] = {}      # name -> (vector, first, stop)
         self._in_initialization = True
         self._outputs_stale = True
@@ -176,16 +194,16 @@ class RobotFmu(Fmi2Slave):
                 self._output_vrs.add(vr)
             if causality == Fmi2Causality.input:
                 self._input_vrs_by_base.setdefault(name, []).append(vr)
-                element = self._input_index[vr] = len(self._d1)
-                self._d1.append(0.0)
-                self._d2.append(0.0)
-                for order, derivatives in enumerate((self._d1, self._d2)[:MAX_INPUT_ORDER], start=1):
-                    self._derivative_elements[derivative_vr(vr, order)] = (derivatives, element)
+                self._input_index[vr] = len(self._input_index)
         if causality == Fmi2Causality.input:
-            stop = len(self._d1)
+            stop = len(self._input_index)
             self._input_groups.append((name, size is not None, stop - len(names), stop))
             self._group_of[name] = self._input_groups[-1][1:]
-            self._zeros = [0.0] * stop
+            if size is not None:
+                self._vector_inputs.append((values, stop - len(names), stop))
+            self._buffer = derivative_buffer(list(self._input_index))   # the shim learns it later
+            self._order_at, self._d1_at, self._d2_at = 1 + stop, 2 + stop, 2 + 2 * stop
+            self._zeros = array("d", [0.0]) * (2 * stop)
 
     def parameter(self, name: str, start, unit: str, description: str, size: int | None = None) -> None:
         """A fixed parameter (scalar, or a vector of ``size`` elements named ``name[i]``)."""
@@ -290,23 +308,35 @@ class RobotFmu(Fmi2Slave):
     # ------------------------------------------------------- input derivatives
     def input_derivatives(self):
         """The inputs' time derivatives for the step about to be taken: None when none was given
-        (every input is held: read the inputs as they are), else (d1, d2): the first and second
-        derivatives of the input elements, flat in the order the inputs were declared (0.0 where
-        none was given; d2 None when no second derivative was), for
-        :func:`robomodels.integrate.rk4` (the lists are the FMU's own: read, do not keep)."""
-        if not self._derived:
+        (every input is held: read the inputs as they are), else (d1, d2): lists of the first and
+        second derivatives of the input elements, flat in the order the inputs were declared (0.0
+        where none was given; d2 None when no second derivative was), for
+        :func:`robomodels.integrate.rk4_driven`."""
+        buffer = self._buffer
+        order = buffer[self._order_at]
+        if not order:
             return None
-        return self._d1, self._d2 if self._derived > 1 else None
+        d1, d2 = self._d1_at, self._d2_at
+        return buffer[d1:d2].tolist(), buffer[d2:d2 + d2 - d1].tolist() if order > 1 else None
+
+    def inputs_reached(self, end: list[float]) -> None:
+        """A model that computed its inputs at the step's end (flat, as input_derivatives()) says
+        so during ``advance``: after the step they hold these values, not computed again (a model
+        that does not say leaves it to :meth:`_end_input_polynomials`)."""
+        if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: the general way)
+            self._inputs_at_end = end
 
     def input_polynomials(self, names: tuple[str, ...]):
         """The inputs ``names`` over the next step as polynomials (:func:`robomodels.holds.taylor`):
         None when none of them was given derivatives for this step (they are held: read them as
         they are), else per name (values as set, first derivatives, half second derivatives),
         three lists (of one element for a scalar input)."""
-        if not self._derived:
+        derivatives = self.input_derivatives()
+        if derivatives is None:
             return None
-        d1, d2, groups = self._d1, self._d2, self._group_of
-        ranges = [groups[name] for name in names]
+        d1, d2 = derivatives
+        d2 = d2 or [0.0] * len(d1)
+        ranges = [self._group_of[name] for name in names]
         if not any(any(d1[first:stop]) or any(d2[first:stop]) for _, first, stop in ranges):
             return None
         return [(getattr(self, name)[:] if vector else [getattr(self, name)], d1[first:stop],
@@ -331,18 +361,22 @@ class RobotFmu(Fmi2Slave):
 
         return at
 
-    def _took_input_derivatives(self, order: int, groups: frozenset[int], vrs: Sequence[int],
-                                values: Sequence[float]) -> None:
-        """fmi2SetRealInputDerivatives through the shim (hidden value references of inputs, orders
-        checked by the shim), already written into _d1/_d2 for ``groups`` (of _input_groups): for
-        the next step, if finite."""
-        total = sum(values)
-        if total - total:                     # nan or inf somewhere (inf - inf is nan too)
-            hidden, value = next((v, x) for v, x in zip(vrs, values) if not math.isfinite(x))
-            self._derivative_failure(hidden, f"= {value}: must be finite")
-        if order > self._derived:
-            self._derived = order
-        self._derived_groups |= groups
+    def _take_input_derivatives(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        """fmi2SetRealInputDerivatives reaching Python (hidden value references, orders checked by
+        the shim): where the shim leaves it to Python to name what is wrong (a reference that is
+        not an input's, a value that is not finite), and for a host of the class without the shim
+        (tests). Checked first, then written where the shim writes."""
+        for hidden, value in zip(vrs, values):
+            order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
+            if vr not in self._input_index or not 1 <= order <= MAX_INPUT_ORDER:
+                self._derivative_failure(hidden, "is not a derivative of an input")
+            if not math.isfinite(value):
+                self._derivative_failure(hidden, f"= {value}: must be finite")
+        buffer = self._buffer
+        for hidden, value in zip(vrs, values):
+            order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
+            buffer[(self._d1_at if order == 1 else self._d2_at) + self._input_index[vr]] = value
+            buffer[self._order_at] = max(buffer[self._order_at], order)
 
     def _derivative_failure(self, hidden: int, problem: str) -> None:
         order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
@@ -354,35 +388,38 @@ class RobotFmu(Fmi2Slave):
 
     def _reset_input_derivatives(self, vrs: Sequence[int]) -> None:
         """A new value of an input resets its derivatives (FMI 2.0)."""
-        d1, d2, index = self._d1, self._d2, self._input_index
+        buffer, index, d1, d2 = self._buffer, self._input_index, self._d1_at, self._d2_at
         for vr in vrs:
             if vr in index:
-                d1[index[vr]] = d2[index[vr]] = 0.0
-        self._derived = 2 if any(d2) else 1 if any(d1) else 0
-        if not self._derived:
-            self._derived_groups = set()
+                buffer[d1 + index[vr]] = buffer[d2 + index[vr]] = 0.0
+        m = d2 - d1
+        buffer[self._order_at] = 2 if any(buffer[d2:d2 + m]) else 1 if any(buffer[d1:d2]) else 0
 
     def _end_input_polynomials(self, h: float) -> None:
         """After a step with input derivatives each such input holds its value at the step's end
         (:func:`robomodels.holds.taylor` at w = h), and the derivatives are spent (they applied to
         that step only)."""
-        d1, d2, second, groups = self._d1, self._d2, self._derived > 1, self._input_groups
-        for g in self._derived_groups:
-            name, vector, first, stop = groups[g]
+        buffer = self._buffer
+        d1, d2 = self._d1_at, self._d2_at
+        first_derivatives = buffer[d1:d2].tolist()
+        second = buffer[self._order_at] > 1
+        second_derivatives = buffer[d2:d2 + d2 - d1].tolist() if second else None
+        for name, vector, first, stop in self._input_groups:
+            g1 = first_derivatives[first:stop]
+            g2 = second_derivatives[first:stop] if second else None
+            if not (any(g1) or second and any(g2)):
+                continue
             values = getattr(self, name) if vector else [getattr(self, name)]
             if second:
-                end = [a + h * (b + h * (0.5 * c)) for a, b, c in zip(values, d1[first:stop], d2[first:stop])]
+                end = [a + h * (b + h * (0.5 * c)) for a, b, c in zip(values, g1, g2)]
             else:
-                end = [a + h * b for a, b in zip(values, d1[first:stop])]     # the same bits as with c = 0
+                end = [a + h * b for a, b in zip(values, g1)]     # the same bits as with c = 0
             if vector:
                 values[:] = end
             else:
                 setattr(self, name, end[0])
-        d1[:] = self._zeros
-        if second:
-            d2[:] = self._zeros
-        self._derived = 0
-        self._derived_groups = set()
+        buffer[d1:] = self._zeros
+        buffer[self._order_at] = 0.0
 
     def _output_derivative_values(self, vrs: Sequence[int]) -> list[float]:
         """fmi2GetRealOutputDerivatives through the shim: hidden value references (derivative_vr)."""
@@ -449,8 +486,16 @@ class RobotFmu(Fmi2Slave):
             # the call fail; robofmu's binary shim reports it as fmi2Error.
             self._fail(error)
             raise
-        if self._derived:
-            self._end_input_polynomials(step_size)
+        if self._buffer[self._order_at]:
+            end = self._inputs_at_end
+            if end is None:
+                self._end_input_polynomials(step_size)
+            else:
+                for values, first, stop in self._vector_inputs:
+                    values[:] = end[first:stop]
+                self._inputs_at_end = None
+                self._buffer[self._d1_at:] = self._zeros
+                self._buffer[self._order_at] = 0.0
         self.time = current_time + step_size
         self._outputs_stale = True
         return True
@@ -485,11 +530,8 @@ class RobotFmu(Fmi2Slave):
         if len(plans) > 1000:   # a host that never asks the same twice: do not grow without bound
             plans.clear()
         runs: list[list] = []
-        # a set of hidden references only: input derivatives into _d1/_d2, a plan (order, runs)
-        derivatives = plans is self._set_plans and key[0] >= PLAIN_VR_LIMIT
-        elements = self._derivative_elements if derivatives else self._elements
         for position, vr in enumerate(key):
-            element = elements.get(vr)
+            element = self._elements.get(vr)
             if element is None:
                 plans[key] = False
                 return False
@@ -501,11 +543,6 @@ class RobotFmu(Fmi2Slave):
                 runs.append([values, index, index + 1, position])
         plan = [(values, None, stop, position) if first == 0 and stop == len(values)
                 else (values, first, stop, position) for values, first, stop, position in runs]
-        if derivatives:
-            elements = {self._input_index[vr & (PLAIN_VR_LIMIT - 1)] for vr in key}
-            groups = frozenset(g for g, (_, _, first, stop) in enumerate(self._input_groups)
-                               if not elements.isdisjoint(range(first, stop)))
-            plan = (max(vr >> DERIVATIVE_SHIFT for vr in key), plan, groups)
         plans[key] = plan
         return plan
 
@@ -517,13 +554,12 @@ class RobotFmu(Fmi2Slave):
         if plan is None:
             plan = self._new_plan(self._get_plans, key)
         if plan is False:
+            if key[0] >= PLAIN_VR_LIMIT:    # from the shim: only hidden references
+                if key[0] == DERIVATIVE_BUFFER:
+                    return [float(self._buffer.buffer_info()[0])]
+                return self._output_derivative_values(vrs)      # fmi2GetRealOutputDerivatives
             getters = self._getters
-            try:
-                return [getters[vr]() for vr in vrs]
-            except KeyError:    # the shim's fmi2GetRealOutputDerivatives: only hidden references
-                if vrs[0] >= PLAIN_VR_LIMIT:
-                    return self._output_derivative_values(vrs)
-                raise
+            return [getters[vr]() for vr in vrs]
         out: list[float] = []
         for values, first, stop, _ in plan:
             out += values if first is None else values[first:stop]
@@ -539,26 +575,17 @@ class RobotFmu(Fmi2Slave):
             try:
                 for vr, value in zip(vrs, values):
                     setters[vr](value)
-            except KeyError:    # the shim's fmi2SetRealInputDerivatives of a non-input
+            except KeyError:    # fmi2SetRealInputDerivatives forwarded by the shim: only hidden references
                 if vrs[0] >= PLAIN_VR_LIMIT:
-                    hidden = next(v for v in vrs if v not in self._derivative_elements)
-                    self._derivative_failure(hidden, "is not a derivative of an input")
+                    self._take_input_derivatives(vrs, values)
+                    return
                 raise
-        elif plan.__class__ is tuple:   # input derivatives (the shim's fmi2SetRealInputDerivatives)
-            order, runs, groups = plan
-            for target, first, stop, position in runs:
-                if first is None:
-                    target[:] = values[position:position + stop]
-                else:
-                    target[first:stop] = values[position:position + stop - first]
-            self._took_input_derivatives(order, groups, vrs, values)
-            return
         else:
             for target, first, stop, position in plan:
                 if first is None:
                     target[:] = values[position:position + stop]
                 else:
                     target[first:stop] = values[position:position + stop - first]
-        if self._derived:
+        if self._buffer[self._order_at]:
             self._reset_input_derivatives(vrs)
         self._outputs_stale = True

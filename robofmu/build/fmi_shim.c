@@ -153,8 +153,13 @@
  * reach the hidden references through fmi2SetReal / fmi2GetReal: an error naming the
  * reference.  What the FMU does with the derivatives (FMI 2.0 section 4.2.1: they apply to
  * the next fmi2DoStep only, a new fmi2SetReal of the input resets them) is RobotFmu's.
+ * fmi2SetRealInputDerivatives, called before every step under a hold, is the exception to
+ * forwarding: the model gives the shim the address of an array of doubles once (fmi2GetReal
+ * of the hidden reference DERIVATIVE_BUFFER), and the shim writes usable derivatives into it
+ * itself, without a Python call (measured: a forwarded call cost about as much as the Python
+ * work of using the derivatives); what the model must name goes to it as before.
  *
- * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl
+ * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl -lm
  * No FMI headers are needed; the types below follow FMI 2.0 fmi2TypesPlatform.h
  * and fmi2FunctionTypes.h.
  */
@@ -162,8 +167,10 @@
 #define _GNU_SOURCE /* dladdr/Dl_info and strdup under -std=c99 */
 
 #include <dlfcn.h>
+#include <math.h>
 #include <pthread.h>
 #include <stddef.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -594,6 +601,14 @@ typedef struct {
     fmi2Boolean loggingOn;
     size_t nCategories;
     char **categories;
+    /* Input derivatives (see "Derivatives"): the model's array, asked for at the first
+     * fmi2SetRealInputDerivatives (NULL until then, or if it was not given), and the element
+     * of each input's value reference (-1: not an input) for value references < elementSpan. */
+    int derivativeBufferAsked;
+    double *derivativeBuffer;
+    size_t nInputElements;
+    long *elementOf;
+    size_t elementSpan;
 } ShimInstance;
 
 static void free_categories(char **categories, size_t n)
@@ -608,6 +623,7 @@ static void free_categories(char **categories, size_t n)
 
 static void free_wrapper(ShimInstance *w)
 {
+    free(w->elementOf);
     free_categories(w->categories, w->nCategories);
     free(w->instanceName);
     free(w);
@@ -777,13 +793,11 @@ static int plain_references(ShimInstance *w, const char *function,
     return 1;
 }
 
-/* The hidden references of a derivative call in *out (the caller's stack buffer, or
- * malloc'ed when larger: the caller frees *out if it differs from stack).  Returns 0 after
- * logging why, when an order or a reference cannot be used. */
-static int hidden_references(ShimInstance *w, const char *function,
-                             const fmi2ValueReference vr[], size_t nvr,
-                             const fmi2Integer order[], fmi2ValueReference stack[],
-                             fmi2ValueReference **out)
+/* 1 if a derivative call's references are plain and its orders 1 .. MAX_DERIVATIVE_ORDER,
+ * else logs why and returns 0. */
+static int derivative_call_usable(ShimInstance *w, const char *function,
+                                  const fmi2ValueReference vr[], size_t nvr,
+                                  const fmi2Integer order[])
 {
     size_t i;
     char text[256];
@@ -804,6 +818,20 @@ static int hidden_references(ShimInstance *w, const char *function,
             return 0;
         }
     }
+    return 1;
+}
+
+/* The hidden references of a derivative call in *out (the caller's stack buffer, or
+ * malloc'ed when larger: the caller frees *out if it differs from stack).  Returns 0 after
+ * logging why, when an order or a reference cannot be used. */
+static int hidden_references(ShimInstance *w, const char *function,
+                             const fmi2ValueReference vr[], size_t nvr,
+                             const fmi2Integer order[], fmi2ValueReference stack[],
+                             fmi2ValueReference **out)
+{
+    size_t i;
+    if (!derivative_call_usable(w, function, vr, nvr, order))
+        return 0;
     *out = nvr <= STACK_REFERENCES ? stack : (fmi2ValueReference *)malloc(nvr * sizeof **out);
     if (*out == NULL) {
         log_to_host(&w->host, w->instanceName, fmi2Error, "logStatusError", "FMI shim: out of memory");
@@ -830,6 +858,70 @@ static fmi2Status forward_derivatives(ShimInstance *w, const char *function,
     if (hidden != stack)
         free(hidden);
     return status;
+}
+
+/* The model's input-derivative array (robofmu/authoring/robot_fmu.py, DERIVATIVE_BUFFER:
+ * keep in sync): its address is the answer to fmi2GetReal of this hidden reference; in it, in
+ * doubles, m, the value references of the m input elements, the highest order given for the
+ * next step, the m first and the m second derivatives.  The model reads it at fmi2DoStep and
+ * spends it there; the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
+ * call costs no Python call.  Anything else (a reference that is not an input's, a value that
+ * is not finite) goes to the model through the hidden references, which names what is wrong. */
+#define DERIVATIVE_BUFFER (7u << DERIVATIVE_SHIFT)
+#define MAX_INPUT_ELEMENTS 1000000
+
+static void learn_derivative_buffer(ShimInstance *w)
+{
+    fmi2ValueReference ask = DERIVATIVE_BUFFER;
+    fmi2Real address = 0.0;
+    double *buffer, count;
+    size_t n, j, span = 0;
+    w->derivativeBufferAsked = 1;
+    if (end_call(w, g_inner.GetReal(w->inner, &ask, 1, &address)) != fmi2OK)
+        return;
+    if (!(address > 0.0 && address < 9007199254740992.0) || address != floor(address))
+        return; /* not an address a double holds exactly: Python handles every call */
+    buffer = (double *)(uintptr_t)address;
+    count = buffer[0];
+    if (!(count >= 0.0 && count <= MAX_INPUT_ELEMENTS) || count != floor(count))
+        return;
+    n = (size_t)count;
+    for (j = 0; j < n; ++j) {
+        if (!(buffer[1 + j] >= 0.0 && buffer[1 + j] < PLAIN_VR_LIMIT))
+            return;
+        if ((size_t)buffer[1 + j] + 1 > span)
+            span = (size_t)buffer[1 + j] + 1;
+    }
+    w->elementOf = (long *)malloc((span ? span : 1) * sizeof *w->elementOf);
+    if (w->elementOf == NULL)
+        return;
+    for (j = 0; j < span; ++j)
+        w->elementOf[j] = -1;
+    for (j = 0; j < n; ++j)
+        w->elementOf[(size_t)buffer[1 + j]] = (long)j;
+    w->elementSpan = span;
+    w->nInputElements = n;
+    w->derivativeBuffer = buffer;
+}
+
+/* Writes a usable fmi2SetRealInputDerivatives into the model's array; 0 (nothing written)
+ * when the model must see the call (no array, or a reference or value it has to name). */
+static int write_input_derivatives(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
+                                   const fmi2Integer order[], const fmi2Real value[])
+{
+    double *buffer = w->derivativeBuffer;
+    size_t i, n = w->nInputElements;
+    if (buffer == NULL)
+        return 0;
+    for (i = 0; i < nvr; ++i)
+        if (vr[i] >= w->elementSpan || w->elementOf[vr[i]] < 0 || !isfinite(value[i]))
+            return 0;
+    for (i = 0; i < nvr; ++i) {
+        buffer[(order[i] == 1 ? 2 + n : 2 + 2 * n) + (size_t)w->elementOf[vr[i]]] = value[i];
+        if (order[i] > buffer[1 + n])
+            buffer[1 + n] = order[i];
+    }
+    return 1;
 }
 
 /* ---- FMI 2.0 Co-Simulation API ------------------------------------------- */
@@ -1110,8 +1202,15 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
                                        const fmi2Real value[])
 {
     ShimInstance *w = begin_call(c, __func__);
-    if (w == NULL)
+    if (w == NULL || !derivative_call_usable(w, __func__, vr, nvr, order))
         return fmi2Error;
+    if (!w->derivativeBufferAsked) {
+        learn_derivative_buffer(w);
+        if (w->retired)
+            return fmi2Error;
+    }
+    if (write_input_derivatives(w, vr, nvr, order, value))
+        return fmi2OK;
     return forward_derivatives(w, __func__, vr, nvr, order, value, NULL);
 }
 

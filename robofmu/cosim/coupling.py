@@ -318,6 +318,11 @@ class _Holds:
                                 every=m, at=0))
         if not self.active:
             return actions                  # zero-order everywhere: the plan as it was
+        # only the output derivatives some input takes (not those of a memoryless target's sources)
+        used = {slot for a in out if a.kind == Kind.SET_REAL_INPUT_DERIVATIVES for slot in a.slots}
+        self.derivative_gets = [replace(a, vrs=tuple(v for v, s in zip(a.vrs, a.slots) if s in used),
+                                        slots=tuple(s for s in a.slots if s in used))
+                                for a in self.derivative_gets if used.intersection(a.slots)]
         gets = tuple(self._rate(a, a.instance) for a in self.derivative_gets)
         return tuple(shift) + tuple(out) + gets
 
