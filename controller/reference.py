@@ -44,7 +44,7 @@ class Reference(RobotFmu):
         self.q_ref[:], self.dq_ref[:], self.ddq_ref[:] = control_laws.reference_of(
             self.coefficients[0], self.coefficients[1], self.coefficients[2], self.time)
 
-    def output_derivatives(self, order):
+    def output_derivatives(self, order, names):
         a, b, omega = self.coefficients
         return {name: control_laws.reference_derivative_of(a, b, omega, self.time, order + n)
                 for n, name in enumerate(("q_ref", "dq_ref", "ddq_ref"))}

@@ -53,9 +53,12 @@ class BN2DoF(RobotFmu):
         self.q[:] = self.state[:N]
         self.dq[:] = self.state[N:]
 
-    def output_derivatives(self, order):
+    def output_derivatives(self, order, names):
         q1, q2, dq1, dq2 = self.state
-        return {"q": [dq1, dq2], "dq": bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.tau)}
+        derivatives = {"q": [dq1, dq2]}
+        if "dq" in names:       # the acceleration only when asked (a hold on q asks for q' only)
+            derivatives["dq"] = bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, *self.tau)
+        return derivatives
 
     def rate(self, t, x, tau):
         q1, q2, dq1, dq2 = x

@@ -137,8 +137,10 @@ class VDCRobot(RobotFmu):
         self.tau_a[:] = tau_a
         self._outputs_of = (state, tau)
 
-    def output_derivatives(self, order):
+    def output_derivatives(self, order, names):
         q, dq, _ = self.state
+        if names <= {"q"}:      # a hold on the measurement asks for q' only: no recursion
+            return {"q": dq}
         q, dq, tau = np.array(q), np.array(dq), self.tau
         now = self.chain.plant_signals(q, dq, tau)
         ddq, eps = now["ddq"], 1e-6

@@ -101,8 +101,9 @@ PLAIN_VR_LIMIT = 1 << DERIVATIVE_SHIFT
 # fmi2SetRealInputDerivatives into it itself (keep in sync with fmi_shim.c). Layout, in doubles,
 # for the m input elements in the order declared (derivative_buffer): m, their m value
 # references, the highest order given for the next step (0: none), the m first derivatives, the
-# m second derivatives. The array is never resized once the shim knows it (all inputs are
-# declared in __init__), and lives as long as the instance.
+# m second derivatives. A step spends them by setting the order to 0; the first write after that
+# zeroes the derivatives (so a step sees only its own). The array is never resized once the shim
+# knows it (all inputs are declared in __init__), and lives as long as the instance.
 DERIVATIVE_BUFFER = 7 << DERIVATIVE_SHIFT
 
 
@@ -139,6 +140,7 @@ class RobotFmu(Fmi2Slave):
         self._setters: dict[int, object] = {}
         self._elements: dict[int, tuple[list, int]] = {}  # vr -> (list, index) of vector inputs/outputs
         self._get_plans: dict[tuple, object] = {}  # vrs -> batched access, see get_real
+        self._derivative_get_plans: dict[tuple, tuple] = {}   # hidden vrs -> _derivative_get_plan
         self._set_plans: dict[tuple, object] = {}
         self._units: dict[int, str] = {}
         self._dependencies: dict[str, tuple[str, ...]] = {}
@@ -300,9 +302,10 @@ class RobotFmu(Fmi2Slave):
     def advance(self, t: float, h: float) -> None:
         """Integrate the state over [t, t+h], the inputs as :meth:`step_inputs` says."""
 
-    def output_derivatives(self, order: int) -> dict:
-        """The ``order``-th time derivatives of the outputs now (1 <= order <=
-        ``output_derivative_order``), by output base name (a float or a sequence per vector)."""
+    def output_derivatives(self, order: int, names: frozenset[str]) -> dict:
+        """The ``order``-th time derivatives of the outputs ``names`` now (1 <= order <=
+        ``output_derivative_order``), by output base name (a float or a sequence per vector; more
+        names than asked may be given)."""
         raise NotImplementedError
 
     # ------------------------------------------------------- input derivatives
@@ -373,6 +376,8 @@ class RobotFmu(Fmi2Slave):
             if not math.isfinite(value):
                 self._derivative_failure(hidden, f"= {value}: must be finite")
         buffer = self._buffer
+        if not buffer[self._order_at]:      # the first derivatives for this step: the last step's are spent
+            buffer[self._d1_at:] = self._zeros
         for hidden, value in zip(vrs, values):
             order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
             buffer[(self._d1_at if order == 1 else self._d2_at) + self._input_index[vr]] = value
@@ -418,16 +423,27 @@ class RobotFmu(Fmi2Slave):
                 values[:] = end
             else:
                 setattr(self, name, end[0])
-        buffer[d1:] = self._zeros
         buffer[self._order_at] = 0.0
 
     def _output_derivative_values(self, vrs: Sequence[int]) -> list[float]:
-        """fmi2GetRealOutputDerivatives through the shim: hidden value references (derivative_vr)."""
+        """fmi2GetRealOutputDerivatives through the shim: hidden value references (derivative_vr).
+        Checked once per request (a host asks the same every step), each order asked of the model
+        once, for the outputs requested only."""
         if self._outputs_stale:
             self._refresh_outputs()
-        answers: dict[int, dict] = {}
+        key = tuple(vrs)
+        plan = self._derivative_get_plans.get(key)
+        if plan is None:
+            plan = self._derivative_get_plan(key)
+        answers = {order: self.output_derivatives(order, names) for order, names in plan[0]}
+        return [float(answers[order][name] if index is None else answers[order][name][index])
+                for order, name, index in plan[1]]
+
+    def _derivative_get_plan(self, key: tuple[int, ...]):
+        """((order, names), ...) to ask and (order, name, index) per value, after the checks."""
+        wanted: dict[int, set[str]] = {}
         values = []
-        for hidden in vrs:
+        for hidden in key:
             order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
             try:
                 if vr not in self._output_vrs:
@@ -435,15 +451,16 @@ class RobotFmu(Fmi2Slave):
                 if not 1 <= order <= self.output_derivative_order:
                     raise ModelError(f"fmi2GetRealOutputDerivatives: order {order} is not available "
                                      f"(maxOutputDerivativeOrder = {self.output_derivative_order})")
-                if order not in answers:
-                    answers[order] = self.output_derivatives(order)
             except ModelError as error:
                 self._fail(error)
                 raise
             name, index = self._element_of[vr]
-            value = answers[order][name]
-            values.append(float(value if index is None else value[index]))
-        return values
+            wanted.setdefault(order, set()).add(name)
+            values.append((order, name, index))
+        if len(self._derivative_get_plans) > 1000:
+            self._derivative_get_plans.clear()
+        plan = self._derivative_get_plans[key] = (tuple((o, frozenset(n)) for o, n in wanted.items()), values)
+        return plan
 
     # ------------------------------------------------------------ FMI calls
     def _fail(self, error: Exception, in_setup: bool = False) -> None:
@@ -494,8 +511,7 @@ class RobotFmu(Fmi2Slave):
                 for values, first, stop in self._vector_inputs:
                     values[:] = end[first:stop]
                 self._inputs_at_end = None
-                self._buffer[self._d1_at:] = self._zeros
-                self._buffer[self._order_at] = 0.0
+                self._buffer[self._order_at] = 0.0      # spent (see DERIVATIVE_BUFFER)
         self.time = current_time + step_size
         self._outputs_stale = True
         return True

@@ -864,7 +864,7 @@ static fmi2Status forward_derivatives(ShimInstance *w, const char *function,
  * keep in sync): its address is the answer to fmi2GetReal of this hidden reference; in it, in
  * doubles, m, the value references of the m input elements, the highest order given for the
  * next step, the m first and the m second derivatives.  The model reads it at fmi2DoStep and
- * spends it there; the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
+ * spends it there by setting the order to 0 (the derivatives are zeroed by the next first write); the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
  * call costs no Python call.  Anything else (a reference that is not an input's, a value that
  * is not finite) goes to the model through the hidden references, which names what is wrong. */
 #define DERIVATIVE_BUFFER (7u << DERIVATIVE_SHIFT)
@@ -916,6 +916,8 @@ static int write_input_derivatives(ShimInstance *w, const fmi2ValueReference vr[
     for (i = 0; i < nvr; ++i)
         if (vr[i] >= w->elementSpan || w->elementOf[vr[i]] < 0 || !isfinite(value[i]))
             return 0;
+    if (buffer[1 + n] == 0.0) /* the first derivatives for this step: the last step's are spent */
+        memset(buffer + 2 + n, 0, 2 * n * sizeof *buffer);
     for (i = 0; i < nvr; ++i) {
         buffer[(order[i] == 1 ? 2 + n : 2 + 2 * n) + (size_t)w->elementOf[vr[i]]] = value[i];
         if (order[i] > buffer[1 + n])

@@ -347,7 +347,7 @@ class _Holds:
                      set_before_read: set[int]) -> tuple[list[Action], list[Action]]:
         """The actions before and after instance i's DO_STEP; may redirect its pre-step set in ``out``.
         ``set_before_read``: its inputs set anew after the step before its outputs are read."""
-        derivatives: dict[tuple, list] = {}     # (order, weights, power) -> [(vr, stencil slots, input)]
+        derivatives: dict[tuple, list] = {}     # (order, weights, power) -> [(vr, stencil slots, input, end)]
         redirect: dict[int, int] = {}           # input vr -> the slot of y_k (source ahead)
         after: list[tuple[int, int, int]] = []  # (vr, source slot, input): set to y_{k+1} after the step
         m = self.multiples[i]
@@ -362,19 +362,24 @@ class _Holds:
             self.signals[f"{c.target}.{c.input}"] = signal.name if signal else ("end" if ahead else "start")
             if signal is None:
                 continue
+            end = -1
             if ahead:
                 redirect[vr] = self._sample(slot, 0, ahead, m)
                 # the new sample after the step, unless the target's input is already there:
                 # the interpolating line ends at it, in an FMU that takes its inputs to the
-                # polynomial's end (to the last bits: y_k + H (y_{k+1} - y_k) / H)
-                if not (signal.name == "interpolate" and target_ends_inputs):
+                # polynomial's end (to the last bits: y_k + H (y_{k+1} - y_k) / H), and the plan
+                # remembers it as sent (the step's closing sets of it are skipped, as under the
+                # zero-order hold)
+                if signal.name == "interpolate" and target_ends_inputs:
+                    end = slot
+                else:
                     after.append((vr, slot, index))
             for order, weights in enumerate(signal.weights[1:], start=1):
                 stencil = tuple(self._sample(slot, node, ahead, m) for node in signal.nodes)
-                derivatives.setdefault((order, tuple(weights), order), []).append((vr, stencil, index))
+                derivatives.setdefault((order, tuple(weights), order), []).append((vr, stencil, index, end))
             for order in range(1, signal.exact_orders + 1):
                 stencil = (self.derivative_slot[(slot, order)],)
-                derivatives.setdefault((order, (1.0,), 0), []).append((vr, stencil, index))
+                derivatives.setdefault((order, (1.0,), 0), []).append((vr, stencil, index, end))
         if redirect:
             # gauss-seidel: the Real set right before this step (among its sets of each type)
             # takes y_k from the history
@@ -384,10 +389,14 @@ class _Holds:
             last = out[k] if k >= 0 else None
             if last is None or last.kind != Kind.SET_REAL or last.instance != i:
                 raise AssertionError("a source can only be ahead of a target that is set right before its step")
-            out[k] = replace(last, slots=tuple(redirect.get(v, s) for v, s in zip(last.vrs, last.slots)))
-        before = [self._rate(Action(Kind.SET_REAL_INPUT_DERIVATIVES, i, tuple(v for v, _, _ in items),
-                                    tuple(s for _, stencil, _ in items for s in stencil),
-                                    inputs=tuple(k for _, _, k in items), order=order, weights=weights, power=power), i)
+            # never skipped: the input is then y_k exactly, whatever the plan remembers of it
+            out[k] = replace(last, slots=tuple(redirect.get(v, s) for v, s in zip(last.vrs, last.slots)),
+                             skip=Skip.NEVER)
+        before = [self._rate(Action(Kind.SET_REAL_INPUT_DERIVATIVES, i, tuple(v for v, _, _, _ in items),
+                                    tuple(s for _, stencil, _, _ in items for s in stencil),
+                                    inputs=tuple(k for _, _, k, _ in items), order=order, weights=weights,
+                                    power=power, ends=tuple(e for *_, e in items) if any(e >= 0 for *_, e in items)
+                                    else ()), i)
                   for (order, weights, power), items in sorted(derivatives.items())]
         post = [self._rate(Action(Kind.SET_REAL, i, tuple(v for v, _, _ in after), tuple(s for _, s, _ in after),
                                   inputs=tuple(k for _, _, k in after)), i)] if after else []

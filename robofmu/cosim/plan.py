@@ -41,8 +41,10 @@ Action kinds (:class:`Kind`) and the rules every executor applies:
   size; the sum in the order of the weights, starting from 0.0, so that every executor computes
   the same bits). FMI 2.0: the derivatives apply to the next fmi2DoStep only and the FMU may
   take its inputs to their value at the step's end, so the values last sent to ``inputs`` are
-  forgotten (a later set of them is never skipped). Real inputs only: a hold has no meaning
-  for an Integer, Boolean or String;
+  forgotten (a later set of them is never skipped), except where ``ends`` (one per value, or
+  empty) names the bus slot whose value the input holds at the step's end (-1: forgotten),
+  which is then remembered as sent. Real inputs only: a hold has no meaning for an Integer,
+  Boolean or String;
 * ``GET_REAL_OUTPUT_DERIVATIVES``: fmi2GetRealOutputDerivatives of ``vrs``, derivative
   ``order``, into the bus ``slots`` (contiguous, ascending).
 
@@ -129,6 +131,7 @@ class Action:
     order: int = 0                       # derivative actions: the derivative's order
     weights: tuple[float, ...] = ()      # SET_REAL_INPUT_DERIVATIVES: the stencil over each value's slots
     power: int = 0                       # SET_REAL_INPUT_DERIVATIVES: the stencil is divided by h^power
+    ends: tuple[int, ...] = ()           # SET_REAL_INPUT_DERIVATIVES: per value the slot the input ends at, or -1
     every: int = 1                       # rates: runs at base steps k with k mod every == at
     at: int = 0
 
@@ -145,7 +148,8 @@ class Action:
             per = len(self.weights)
             stencils = [list(self.slots[j * per:(j + 1) * per]) for j in range(len(self.vrs))]
             scale = f" / h^{self.power}" if self.power else ""
-            return f"{what} order {self.order} vr {list(self.vrs)} = {list(self.weights)} . slots {stencils}{scale}"
+            ends = f" ends {list(self.ends)}" if self.ends else ""
+            return f"{what} order {self.order} vr {list(self.vrs)} = {list(self.weights)} . slots {stencils}{scale}{ends}"
         if self.kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
             return f"{what} order {self.order} vr {list(self.vrs)} slots {list(self.slots)}"
         skip = f" skip if {self.skip.name.lower()}" if self.skip else ""
@@ -208,6 +212,10 @@ class CallPlan:
                         raise ValueError(f"{where}: one sent-values index per value")
                     if not 0 <= a.power <= MAX_DERIVATIVE_ORDER:
                         raise ValueError(f"{where}: the stencil's power of h must be 0 to {MAX_DERIVATIVE_ORDER}")
+                    if a.ends and (len(a.ends) != len(a.vrs) or any(not -1 <= e < self.n_slots for e in a.ends)):
+                        raise ValueError(f"{where}: ends needs one slot (or -1) per value")
+                elif a.ends:
+                    raise ValueError(f"{where}: only a SET_REAL_INPUT_DERIVATIVES has ends")
                 if a.kind in SETS and len(a.inputs) != len(a.slots):
                     raise ValueError(f"{where}: one sent-values index per value")
                 if a.kind == Kind.DO_STEP and phase != "step":

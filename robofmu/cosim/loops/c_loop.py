@@ -28,7 +28,8 @@ class ActionStruct(ctypes.Structure):
                 ("inputs", ctypes.POINTER(ctypes.c_int)), ("orders", ctypes.POINTER(ctypes.c_int)),
                 ("weights", ctypes.POINTER(ctypes.c_double)), ("width", ctypes.c_int), ("power", ctypes.c_int),
                 ("buffer", ctypes.c_void_p), ("status_function", ctypes.c_void_p),
-                ("every", ctypes.c_int), ("at", ctypes.c_int)]
+                ("every", ctypes.c_int), ("at", ctypes.c_int),
+                ("ends", ctypes.POINTER(ctypes.c_int)), ("n_ends", ctypes.c_int)]
 
 
 class ActionsStruct(ctypes.Structure):
@@ -120,7 +121,8 @@ class CLoop:
         def action(a) -> ActionStruct:
             struct = ActionStruct(kind=int(a.kind), instance=a.instance, skip=int(a.skip),
                                   n=len(a.slots) if a.kind == Kind.COPY else len(a.vrs),
-                                  width=len(a.weights), power=a.power, every=a.every, at=a.at)
+                                  width=len(a.weights), power=a.power, every=a.every, at=a.at,
+                                  n_ends=len(a.ends))
             if a.kind in FUNCTIONS:
                 slave = slaves[a.instance]
                 struct.function = ctypes.cast(slave._functions[FUNCTIONS[a.kind]], ctypes.c_void_p)
@@ -137,6 +139,7 @@ class CLoop:
             struct.inputs = array(ctypes.c_int, a.inputs)
             struct.orders = array(ctypes.c_int, [a.order] * len(a.vrs))
             struct.weights = array(ctypes.c_double, a.weights)
+            struct.ends = array(ctypes.c_int, a.ends)
             if a.kind in (Kind.GET_REAL, Kind.GET_REAL_OUTPUT_DERIVATIVES):
                 struct.values = ctypes.cast(ctypes.byref(self._bus, a.slots[0] * 8), ctypes.POINTER(ctypes.c_double))
             else:

@@ -108,6 +108,8 @@ typedef struct {
     void *status_function;   /* DO_STEP: fmi2GetBooleanStatus, or NULL */
     int every;               /* rates: in the step and record phases the action runs at base */
     int at;                  /* steps k with k % every == at (every 1: always) */
+    const int *ends;         /* SET_REAL_INPUT_DERIVATIVES: per value the slot the input ends */
+    int n_ends;              /* at, remembered as sent (-1: forgotten); n_ends 0: all forgotten */
 } Action;
 
 typedef struct {
@@ -366,7 +368,7 @@ static int act(Loop *loop, const Action *a, double t, double h)
         }
         if (loop->track & TRACK_SENT)
             for (j = 0; j < a->n; ++j)
-                loop->sent[a->inputs[j]] = NAN;
+                loop->sent[a->inputs[j]] = a->n_ends && a->ends[j] >= 0 ? loop->bus[a->ends[j]] : NAN;
         status = ((SetDerivatives)a->function)(a->component, a->vrs, a->n, a->orders, a->values);
         changed(loop, a);
         break;
@@ -542,7 +544,8 @@ int robofmu_layout(long *out, int capacity)
         (long)offsetof(Action, targets), (long)offsetof(Action, skip), (long)offsetof(Action, inputs),
         (long)offsetof(Action, orders), (long)offsetof(Action, weights), (long)offsetof(Action, width),
         (long)offsetof(Action, power), (long)offsetof(Action, buffer), (long)offsetof(Action, status_function),
-        (long)offsetof(Action, every), (long)offsetof(Action, at),
+        (long)offsetof(Action, every), (long)offsetof(Action, at), (long)offsetof(Action, ends),
+        (long)offsetof(Action, n_ends),
         (long)sizeof(Actions), (long)offsetof(Actions, actions), (long)offsetof(Actions, n),
         (long)sizeof(Loop), (long)offsetof(Loop, step), (long)offsetof(Loop, record),
         (long)offsetof(Loop, bus), (long)offsetof(Loop, n_bus), (long)offsetof(Loop, record_slots),

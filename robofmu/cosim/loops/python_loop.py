@@ -125,7 +125,8 @@ class PythonLoop:
                 for m, weight in enumerate(a.weights):
                     total += weight * float(bus[a.slots[j * width + m]])
                 values[j] = total / scale
-                self.sent[i] = math.nan        # the FMU may move the input over the step
+                # the FMU moves the input over the step: to the slot it ends at, or somewhere
+                self.sent[i] = float(bus[a.ends[j]]) if a.ends and a.ends[j] >= 0 else math.nan
             status = function(component, vrs, len(a.vrs), orders, values)
             self.generation[a.instance] += 1
         elif kind == Kind.GET_REAL_OUTPUT_DERIVATIVES:
