@@ -136,22 +136,22 @@ class VDCObserver(RobotFmu):
         self.V_hat_x[:], self.V_hat_y[:], self.V_hat_omega[:] = V_hat
 
     def advance(self, t, h):
-        polynomials = self.input_polynomials(MEASUREMENTS)
+        derivatives = self.input_derivatives()       # flat over MEASUREMENTS' elements, q first
         tau, tau_a, F_star = self.tau, self.tau_a, (self.Fstar_x, self.Fstar_y, self.Fstar_m)
         q = self.q[:]
+        n = self.n_joints
         positions = self._positions
         positions.commit(q)                         # a zero-order hold's jump: one chord
         P = positions.P
-        if polynomials is None:                     # every input held
-            zero = [0.0] * self.n_joints
+        if derivatives is None:                     # every input held
+            zero = [0.0] * n
             rates = (zero, (zero, zero, zero))
             end = q
-        elif not any(map(any, (half_d2 for _, _, half_d2 in polynomials))) and \
-                not any(any(d1) for _, d1, _ in polynomials[1:]):
+        elif derivatives[1] is None and not any(derivatives[0][n:]):
             # q linear over the step (e.g. the master's interpolate), tau, tau_a, F* held; P is
             # taken linear between its values at the step's ends (second order, as the chord)
-            q_rate = polynomials[0][1]
-            end = [a + h * r for a, r in zip(q, q_rate)]
+            q_rate = derivatives[0][:n]
+            end = [a + h * r for a, r in zip(q, q_rate)]      # the bits of RobotFmu's end value
             rates = (q_rate, tuple([(b - a) / h for a, b in zip(S, E)] for S, E in zip(P, positions.at(end))))
         else:
             # any other polynomial: the observers' right-hand side at the inputs of each stage
@@ -161,6 +161,8 @@ class VDCObserver(RobotFmu):
         self.state = self.chain.observer_advance(self.state, self.integrator, h, self.h_int, q, rates[0], P,
                                                  rates[1], tau, tau_a, F_star, self._gains)
         positions.commit(end)
+        if derivatives is not None:                 # the inputs at the step's end: q moved, the rest held
+            self.inputs_reached([*end, *tau, *tau_a, *F_star[0], *F_star[1], *F_star[2]])
         self._check_state(t + h)
 
     def _advance_on_polynomials(self, t, h):

@@ -49,6 +49,7 @@ FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4},
 
 
 class VDCRobot(RobotFmu):
+    on_demand_outputs = ("tau_a", "Fstar_x", "Fstar_y", "Fstar_m")
     role = "plant"
     study = "robomodels.vdc_study:VDCRobotStudy"
     description = ("Planar n-link open-chain robot in the vertical plane modelled by virtual "
@@ -121,21 +122,27 @@ class VDCRobot(RobotFmu):
         tau = tau[:]   # a copy: kept in _outputs_of
         q, dq, P = state
         if written is None or written[0] is not state:
-            ddq, V, F, tau_a, self._at_state = self.chain.plant_outputs(q, dq, tau)
+            # tau_a and F* are evaluation-only (no shipped scenario connects them): computed
+            # when a get asks for them (compute_on_demand_outputs), ~0.6 us a link saved a step
+            ddq, V, _, _, self._at_state = self.chain.plant_outputs(q, dq, tau, sensors=False)
             self.q[:], self.dq[:] = q, dq
             self.P_x[:], self.P_y[:], self.P_phi[:] = P
             self.V_x[:], self.V_y[:], self.V_omega[:] = V
             # the rates at (state, tau): the first RK4 stage of the next step when tau stays
             self._rates_at = (state, tau, (ddq, V[0], V[1]))
-        else:   # a new tau at the same state: only tau's effect is computed anew
-            ddq, V, F, tau_a, self._at_state = self.chain.plant_outputs_at(self._at_state, tau)
-            # not kept as the next step's first stage: that stage runs this same part of the
-            # recursion itself, over what the full evaluation above left in the chain (comment
-            # above robomodels.vdc.Chain._articulated), so a run does not depend on whether
-            # the master asked for tau_a and F* (evaluation-only outputs, got where recorded)
+        # A new tau at the same state changes tau_a and F* only, computed when asked for; their
+        # evaluation is not kept as the next step's first stage: that stage runs this same part
+        # of the recursion itself, over what the full evaluation above left in the chain
+        # (comment above robomodels.vdc.Chain._articulated), so a run does not depend on whether
+        # the master asked for tau_a and F* (evaluation-only outputs, got where recorded)
+        self._outputs_of = (state, tau)
+        self.on_demand_outputs_stale = True
+
+    def compute_on_demand_outputs(self):
+        # the same operations as a full recursion at (state, tau) (Chain.plant_outputs_at)
+        _, _, F, tau_a, _ = self.chain.plant_outputs_at(self._at_state, self._outputs_of[1])
         self.Fstar_x[:], self.Fstar_y[:], self.Fstar_m[:] = F
         self.tau_a[:] = tau_a
-        self._outputs_of = (state, tau)
 
     def output_derivatives(self, order, names):
         q, dq, _ = self.state

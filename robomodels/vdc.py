@@ -346,7 +346,7 @@ class Chain:
     # costs less than a list per quantity); c_i and b_i travel negated (ncx, ncy, nbx, nby):
     # the same bits (negation is exact) with three float operations less a link and pass.
 
-    def _articulated(self, q, dq, tau):
+    def _articulated(self, q, dq, tau, sensors=True):
         """Joint accelerations of the link-level model by the articulated-body recursion, O(n),
         with the plant's signals.
 
@@ -391,7 +391,7 @@ class Chain:
                         Fc * tanh(d * idqc), c, s))                    # f_c,i (15)
             rx, ry = l * c, l * s
         memo = self._memo = (q[:], dq[:], kin, self._inertia(kin), (Vx, Vy, Vw))
-        return self._signals(memo, tau)
+        return self._signals(memo, tau, sensors)
 
     def _inertia(self, kin):
         """The part of the inward pass that depends on q only, per link tip first:
@@ -438,11 +438,22 @@ class Chain:
             pz = pz - e13 * ncx - e23 * ncy + A33 * ud + rx * py - ry * px
         return factors
 
-    def _signals(self, memo, tau):
+    def _signals(self, memo, tau, sensors=True):
         """The accelerations pass with the virtual sensors, at the torque tau over a memo of
-        _articulated: (qddot, V, F*, tau_a, per link a_i + gravity)."""
+        _articulated: (qddot, V, F*, tau_a, per link a_i + gravity); without ``sensors``
+        F* and tau_a are None (evaluation-only outputs: the FMU computes them when asked)."""
         _, _, kin, inertia, V = memo
         factors = self._bias(kin, inertia, tau)
+        if not sensors:
+            ddq, accelerations = [], []
+            ax, ay, aw = 0.0, self.g, 0.0
+            for (_, _, _, _, _, _, _, _, _, _, _), (rx, ry, ncx, ncy, k1, k2, k3, ud) in zip(kin, reversed(factors)):
+                ax, ay = ax - aw * ry - ncx, ay + aw * rx - ncy
+                dd = ud - (k1 * ax + k2 * ay + k3 * aw)
+                aw += dd
+                ddq.append(dd)
+                accelerations.append((ax, ay, aw))
+            return ddq, V, None, None, accelerations
         # F*_i = M_B,i d/dt V_i + C_B,i V_i + G_B,i (11), i.e. M_W,i a_i + b_i (gravity
         # carried in a_i) turned into {B_i}; tau_a,i from the joint (15): tau_i - I_m,i
         # qddot_i - f_c,i(qdot_i), which is z_tau^T ^{B_i}F (14)
@@ -591,19 +602,19 @@ class Chain:
             q, dq, Px, Py = q_new, dq_new, Px_new, Py_new
         return q, dq, (Px, Py, list(accumulate(q)))
 
-    def plant_outputs(self, q, dq, tau):
+    def plant_outputs(self, q, dq, tau, sensors=True):
         """(qddot, V, F*, tau_a, state) of the plant on floats (V, F* as three lists each:
-        x, y, omega / x, y, m); ``state`` serves :meth:`plant_outputs_at` for another tau at
-        the same (q, dq)."""
-        ddq, V, F_star, tau_a, _ = self._articulated(q, dq, tau)
+        x, y, omega / x, y, m; without ``sensors`` F* and tau_a are None); ``state`` serves
+        :meth:`plant_outputs_at` for another tau at the same (q, dq)."""
+        ddq, V, F_star, tau_a, _ = self._articulated(q, dq, tau, sensors)
         return ddq, V, F_star, tau_a, self._memo
 
-    def plant_outputs_at(self, state, tau):
+    def plant_outputs_at(self, state, tau, sensors=True):
         """:meth:`plant_outputs` for a new tau at the (q, dq) of ``state`` (an earlier result):
         only the part of the recursion that depends on tau (_bias, and the accelerations
         pass) is run again, over the q, qdot-dependent part ``state`` kept; the same
         operations as a new recursion, at about a third of its cost."""
-        ddq, V, F_star, tau_a, _ = self._signals(state, tau)
+        ddq, V, F_star, tau_a, _ = self._signals(state, tau, sensors)
         return ddq, V, F_star, tau_a, state
 
     def plant_signals(self, q, dq, tau) -> dict:

@@ -132,6 +132,10 @@ class RobotFmu(Fmi2Slave):
     # annotation's element, from which robofmu's master sends such an FMU no input derivatives
     # (robofmu.cosim.coupling: nothing in its step could use them).
     memoryless = False
+    # Outputs a model computes only when a get asks for them (evaluation-only outputs that cost
+    # a step's time and that no scenario need connect): compute_outputs() leaves them and sets
+    # on_demand_outputs_stale; a get of any of them calls compute_on_demand_outputs() first.
+    on_demand_outputs: tuple[str, ...] = ()
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -141,6 +145,8 @@ class RobotFmu(Fmi2Slave):
         self._elements: dict[int, tuple[list, int]] = {}  # vr -> (list, index) of vector inputs/outputs
         self._get_plans: dict[tuple, object] = {}  # vrs -> batched access, see get_real
         self._derivative_get_plans: dict[tuple, tuple] = {}   # hidden vrs -> _derivative_get_plan
+        self._on_demand_keys: dict[tuple, bool] = {}          # vrs -> asks for an on_demand_outputs
+        self.on_demand_outputs_stale = False
         self._set_plans: dict[tuple, object] = {}
         self._units: dict[int, str] = {}
         self._dependencies: dict[str, tuple[str, ...]] = {}
@@ -302,6 +308,10 @@ class RobotFmu(Fmi2Slave):
     def advance(self, t: float, h: float) -> None:
         """Integrate the state over [t, t+h], the inputs as :meth:`step_inputs` says."""
 
+    def compute_on_demand_outputs(self) -> None:
+        """Fill the :attr:`on_demand_outputs` for the state and inputs of the last compute_outputs()."""
+        raise NotImplementedError
+
     def output_derivatives(self, order: int, names: frozenset[str]) -> dict:
         """The ``order``-th time derivatives of the outputs ``names`` now (1 <= order <=
         ``output_derivative_order``), by output base name (a float or a sequence per vector; more
@@ -424,6 +434,15 @@ class RobotFmu(Fmi2Slave):
             else:
                 setattr(self, name, end[0])
         buffer[self._order_at] = 0.0
+
+    def _asks_on_demand(self, key: tuple[int, ...]) -> bool:
+        asks = self._on_demand_keys.get(key)
+        if asks is None:
+            if len(self._on_demand_keys) > 1000:
+                self._on_demand_keys.clear()
+            asks = self._on_demand_keys[key] = any(
+                self._element_of.get(vr, ("",))[0] in self.on_demand_outputs for vr in key)
+        return asks
 
     def _output_derivative_values(self, vrs: Sequence[int]) -> list[float]:
         """fmi2GetRealOutputDerivatives through the shim: hidden value references (derivative_vr).
@@ -566,6 +585,9 @@ class RobotFmu(Fmi2Slave):
         if self._outputs_stale:
             self._refresh_outputs()
         key = tuple(vrs)
+        if self.on_demand_outputs_stale and self._asks_on_demand(key):
+            self.compute_on_demand_outputs()
+            self.on_demand_outputs_stale = False
         plan = self._get_plans.get(key)
         if plan is None:
             plan = self._new_plan(self._get_plans, key)
