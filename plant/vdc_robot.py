@@ -48,6 +48,12 @@ FMU_VARIANTS = {"VDCRobot2": {"n_joints": 2}, "VDCRobot4": {"n_joints": 4},
                 "VDCRobot8": {"n_joints": 8}, "VDCRobot16": {"n_joints": 16}}
 
 
+# The start of every evaluation-only output's description (tests/test_vdc_fidelity.py checks
+# that no shipped scenario connects such an output to an observer or controller).
+EVALUATION_ONLY = ("Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may "
+                   "connect to it): ")
+
+
 class VDCRobot(RobotFmu):
     on_demand_outputs = ("tau_a", "Fstar_x", "Fstar_y", "Fstar_m")
     role = "plant"
@@ -71,26 +77,26 @@ class VDCRobot(RobotFmu):
                        "into ceil(H/h_int) equal substeps)")
         self.input("tau", "N.m", "Applied joint torque tau_i (15)", size=n)
         self.output("q", "rad", "Joint angle (measured)", size=n)
-        self.output("dq", "rad/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true joint velocity", size=n)
-        self.output("tau_a", "N.m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): joint actuation torque "
+        self.output("dq", "rad/s", EVALUATION_ONLY + "true joint velocity", size=n)
+        self.output("tau_a", "N.m", EVALUATION_ONLY + "joint actuation torque "
                     "tau_a,i = z^T B_iF (14), transmitted from joint i to link i", size=n, depends_on=("tau",))
-        self.output("Fstar_x", "N", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): net force B_iF* of link i (11), x component in "
+        self.output("Fstar_x", "N", EVALUATION_ONLY + "net force B_iF* of link i (11), x component in "
                     "frame B_i (along the link)", size=n, depends_on=("tau",))
-        self.output("Fstar_y", "N", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): net force B_iF* of link i (11), y component in "
+        self.output("Fstar_y", "N", EVALUATION_ONLY + "net force B_iF* of link i (11), y component in "
                     "frame B_i (normal to the link)", size=n, depends_on=("tau",))
-        self.output("Fstar_m", "N.m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): net moment B_iF* of link i (11) about the "
+        self.output("Fstar_m", "N.m", EVALUATION_ONLY + "net moment B_iF* of link i (11) about the "
                     "origin of B_i (joint i)", size=n, depends_on=("tau",))
-        self.output("P_x", "m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): link position B_iP, x component: integral of "
+        self.output("P_x", "m", EVALUATION_ONLY + "link position B_iP, x component: integral of "
                     "B_iV_x from 0 (a quasi-coordinate)", size=n)
-        self.output("P_y", "m", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): link position B_iP, y component: integral of "
+        self.output("P_y", "m", EVALUATION_ONLY + "link position B_iP, y component: integral of "
                     "B_iV_y from 0 (a quasi-coordinate)", size=n)
-        self.output("P_phi", "rad", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): link position B_iP, angular component: "
+        self.output("P_phi", "rad", EVALUATION_ONLY + "link position B_iP, angular component: "
                     "integral of omega_i, i.e. the absolute link angle q_1 + ... + q_i", size=n)
-        self.output("V_x", "m/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true link velocity B_iV, x "
+        self.output("V_x", "m/s", EVALUATION_ONLY + "true link velocity B_iV, x "
                     "component: velocity of joint i along link i", size=n)
-        self.output("V_y", "m/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true link velocity B_iV, y "
+        self.output("V_y", "m/s", EVALUATION_ONLY + "true link velocity B_iV, y "
                     "component: velocity of joint i normal to link i", size=n)
-        self.output("V_omega", "rad/s", "Evaluation only (Assumption 4.1 grants q and tau; no observer or controller input may connect to it): true link angular velocity "
+        self.output("V_omega", "rad/s", EVALUATION_ONLY + "true link angular velocity "
                     "omega_i = dq_1 + ... + dq_i", size=n)
         self.state = ([0.0] * n, [0.0] * n, ([0.0] * n, [0.0] * n, [0.0] * n))   # (q, dq, (P_x, P_y, P_phi))
         self._state_names = [f"{base}[{i + 1}]" for base in ("q", "dq", "P_x", "P_y", "P_phi") for i in range(n)]
