@@ -162,7 +162,7 @@ class VDCObserver(RobotFmu):
                                                  rates[1], tau, tau_a, F_star, self._gains)
         positions.commit(end)
         if derivatives is not None:                 # the inputs at the step's end: q moved, the rest held
-            self.inputs_reached([*end, *tau, *tau_a, *F_star[0], *F_star[1], *F_star[2]])
+            self.inputs_reached(end)
         self._check_state(t + h)
 
     def _advance_on_polynomials(self, t, h):

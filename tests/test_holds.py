@@ -436,3 +436,31 @@ def test_holds_in_a_scenario_file(p2p, tmp_path):
             parse_scenario({**data, **change}, None)
     with pytest.raises(RobofmuError, match="--hold 'cubic'"):
         with_overrides(loaded, hold="cubic")
+
+
+def test_the_vdc_plants_evaluation_only_outputs_are_computed_when_asked_and_the_same(fmu_dir):
+    """tau_a and F* (RobotFmu.on_demand_outputs) are left out of the plant's step and computed
+    when a get asks for them: a run that reads them every step and one that reads them once at
+    the end give the same bits, and they are the recursion's values (robomodels.vdc)."""
+    from robofmu.cosim.scenario import Instance as ScenarioInstance
+    from robofmu.study.models import parameter_values
+    from robomodels.vdc_study import chain_from
+
+    names = ["tau_a[1]", "tau_a[2]", "Fstar_x[1]", "Fstar_y[2]", "Fstar_m[1]"]
+    start = {"q0[1]": 0.3, "q0[2]": -0.4, "dq0[1]": 0.6, "dq0[2]": -0.2}
+    every, once = (Instance(fmu_dir / "VDCRobot2.fmu", name, **start) for name in ("every", "once"))
+    for k in range(20):
+        for o in (every, once):
+            o.slave.setReal(o.vrs("tau[1]", "tau[2]"), [2.0 + 0.1 * k, 1.0 - 0.05 * k])
+        asked = every.get(*names)                        # at the point, after the new torque
+        for o in (every, once):
+            o.slave.doStep(k * 2e-3, 2e-3)
+    final = every.get("q[1]", "q[2]", "dq[1]", "dq[2]", *names)
+    assert final.tobytes() == once.get("q[1]", "q[2]", "dq[1]", "dq[2]", *names).tobytes()
+    assert not np.array_equal(asked, final[4:])
+    chain = chain_from(parameter_values(ScenarioInstance("plant", read_fmu(fmu_dir / "VDCRobot2.fmu"))))
+    signals = chain.plant_signals(final[:2], final[2:4], [2.0 + 0.1 * 19, 1.0 - 0.05 * 19])
+    expected = [*signals["tau_a"], signals["F_star"][0, 0], signals["F_star"][1, 1], signals["F_star"][0, 2]]
+    assert final[4:] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    every.close()
+    once.close()

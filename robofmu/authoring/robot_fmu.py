@@ -45,7 +45,11 @@ A model declares its variables in ``__init__`` and implements
 * ``compute_outputs()``: fill the outputs from state, inputs and time (``self.y[:] = values``:
   the lists keep their identity and length);
 * ``advance(t, h)``: integrate the state over ``[t, t+h]``, inputs held or, when the master gave
-  input derivatives, as :meth:`RobotFmu.step_inputs` says.
+  input derivatives, following them (:meth:`RobotFmu.input_derivatives`, and
+  :meth:`RobotFmu.inputs_reached` to hand back the inputs at the step's end);
+* optionally ``on_demand_outputs`` and ``compute_on_demand_outputs()``: outputs left out of
+  ``compute_outputs()`` and computed when a get asks for them (evaluation-only outputs);
+  ``memoryless = True`` for a static law (the master then spares it input derivatives).
 """
 from __future__ import annotations
 
@@ -306,7 +310,7 @@ class RobotFmu(Fmi2Slave):
         raise NotImplementedError
 
     def advance(self, t: float, h: float) -> None:
-        """Integrate the state over [t, t+h], the inputs as :meth:`step_inputs` says."""
+        """Integrate the state over [t, t+h], the inputs held or following input_derivatives()."""
 
     def compute_on_demand_outputs(self) -> None:
         """Fill the :attr:`on_demand_outputs` for the state and inputs of the last compute_outputs()."""
@@ -333,9 +337,10 @@ class RobotFmu(Fmi2Slave):
         return buffer[d1:d2].tolist(), buffer[d2:d2 + d2 - d1].tolist() if order > 1 else None
 
     def inputs_reached(self, end: list[float]) -> None:
-        """A model that computed its inputs at the step's end (flat, as input_derivatives()) says
-        so during ``advance``: after the step they hold these values, not computed again (a model
-        that does not say leaves it to :meth:`_end_input_polynomials`)."""
+        """A model that computed its inputs at the step's end (flat, as input_derivatives(); or
+        only the first elements, when the others had no derivatives) says so during ``advance``:
+        after the step they hold these values, not computed again (a model that does not say
+        leaves it to :meth:`_end_input_polynomials`)."""
         if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: the general way)
             self._inputs_at_end = end
 
@@ -527,7 +532,10 @@ class RobotFmu(Fmi2Slave):
             if end is None:
                 self._end_input_polynomials(step_size)
             else:
+                reached = len(end)
                 for values, first, stop in self._vector_inputs:
+                    if stop > reached:
+                        break
                     values[:] = end[first:stop]
                 self._inputs_at_end = None
                 self._buffer[self._order_at] = 0.0      # spent (see DERIVATIVE_BUFFER)
