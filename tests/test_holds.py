@@ -126,6 +126,29 @@ def test_derivatives_apply_to_the_next_step_only_and_a_new_value_resets_them(fmu
     assert not np.allclose(reset, expired)
 
 
+def test_input_derivatives_reach_the_model_after_fmi2reset(fmu_dir):
+    """pythonfmu's fmi2Reset makes a new Python instance: the shim must write the derivatives into
+    the new instance's array, not the freed one (the estimate equals a fresh instance's, bit for bit)."""
+    def ramp_step(o):
+        q = o.vrs("q[1]", "q[2]")
+        o.slave.setReal(q, [0.1, 0.2])
+        o.slave.setRealInputDerivatives(q, [1, 1], [3.0, -2.0])
+        o.slave.doStep(0.0, 1e-3)
+        return o.get("q[1]", "dq_hat[1]", "dq_hat[2]")
+
+    reset, fresh = Instance(fmu_dir / "ReducedOrderObserver.fmu", "reset"), Instance(fmu_dir / "ReducedOrderObserver.fmu", "fresh")
+    ramp_step(reset)
+    reset.slave.reset()
+    reset.slave.setupExperiment(startTime=0.0)
+    reset.slave.enterInitializationMode()
+    reset.slave.exitInitializationMode()
+    after_reset, expected = ramp_step(reset), ramp_step(fresh)
+    assert after_reset.tobytes() == expected.tobytes()
+    assert after_reset[0] == pytest.approx(0.1 + 3.0e-3, rel=1e-15)      # the input moved: derivatives taken
+    reset.close()
+    fresh.close()
+
+
 def test_a_logger_that_dies_with_its_test_is_not_called_after_it(fmu_dir):
     """What tests/test_vdc_closed_loop.py's instantiate does: fmpy's logger proxy gets a logger that
     lives only as long as the test. The next test (below) logs through fmpy's default callbacks, so

@@ -864,11 +864,21 @@ static fmi2Status forward_derivatives(ShimInstance *w, const char *function,
  * keep in sync): its address is the answer to fmi2GetReal of this hidden reference; in it, in
  * doubles, m, the value references of the m input elements, the highest order given for the
  * next step, the m first and the m second derivatives.  The model reads it at fmi2DoStep and
- * spends it there by setting the order to 0 (the derivatives are zeroed by the next first write); the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
+ * spends it there by setting the order to 0 (the derivatives are zeroed by the next first write);
+ * fmi2Reset (a new Python instance, a new array) makes the shim ask again; the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
  * call costs no Python call.  Anything else (a reference that is not an input's, a value that
  * is not finite) goes to the model through the hidden references, which names what is wrong. */
 #define DERIVATIVE_BUFFER (7u << DERIVATIVE_SHIFT)
 #define MAX_INPUT_ELEMENTS 1000000
+
+static void forget_derivative_buffer(ShimInstance *w)
+{
+    free(w->elementOf);
+    w->elementOf = NULL;
+    w->elementSpan = w->nInputElements = 0;
+    w->derivativeBuffer = NULL;
+    w->derivativeBufferAsked = 0;
+}
 
 static void learn_derivative_buffer(ShimInstance *w)
 {
@@ -1052,6 +1062,9 @@ fmi2Status fmi2Reset(fmi2Component c)
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
+    /* pythonfmu's fmi2Reset makes a new Python instance of the model: its derivative array is a
+     * new one (the old one is freed with the old instance), to be asked for again. */
+    forget_derivative_buffer(w);
     return end_call(w, g_inner.Reset(w->inner));
 }
 
