@@ -67,9 +67,7 @@ class BN2DoF(RobotFmu):
     def advance(self, t, h):
         # tau is the only input: the flat input list of input_derivatives() is tau's
         derivatives = self.input_derivatives()
-        if derivatives is None:
-            self.state, _ = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau)
-        else:
-            self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau, *derivatives)
+        self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau, *(derivatives or ()))
+        if derivatives is not None:
             self.inputs_reached(end)
         require_finite("x", self.state, t + h, STATE_NAMES)

@@ -50,20 +50,11 @@ def _on_lists(rhs: Rhs) -> Rhs:
 
 
 def rk4(rhs: Rhs, t: float, x, step: float, h_max: float):
-    """Classical RK4 over [t, t+step] in ceil(step/h_max) equal substeps."""
+    """Classical RK4 over [t, t+step] in ceil(step/h_max) equal substeps: :func:`rk4_driven`
+    with no inputs (the same operations on the state)."""
     if isinstance(x, np.ndarray):
         return np.asarray(rk4(_on_lists(rhs), t, x.tolist(), step, h_max))
-    n = substeps(step, h_max)
-    h = step / n
-    half, sixth = 0.5 * h, h / 6.0
-    for k in range(n):
-        tk = t + k * h
-        k1 = rhs(tk, x)
-        k2 = rhs(tk + half, [a + half * b for a, b in zip(x, k1)])
-        k3 = rhs(tk + half, [a + half * b for a, b in zip(x, k2)])
-        k4 = rhs(tk + h, [a + h * b for a, b in zip(x, k3)])
-        x = [a + sixth * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
-    return x
+    return rk4_driven(lambda s, state, _: rhs(s, state), t, x, step, h_max, None)[0]
 
 
 def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=None, d2=None):
@@ -77,7 +68,7 @@ def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=N
     Written for the FMUs' step, where it runs every communication step: the inputs are
     evaluated twice a substep (the mid-point serves stages 2 and 3, a substep's end the next
     one's start and, at the last, the FMU's inputs after the step), in one comprehension each,
-    and a held input costs nothing over :func:`rk4`.
+    and a held input costs nothing.
     """
     n = substeps(step, h_max)
     h = step / n

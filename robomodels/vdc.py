@@ -444,16 +444,6 @@ class Chain:
         F* and tau_a are None (evaluation-only outputs: the FMU computes them when asked)."""
         _, _, kin, inertia, V = memo
         factors = self._bias(kin, inertia, tau)
-        if not sensors:
-            ddq, accelerations = [], []
-            ax, ay, aw = 0.0, self.g, 0.0
-            for (_, _, _, _, _, _, _, _, _, _, _), (rx, ry, ncx, ncy, k1, k2, k3, ud) in zip(kin, reversed(factors)):
-                ax, ay = ax - aw * ry - ncx, ay + aw * rx - ncy
-                dd = ud - (k1 * ax + k2 * ay + k3 * aw)
-                aw += dd
-                ddq.append(dd)
-                accelerations.append((ax, ay, aw))
-            return ddq, V, None, None, accelerations
         # F*_i = M_B,i d/dt V_i + C_B,i V_i + G_B,i (11), i.e. M_W,i a_i + b_i (gravity
         # carried in a_i) turned into {B_i}; tau_a,i from the joint (15): tau_i - I_m,i
         # qddot_i - f_c,i(qdot_i), which is z_tau^T ^{B_i}F (14)
@@ -466,12 +456,15 @@ class Chain:
             aw += dd
             ddq.append(dd)
             accelerations.append((ax, ay, aw))
-            fx = m * ax - mls * aw - nbx
-            fy = m * ay + mlc * aw - nby
-            Fx.append(c * fx + s * fy)
-            Fy.append(c * fy - s * fx)
-            Fm.append(mlc * ay - mls * ax + J * aw)
-            tau_a.append(t - Im * dd - friction)
+            if sensors:
+                fx = m * ax - mls * aw - nbx
+                fy = m * ay + mlc * aw - nby
+                Fx.append(c * fx + s * fy)
+                Fy.append(c * fy - s * fx)
+                Fm.append(mlc * ay - mls * ax + J * aw)
+                tau_a.append(t - Im * dd - friction)
+        if not sensors:
+            return ddq, V, None, None, accelerations
         return ddq, V, (Fx, Fy, Fm), tau_a, accelerations
 
     def _stage(self, q, dq, tau, step, kq, previous):

@@ -79,10 +79,8 @@ class ObserverFmu(RobotFmu):
             self.state = euler(lambda s, x: self.rate(s, x, inputs), t, self.state, h)
         else:
             derivatives = self.input_derivatives()
-            if derivatives is None:
-                self.state, _ = rk4_driven(self.rate, t, self.state, h, self.h_int, inputs)
-            else:
-                self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, inputs, *derivatives)
+            self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, inputs, *(derivatives or ()))
+            if derivatives is not None:
                 self.inputs_reached(end)
         require_finite(self.state_name, self.state, t + h, self.state_element_names)
 

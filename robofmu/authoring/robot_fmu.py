@@ -416,10 +416,20 @@ class RobotFmu(Fmi2Slave):
         buffer[self._order_at] = 2 if any(buffer[d2:d2 + m]) else 1 if any(buffer[d1:d2]) else 0
 
     def _end_input_polynomials(self, h: float) -> None:
-        """After a step with input derivatives each such input holds its value at the step's end
-        (:func:`robomodels.holds.taylor` at w = h), and the derivatives are spent (they applied to
-        that step only)."""
-        buffer = self._buffer
+        """After a step with input derivatives each such input holds its value at the step's end:
+        the values the model handed back (:meth:`inputs_reached`), else
+        :func:`robomodels.holds.taylor` at w = h; and the derivatives are spent (they applied to
+        that step only; see DERIVATIVE_BUFFER)."""
+        buffer, end = self._buffer, self._inputs_at_end
+        if end is not None:
+            reached = len(end)
+            for values, first, stop in self._vector_inputs:
+                if stop > reached:
+                    break
+                values[:] = end[first:stop]
+            self._inputs_at_end = None
+            buffer[self._order_at] = 0.0
+            return
         d1, d2 = self._d1_at, self._d2_at
         first_derivatives = buffer[d1:d2].tolist()
         second = buffer[self._order_at] > 1
@@ -528,17 +538,7 @@ class RobotFmu(Fmi2Slave):
             self._fail(error)
             raise
         if self._buffer[self._order_at]:
-            end = self._inputs_at_end
-            if end is None:
-                self._end_input_polynomials(step_size)
-            else:
-                reached = len(end)
-                for values, first, stop in self._vector_inputs:
-                    if stop > reached:
-                        break
-                    values[:] = end[first:stop]
-                self._inputs_at_end = None
-                self._buffer[self._order_at] = 0.0      # spent (see DERIVATIVE_BUFFER)
+            self._end_input_polynomials(step_size)
         self.time = current_time + step_size
         self._outputs_stale = True
         return True
