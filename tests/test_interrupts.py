@@ -20,9 +20,11 @@ from robofmu.study.sweep import read_metrics
 
 REPO = Path(__file__).resolve().parent.parent
 ROO = REPO / "scenarios" / "khelfi_p2p_roo.toml"
-# a sweep of 4 runs of 1 s: one long (H = 0.1 ms, 10000 steps), three short; the signal comes
+# a sweep of 4 runs of 1 s: one long (H = 20 us, 50000 steps, about 2 s; at 10000 steps the
+# faster holds' FMUs once finished it before the signal came), three short; the signal comes
 # when the first short one has finished, while the long one runs
-SWEEP = ["--steps", "1e-4,1e-2,2e-2,5e-2", "--stop", "1", "--workers", "2"]
+LONG_STEP = 2e-5
+SWEEP = ["--steps", f"{LONG_STEP},1e-2,2e-2,5e-2", "--stop", "1", "--workers", "2"]
 METRICS = ["key", "status", "rate", "floor", "iae", "theory_rho"]
 
 
@@ -146,7 +148,7 @@ def test_an_interrupted_sweep_leaves_no_worker_and_resumes(fmu_dir, tmp_path, re
     finished = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
     for row in finished:                                   # whatever finished is complete
         assert read_result(out / row["run_csv"])["time"].iloc[-1] == pytest.approx(1.0)
-    assert len(finished) < 4 and not any(row["step"] == 1e-4 for row in finished)
+    assert len(finished) < 4 and not any(row["step"] == LONG_STEP for row in finished)
     resumed = subprocess.run([sys.executable, "-m", "robofmu", "sweep", ROO, *SWEEP, "--out", out, "--fmus", fmu_dir],
                              capture_output=True, text=True, env={**os.environ, "TMPDIR": str(tmp)})
     assert resumed.returncode == 0, resumed.stderr
