@@ -100,6 +100,7 @@ class VDCObserver(RobotFmu):
         self._state_names = [f"{base}[{i + 1}]" for base in ("q_hat", "z", "P_hat_x", "P_hat_y", "P_hat_phi",
                                                               "Z_x", "Z_y", "Z_omega") for i in range(n)]
         self._positions = LinkPositions([1.0] * n, [0.0] * n)   # ^{B_i}P from the measured q
+        self._outputs_at = (None, None, None)   # (state, q, outputs) the kernel left at a step's end
         self.warnings: list[str] = []
 
     def setup(self):
@@ -129,8 +130,10 @@ class VDCObserver(RobotFmu):
             self.log(f"{self.instance_name}: design condition violated: {message}", Fmi2Status.warning)
 
     def compute_outputs(self):
-        dq_hat, V_hat = self.chain.observer_outputs_of(self.state, self.q, self._positions.at(self.q),
-                                                       self._gains)
+        state, q, outputs = self._outputs_at
+        if state is not self.state or q != self.q:   # not the state and inputs a step ended at
+            outputs = self.chain.observer_outputs_of(self.state, self.q, self._positions.at(self.q), self._gains)
+        dq_hat, V_hat = outputs
         self.q_hat[:] = self.state[0]
         self.dq_hat[:] = dq_hat
         self.V_hat_x[:], self.V_hat_y[:], self.V_hat_omega[:] = V_hat
@@ -144,22 +147,22 @@ class VDCObserver(RobotFmu):
         positions.commit(q)                         # a zero-order hold's jump: one chord
         P = positions.P
         if derivatives is None:                     # every input held
-            zero = [0.0] * n
-            rates = (zero, (zero, zero, zero))
-            end = q
+            q_rate, end, P_end = [0.0] * n, q, P
         elif derivatives[1] is None and not any(derivatives[0][n:]):
             # q linear over the step (e.g. the master's interpolate), tau, tau_a, F* held; P is
             # taken linear between its values at the step's ends (second order, as the chord)
             q_rate = derivatives[0][:n]
             end = [a + h * r for a, r in zip(q, q_rate)]      # the bits of RobotFmu's end value
-            rates = (q_rate, tuple([(b - a) / h for a, b in zip(S, E)] for S, E in zip(P, positions.at(end))))
+            P_end = positions.at(end)
         else:
             # any other polynomial: the observers' right-hand side at the inputs of each stage
             # (G_B from q there), through the array API; slower, and no shipped scenario needs it
             self._advance_on_polynomials(t, h)
             return
-        self.state = self.chain.observer_advance(self.state, self.integrator, h, self.h_int, q, rates[0], P,
-                                                 rates[1], tau, tau_a, F_star, self._gains)
+        # the kernel computes the outputs at the step's end too (the master reads them next)
+        self.state, outputs = self.chain.observer_advance(self.state, self.integrator, h, self.h_int, q, q_rate,
+                                                          P, P_end, tau, tau_a, F_star, self._gains)
+        self._outputs_at = (self.state, end, outputs)
         positions.commit(end)
         if derivatives is not None:                 # the inputs at the step's end: q moved, the rest held
             self.inputs_reached(end)

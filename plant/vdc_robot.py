@@ -101,11 +101,9 @@ class VDCRobot(RobotFmu):
         self.state = ([0.0] * n, [0.0] * n, ([0.0] * n, [0.0] * n, [0.0] * n))   # (q, dq, (P_x, P_y, P_phi))
         self._state_names = [f"{base}[{i + 1}]" for base in ("q", "dq", "P_x", "P_y", "P_phi") for i in range(n)]
         self._outputs_of = None   # (state, tau) the outputs were last computed for
-        self._rates_at = (None, None, None)   # (state, tau, rates) of the last output computation
 
     def setup(self):
         self._outputs_of = None
-        self._rates_at = (None, None, None)
         self.chain = chain_of(self)
         check_step(self.h_int)
         q0 = self.q0.tolist()
@@ -128,19 +126,20 @@ class VDCRobot(RobotFmu):
         tau = tau[:]   # a copy: kept in _outputs_of
         q, dq, P = state
         if written is None or written[0] is not state:
-            # tau_a and F* are evaluation-only (no shipped scenario connects them): computed
-            # when a get asks for them (compute_on_demand_outputs), ~0.6 us a link saved a step
-            ddq, V, _, _, self._at_state = self.chain.plant_outputs(q, dq, tau, sensors=False)
+            # The state's outputs need no torque: the outward pass and the torque-free part of
+            # the inward one, which the next step's first RK4 stage runs the rest of at the
+            # torque set by then (comment above robomodels.vdc.Chain._articulated). tau_a and F*
+            # are evaluation-only (no shipped scenario connects them): computed when a get asks
+            # for them (compute_on_demand_outputs).
+            V, self._at_state = self.chain.plant_velocities(q, dq)
             self.q[:], self.dq[:] = q, dq
             self.P_x[:], self.P_y[:], self.P_phi[:] = P
             self.V_x[:], self.V_y[:], self.V_omega[:] = V
-            # the rates at (state, tau): the first RK4 stage of the next step when tau stays
-            self._rates_at = (state, tau, (ddq, V[0], V[1]))
         # A new tau at the same state changes tau_a and F* only, computed when asked for; their
         # evaluation is not kept as the next step's first stage: that stage runs this same part
-        # of the recursion itself, over what the full evaluation above left in the chain
-        # (comment above robomodels.vdc.Chain._articulated), so a run does not depend on whether
-        # the master asked for tau_a and F* (evaluation-only outputs, got where recorded)
+        # of the recursion itself, over what the evaluation above left in the chain, so a run
+        # does not depend on whether the master asked for tau_a and F* (evaluation-only
+        # outputs, got where recorded)
         self._outputs_of = (state, tau)
         self.on_demand_outputs_stale = True
 
@@ -166,12 +165,9 @@ class VDCRobot(RobotFmu):
                 "Fstar_x": dF[:, 0], "Fstar_y": dF[:, 1], "Fstar_m": dF[:, 2]}
 
     def advance(self, t, h):
-        state, tau = self.state, self.tau
-        at, tau_at, rates = self._rates_at
-        q, dq, P = state
+        q, dq, P = self.state
         torque = self.step_inputs(("tau",), t)
-        self.state = self.chain.plant_step(q, dq, P, tau, h, self.h_int,
-                                           rates if at is state and tau_at == tau else None,
+        self.state = self.chain.plant_step(q, dq, P, self.tau, h, self.h_int, None,
                                            None if torque is None else (lambda s: torque(s)[0]), t)
         self._outputs_of = None
         self._check_state(t + h)

@@ -328,10 +328,11 @@ class Chain:
     # the arithmetic itself; so the step is cut where work repeats or loops can be shared:
     # * the inward pass has a part that depends on q only (IA_i, D_i, h_i / D_i, Ia_i:
     #   ``inertia``) and a part affine in the velocity terms and tau (pA_i, u_i / D_i:
-    #   _bias). The outputs after a step are a full recursion at (q, qdot) and the next
-    #   step's first RK4 stage is one at the same (q, qdot) with the torque the controller
-    #   set since: _articulated keeps the kinematics and ``inertia`` (self._memo) and that
-    #   stage runs only _bias over them, which is also plant_outputs_at (a new tau at the
+    #   _bias). The outputs after a step need the outward pass at (q, qdot) only (V; the
+    #   torque the controller sets next is not known yet), and the next step's first RK4
+    #   stage is a full recursion at the same (q, qdot) with that torque: the outputs run
+    #   _kinematics (the outward pass and ``inertia``, kept in self._memo: plant_velocities)
+    #   and that stage only _bias over them, which is also plant_outputs_at (a tau at the
     #   same state). Both are the same operations as a full recursion (_stage's inward pass
     #   is _inertia and _bias written as one loop, operation for operation), so a result
     #   does not depend on whether the memo was there, i.e. on whether a host read the
@@ -341,12 +342,15 @@ class Chain:
     #   first, and link i's stage state needs only link i's acceleration: _stage runs the
     #   two as one loop, and plant_step the fourth stage's with the RK4 combination (at
     #   n = 16: 8.0 us against 9.1 for that pass and four list comprehensions).
-    # Together, the outputs and a step after them: 8.4 -> 7.0 us a link (n = 2 to 16).
+    # Together, the outputs and a step after them: 8.4 -> 7.0 us a link (n = 2 to 16); with
+    # the outputs left without _bias and the accelerations pass at the old torque (which the
+    # step after them never used: the controller sets a new torque in between), 7.0 -> 6.2 us
+    # a link and 2.5 us less at n = 2.
     # A pass hands the next its per-link values as one tuple per link (packing and unpacking
     # costs less than a list per quantity); c_i and b_i travel negated (ncx, ncy, nbx, nby):
     # the same bits (negation is exact) with three float operations less a link and pass.
 
-    def _articulated(self, q, dq, tau, sensors=True):
+    def _articulated(self, q, dq, tau):
         """Joint accelerations of the link-level model by the articulated-body recursion, O(n),
         with the plant's signals.
 
@@ -374,6 +378,12 @@ class Chain:
         lists each (x, y, omega / x, y, m), and keeps the q, qdot-dependent part in self._memo
         (comment above).
         """
+        return self._signals(self._kinematics(q, dq), tau)
+
+    def _kinematics(self, q, dq):
+        """The q, qdot-dependent part of _articulated: its outward pass and _inertia, kept in
+        self._memo (q, qdot, the per-link kinematics, _inertia's result, ^{B_i}V as three
+        lists) and returned."""
         cos, sin, tanh = math.cos, math.sin, math.tanh
         kin, Vx, Vy, Vw = [], [], [], []
         vx = vy = w = theta = rx = ry = 0.0
@@ -391,7 +401,7 @@ class Chain:
                         Fc * tanh(d * idqc), c, s))                    # f_c,i (15)
             rx, ry = l * c, l * s
         memo = self._memo = (q[:], dq[:], kin, self._inertia(kin), (Vx, Vy, Vw))
-        return self._signals(memo, tau, sensors)
+        return memo
 
     def _inertia(self, kin):
         """The part of the inward pass that depends on q only, per link tip first:
@@ -438,10 +448,9 @@ class Chain:
             pz = pz - e13 * ncx - e23 * ncy + A33 * ud + rx * py - ry * px
         return factors
 
-    def _signals(self, memo, tau, sensors=True):
+    def _signals(self, memo, tau):
         """The accelerations pass with the virtual sensors, at the torque tau over a memo of
-        _articulated: (qddot, V, F*, tau_a, per link a_i + gravity); without ``sensors``
-        F* and tau_a are None (evaluation-only outputs: the FMU computes them when asked)."""
+        _kinematics: (qddot, V, F*, tau_a, per link a_i + gravity)."""
         _, _, kin, inertia, V = memo
         factors = self._bias(kin, inertia, tau)
         # F*_i = M_B,i d/dt V_i + C_B,i V_i + G_B,i (11), i.e. M_W,i a_i + b_i (gravity
@@ -456,15 +465,12 @@ class Chain:
             aw += dd
             ddq.append(dd)
             accelerations.append((ax, ay, aw))
-            if sensors:
-                fx = m * ax - mls * aw - nbx
-                fy = m * ay + mlc * aw - nby
-                Fx.append(c * fx + s * fy)
-                Fy.append(c * fy - s * fx)
-                Fm.append(mlc * ay - mls * ax + J * aw)
-                tau_a.append(t - Im * dd - friction)
-        if not sensors:
-            return ddq, V, None, None, accelerations
+            fx = m * ax - mls * aw - nbx
+            fy = m * ay + mlc * aw - nby
+            Fx.append(c * fx + s * fy)
+            Fy.append(c * fy - s * fx)
+            Fm.append(mlc * ay - mls * ax + J * aw)
+            tau_a.append(t - Im * dd - friction)
         return ddq, V, (Fx, Fy, Fm), tau_a, accelerations
 
     def _stage(self, q, dq, tau, step, kq, previous):
@@ -595,19 +601,27 @@ class Chain:
             q, dq, Px, Py = q_new, dq_new, Px_new, Py_new
         return q, dq, (Px, Py, list(accumulate(q)))
 
-    def plant_outputs(self, q, dq, tau, sensors=True):
+    def plant_outputs(self, q, dq, tau):
         """(qddot, V, F*, tau_a, state) of the plant on floats (V, F* as three lists each:
-        x, y, omega / x, y, m; without ``sensors`` F* and tau_a are None); ``state`` serves
-        :meth:`plant_outputs_at` for another tau at the same (q, dq)."""
-        ddq, V, F_star, tau_a, _ = self._articulated(q, dq, tau, sensors)
+        x, y, omega / x, y, m); ``state`` serves :meth:`plant_outputs_at` for another tau at
+        the same (q, dq)."""
+        ddq, V, F_star, tau_a, _ = self._articulated(q, dq, tau)
         return ddq, V, F_star, tau_a, self._memo
 
-    def plant_outputs_at(self, state, tau, sensors=True):
-        """:meth:`plant_outputs` for a new tau at the (q, dq) of ``state`` (an earlier result):
-        only the part of the recursion that depends on tau (_bias, and the accelerations
-        pass) is run again, over the q, qdot-dependent part ``state`` kept; the same
-        operations as a new recursion, at about a third of its cost."""
-        ddq, V, F_star, tau_a, _ = self._signals(state, tau, sensors)
+    def plant_velocities(self, q, dq):
+        """(^{B_i}V as three lists x, y, omega; state) at (q, qdot) without the torque: the
+        outward pass and the q-dependent part of the inward one (_kinematics). ``state``
+        serves :meth:`plant_outputs_at`, and the first RK4 stage of :meth:`plant_step` from
+        this (q, qdot) runs only the torque-dependent rest of the recursion over it."""
+        memo = self._kinematics(q, dq)
+        return memo[4], memo
+
+    def plant_outputs_at(self, state, tau):
+        """:meth:`plant_outputs` for a tau at the (q, dq) of ``state`` (of an earlier
+        plant_outputs or plant_velocities): only the part of the recursion that depends on
+        tau (_bias, and the accelerations pass) is run, over the q, qdot-dependent part
+        ``state`` kept; the same operations as a new recursion, at about a third of its cost."""
+        ddq, V, F_star, tau_a, _ = self._signals(state, tau)
         return ddq, V, F_star, tau_a, state
 
     def plant_signals(self, q, dq, tau) -> dict:
@@ -662,16 +676,20 @@ class Chain:
                       for i, ((ix, iy, iyw, iw), l) in enumerate(zip(self._mass_inverse, self.l.tolist())))
         return joints, links
 
-    def observer_advance(self, x, method, step, h_max, q, q_rate, P, P_rate, tau, tau_a, F_star, gains):
+    def observer_advance(self, x, method, step, h_max, q, q_rate, P, P_end, tau, tau_a, F_star, gains):
         """Integrate the joint observers (25) and the link observers (17) over one step.
 
         State x = (q_hat, z, P_hat_x, P_hat_y, P_hat_phi, Z_x, Z_y, Z_omega), eight lists of
         n; ``method`` "rk4" (ceil(step/h_max) substeps) or "euler" (one step). The
         measurements q and P = (P_x, P_y, P_phi) are linear in time over the step: at time
-        t + s they are q + s q_rate (P alike, P_rate three lists; zero rates hold them, e.g.
-        the first-order hold a master gives as input derivatives). tau, tau_a, F* = (x, y, m
-        lists) are held; G_B of (17b) is taken from the measured q at the step's mid-point.
-        Returns the new state.
+        t + s they are q + s q_rate and P + s (P_end - P) / step (P_end, three lists, the P at
+        the step's end; zero q_rate and P_end = P hold them, e.g. the first-order hold a
+        master gives as input derivatives). tau, tau_a, F* = (x, y, m lists) are held; G_B of
+        (17b) is taken from the measured q at the step's mid-point.
+        Returns (the new state, the outputs (qdot_hat, V_hat) at the step's end for the
+        measurements q + step q_rate and P_end): :meth:`observer_outputs_of` at the end, the
+        same operations in the same loop (measured at n = 2 to 16: 0.9 us + 0.12 us a link
+        less than a second pass over the links after the step).
 
         The observers are decentralized (section 4): given the measurements each joint's and
         each link's observer is an ODE of its own, so the method runs over one joint or link
@@ -700,17 +718,19 @@ class Chain:
         h = step / n_sub
         half, sixth = 0.5 * h, h / 6.0
         q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw = [], [], [], [], [], [], [], []
+        dq_hat, Vx, Vy, Vw = [], [], [], []
         theta = 0.0
         # joint i's observer (25) and link i's (17) in one loop (two loops, one over the
         # joints and one over the links, cost 0.15 us a link more: loop and zip overhead)
         for ((L, ell, fc, idqc, iIm), (Kx, Kyy, Kyw, Kww, ix, iy, iyw, iw, l), qh, zi, qm, vm, ti, tai,
-             px, py, pw, zx, zy, zw, Px, Py, Pw, ux, uy, uw, Fx, Fy, Fw) in zip(
-                *gains, *x[:2], q, q_rate, tau, tau_a, *x[2:], *P, *P_rate, *F_star):
+             px, py, pw, zx, zy, zw, Px, Py, Pw, Ex, Ey, Ew, Fx, Fy, Fw) in zip(
+                *gains, *x[:2], q, q_rate, tau, tau_a, *x[2:], *P, *P_end, *F_star):
+            ux, uy, uw = (Ex - Px) / step, (Ey - Py) / step, (Ew - Pw) / step   # u.: P' of the measurement
             e = qh - qm                                     # vm: qdot of the measurement
             v = zi - L * e                                  # (25a)
             c0 = (ti - tai) * iIm + L * vm                  # (25b) with (25a): v' = c0 - fc tanh(v/dq_c) - ell e - L v
             theta += qm + mid * vm
-            ex, ey, ew = px - Px, py - Py, pw - Pw          # u.: P' of the measurement
+            ex, ey, ew = px - Px, py - Py, pw - Pw
             vx = zx - Kx * ex                               # (17a)
             vy = zy - (Kyy * ey + Kyw * ew)
             vw = zw - (Kyw * ey + Kww * ew)
@@ -756,16 +776,24 @@ class Chain:
                                           vx + h * (cx + vw * (vy + l * vw) - Kx * vx),
                                           vy + h * (cy - vw * vx - (Kyy * vy + Kyw * vw)),
                                           vw + h * (cw - (Kyw * vy + Kww * vw)))
-            q_hat.append(e + (qm + step * vm))
-            z.append(v + L * e)
+            qm += step * vm                                 # the measurement at the step's end
+            qh, zi = e + qm, v + L * e
+            q_hat.append(qh)
+            z.append(zi)
+            dq_hat.append(zi - L * (qh - qm))               # the outputs (observer_outputs_of)
             ex, ey, ew = px - (Px + step * ux), py - (Py + step * uy), pw - (Pw + step * uw)
             Phx.append(px)
             Phy.append(py)
             Phw.append(pw)
-            Zx.append(vx + Kx * ex)
-            Zy.append(vy + (Kyy * ey + Kyw * ew))
-            Zw.append(vw + (Kyw * ey + Kww * ew))
-        return q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw
+            zx, zy, zw = vx + Kx * ex, vy + (Kyy * ey + Kyw * ew), vw + (Kyw * ey + Kww * ew)
+            Zx.append(zx)
+            Zy.append(zy)
+            Zw.append(zw)
+            ex, ey, ew = px - Ex, py - Ey, pw - Ew
+            Vx.append(zx - Kx * ex)
+            Vy.append(zy - (Kyy * ey + Kyw * ew))
+            Vw.append(zw - (Kyw * ey + Kww * ew))
+        return (q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw), (dq_hat, (Vx, Vy, Vw))
 
     def observer_outputs_of(self, x, q, P, gains):
         """(qdot_hat (25a), V_hat (17a) as three lists) from the observer state and the
@@ -789,8 +817,8 @@ class Chain:
         q, tau, tau_a = (np.asarray(v, dtype=float).tolist() for v in (q, tau, tau_a))
         P, F_star = (_link_lists(v) for v in (P, F_star))
         zero = [0.0] * self.n
-        new = self.observer_advance(observer_state(x, self.n), "euler", 1.0, 1.0, q, zero, P, (zero, zero, zero),
-                                    tau, tau_a, F_star, self.observer_gains(ell, L_B))
+        new, _ = self.observer_advance(observer_state(x, self.n), "euler", 1.0, 1.0, q, zero, P, P,
+                                       tau, tau_a, F_star, self.observer_gains(ell, L_B))
         return flat_observer_state(new) - x
 
     def observer_outputs(self, x, q, P, ell, L_B):

@@ -426,10 +426,13 @@ def test_observer_kernel_is_the_integrator_on_the_rates(method, moving, g):
         return chain.observer_rates(x, q + s * q_rate, tau, tau_a, F_star, P + s * P_rate, ell, L_B)
 
     expected = rk4(rates, 0.0, x, H, h_int) if method == "rk4" else euler(rates, 0.0, x, H)
-    links = [vdc._link_lists(v) for v in (P, P_rate, F_star)]
-    new = chain.observer_advance(vdc.observer_state(x, n), method, H, h_int, q.tolist(), q_rate.tolist(),
-                                 links[0], links[1], tau.tolist(), tau_a.tolist(), links[2],
-                                 chain.observer_gains(ell, L_B))
+    links = [vdc._link_lists(v) for v in (P, P + H * P_rate, F_star)]
+    gains = chain.observer_gains(ell, L_B)
+    new, (dq_hat, V_hat) = chain.observer_advance(vdc.observer_state(x, n), method, H, h_int, q.tolist(),
+                                                  q_rate.tolist(), links[0], links[1], tau.tolist(),
+                                                  tau_a.tolist(), links[2], gains)
+    # the outputs it hands back are observer_outputs_of at the step's end, to the bit
+    assert (dq_hat, V_hat) == chain.observer_outputs_of(new, (q + H * q_rate).tolist(), links[1], gains)
     new = vdc.flat_observer_state(new)
     np.testing.assert_allclose(new, expected, rtol=1e-10, atol=1e-12)
     assert np.abs(np.array(new) - x).max() > 1e-3          # it did integrate
