@@ -199,10 +199,19 @@ class Chain:
         # the factors of a stage with no acceleration (_stage): the first stage's 'previous'
         self._at_rest = ((0.0,) * 8,) * n
         self._memo = None   # the plant's last full recursion (comment above _articulated)
+        self._last_substeps = (None, None, 1)   # (step, h_max, substeps(step, h_max)): _substeps
         # M_B^-1 of (47): block diagonal x | (y, omega), the 2x2 block's determinant is m I:
         # (1/m, J/(m I), -l/I, 1/I) = (M^-1[1,1], M^-1[2,2], M^-1[2,3], M^-1[3,3])
         self._mass_inverse = tuple((1.0 / m[i], J[i] / (m[i] * I[i]), -l[i] / I[i], 1.0 / I[i])
                                    for i in range(n))
+
+    def _substeps(self, step: float, h_max: float) -> int:
+        """substeps(step, h_max), kept for the last (step, h_max): the kernels ask every
+        communication step, mostly the same (measured: 0.1 us against 0.36 for the call)."""
+        last = self._last_substeps
+        if last[0] != step or last[1] != h_max:
+            last = self._last_substeps = (step, h_max, substeps(step, h_max))
+        return last[2]
 
     @property
     def M_c(self) -> np.ndarray:
@@ -567,7 +576,7 @@ class Chain:
         qdot_i from theta_i(0), so it is theta_i = q_1 + ... + q_i (RK4 is linear in the
         rates): the running sum of q, not a fifth RK4 sum."""
         Px, Py, _ = P
-        n_sub = substeps(step, h_max)
+        n_sub = self._substeps(step, h_max)
         h = step / n_sub
         half, sixth = 0.5 * h, h / 6.0
         stage, g, memo = self._stage, self.g, self._memo
@@ -714,7 +723,7 @@ class Chain:
         mid = 0.5 * step
         tanh, sin, cos, g = math.tanh, math.sin, math.cos, self.g
         rk4 = method == "rk4"
-        n_sub = substeps(step, h_max) if rk4 else 1
+        n_sub = self._substeps(step, h_max) if rk4 else 1
         h = step / n_sub
         half, sixth = 0.5 * h, h / 6.0
         q_hat, z, Phx, Phy, Phw, Zx, Zy, Zw = [], [], [], [], [], [], [], []
