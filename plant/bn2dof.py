@@ -16,7 +16,7 @@ from robofmu.authoring.khelfi_fmu import declare_robot_model, robot_model_of
 from robofmu.authoring.robot_fmu import RobotFmu
 from robomodels import bn2dof
 from robomodels.errors import require_finite
-from robomodels.integrate import check_step, rk4_driven
+from robomodels.integrate import check_step
 
 N = bn2dof.N_JOINTS
 STATE_NAMES = [f"q[{i + 1}]" for i in range(N)] + [f"dq[{i + 1}]" for i in range(N)]
@@ -65,9 +65,6 @@ class BN2DoF(RobotFmu):
         return [dq1, dq2, *bn2dof.acceleration_of(self.model, q1, q2, dq1, dq2, tau[0], tau[1])]
 
     def advance(self, t, h):
-        # tau is the only input: the flat input list of input_derivatives() is tau's
-        derivatives = self.input_derivatives()
-        self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, self.tau, *(derivatives or ()))
-        if derivatives is not None:
-            self.inputs_reached(end)
+        # tau is the only input: the flat inputs are tau
+        self.state = self.rk4_step(self.rate, t, self.state, h, self.h_int, self.tau)
         require_finite("x", self.state, t + h, STATE_NAMES)

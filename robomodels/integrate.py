@@ -57,13 +57,19 @@ def rk4(rhs: Rhs, t: float, x, step: float, h_max: float):
     return rk4_driven(lambda s, state, _: rhs(s, state), t, x, step, h_max, None)[0]
 
 
-def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=None, d2=None):
+def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=None, d2=None,
+               stages=None):
     """Classical RK4 over [t, t+step] in ceil(step/h_max) equal substeps of x' = rate(t, x, u),
     the inputs u (a flat list of floats) held, or, given their first derivatives ``d1`` (and
     second ``d2``; None: zero), following the FMI 2 input polynomial u + w (d1 + w d2/2) of
     :func:`robomodels.holds.taylor` at each stage's offset w from t. Returns (x at t + step,
     the inputs there): u when held, else the polynomial at the last substep's end w = n (step/n)
     (step itself for one substep; else within an ulp of it).
+
+    ``stages``, instead of d1 and d2: that polynomial already evaluated at the stages, per
+    substep k the inputs at its mid-point w = k (step/n) + (step/n)/2 and at its end
+    (k + 1) (step/n), as sequences with ``tolist()`` (the FMU shim evaluates them in C with
+    these same operations: robofmu.authoring.robot_fmu.RobotFmu.rk4_step).
 
     Written for the FMUs' step, where it runs every communication step: the inputs are
     evaluated twice a substep (the mid-point serves stages 2 and 3, a substep's end the next
@@ -76,7 +82,9 @@ def rk4_driven(rate, t: float, x: list, step: float, h_max: float, u: list, d1=N
     start = u
     for k in range(n):
         tk = t + k * h
-        if d1 is None:
+        if stages is not None:
+            middle, end = stages[2 * k].tolist(), stages[2 * k + 1].tolist()
+        elif d1 is None:
             middle = end = u
         else:
             w_middle, w_end = k * h + half, (k + 1) * h

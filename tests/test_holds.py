@@ -149,6 +149,66 @@ def test_input_derivatives_reach_the_model_after_fmi2reset(fmu_dir):
     fresh.close()
 
 
+# Calls of a host that changes everything the shim's stage inputs depend on between steps:
+# (H, input values at t_k, [first derivatives], [second derivatives] or None, values set after the step or None)
+STAGE_SEQUENCE = [
+    (1e-3, [0.30, -0.20, 1.5, -0.5], [2.0, -1.0, 40.0, 10.0], None, None),          # announces H = 1 ms
+    (1e-3, [0.31, -0.21, 1.6, -0.4], [2.5, -1.5, 30.0, -20.0], None, None),         # C: order 1
+    (1e-3, None, [1.0, 3.0, 0.0, 5.0], [400.0, -300.0, 0.0, 7.0], None),            # C: order 2, inputs as they ended
+    (1e-3, [0.33, -0.22, 1.7, -0.3], None, None, [0.34, -0.25, 1.9, -0.1]),          # held; set after the step
+    (1e-3, None, [0.7, 0.0, -8.0, 0.0], None, None),                                  # C from the values set after
+    (2.5e-3, [0.35, -0.24, 1.8, -0.2], [1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], None),   # new H: 3 substeps
+    (2.5e-3, [0.36, -0.23, 1.7, -0.1], [-1.0, 2.0, -3.0, 4.0], [5.0, -6.0, 7.0, -8.0], None),  # C, 3 substeps
+    (1e-3, [0.37, -0.22, 1.6, 0.0], [3.0, 1.0, 2.0, -4.0], None, None),               # back to 1 ms
+    (1e-3, [0.38, -0.21, 1.5, 0.1], [3.5, 1.5, 2.5, -4.5], None, None),
+]
+
+
+class InProcess:
+    """A model class driven in this process, as a host of the class without the shim (the
+    hidden value references reach it through set_real): the input polynomial in Python."""
+
+    def __init__(self, cls):
+        self.model = cls(instance_name="x", resources=None)
+        self.model.setup_experiment(0.0)
+        self.model.enter_initialization_mode()
+        self.model.exit_initialization_mode()
+
+
+def test_the_shims_stage_inputs_give_the_bits_of_the_python_polynomial(fmu_dir):
+    """RobotFmu.rk4_step: the shim evaluates the input polynomial at the RK4 stages in C
+    (robofmu/build/fmi_shim.c, evaluate_stages) from the input values it keeps; the same
+    sequence of calls on the class in this process (no shim: the polynomial in Python) gives
+    the same bits after every step, through orders 1 and 2, a change of step size (1 and 3
+    substeps), held steps, inputs that ended on the polynomial and inputs set after a step."""
+    from observer.reduced_order import ReducedOrderObserver
+
+    fmu = Instance(fmu_dir / "ReducedOrderObserver.fmu")
+    python = InProcess(ReducedOrderObserver).model
+    inputs = fmu.vrs("q[1]", "q[2]", "tau[1]", "tau[2]")
+    outputs = fmu.vrs("q_hat[1]", "q_hat[2]", "dq_hat[1]", "dq_hat[2]")
+    t, seen = 0.0, []
+    for H, values, d1, d2, after in STAGE_SEQUENCE:
+        if values is not None:
+            fmu.slave.setReal(inputs, values)
+            python.set_real(inputs, values)
+        for order, derivatives in ((1, d1), (2, d2)):
+            if derivatives is not None:
+                fmu.slave.setRealInputDerivatives(inputs, [order] * 4, derivatives)
+                python.set_real([derivative_vr(vr, order) for vr in inputs], derivatives)
+        fmu.slave.doStep(t, H)
+        python.do_step(t, H)
+        t += H
+        if after is not None:
+            fmu.slave.setReal(inputs, after)
+            python.set_real(inputs, after)
+        by_fmu, by_python = fmu.slave.getReal(inputs + outputs), python.get_real(inputs + outputs)
+        assert np.array(by_fmu).tobytes() == np.array(by_python).tobytes(), (H, by_fmu, by_python)
+        seen.append(by_fmu)
+    fmu.close()
+    assert len({tuple(s) for s in seen}) == len(STAGE_SEQUENCE)     # every step moved something
+
+
 def test_a_logger_that_dies_with_its_test_is_not_called_after_it(fmu_dir):
     """What tests/test_vdc_closed_loop.py's instantiate does: fmpy's logger proxy gets a logger that
     lives only as long as the test. The next test (below) logs through fmpy's default callbacks, so

@@ -12,7 +12,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from robomodels import bn2dof, control_laws
 from robomodels.errors import require_finite
-from robomodels.integrate import check_method, check_step, euler, rk4_driven
+from robomodels.integrate import check_method, check_step, euler
 
 from .robot_fmu import RobotFmu
 
@@ -78,10 +78,7 @@ class ObserverFmu(RobotFmu):
         if self.integrator == "euler":         # reads the inputs at t only
             self.state = euler(lambda s, x: self.rate(s, x, inputs), t, self.state, h)
         else:
-            derivatives = self.input_derivatives()
-            self.state, end = rk4_driven(self.rate, t, self.state, h, self.h_int, inputs, *(derivatives or ()))
-            if derivatives is not None:
-                self.inputs_reached(end)
+            self.state = self.rk4_step(self.rate, t, self.state, h, self.h_int, inputs)
         require_finite(self.state_name, self.state, t + h, self.state_element_names)
 
 

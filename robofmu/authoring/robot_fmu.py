@@ -66,6 +66,7 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from robomodels.errors import ModelError
 from robomodels.holds import MAX_INPUT_ORDER, taylor_of
+from robomodels.integrate import rk4_driven, substeps
 
 # The log message of a parameter rejected by setup() starts so (robofmu.cosim.master reads it).
 INVALID_PARAMETER = "invalid parameter: "
@@ -108,13 +109,22 @@ PLAIN_VR_LIMIT = 1 << DERIVATIVE_SHIFT
 # m second derivatives. A step spends them by setting the order to 0; the first write after that
 # zeroes the derivatives (so a step sees only its own). The array is never resized once the shim
 # knows it (all inputs are declared in __init__), and lives as long as the instance.
+# After them, for the inputs' polynomial at a model's RK4 stages (RobotFmu.rk4_step), evaluated
+# by the shim in C at fmi2DoStep instead of in Python: the m input values as last set (the shim
+# keeps them from every fmi2SetReal; the model refreshes them when it hands the array over and
+# when it changes its inputs itself), the step size and the number of RK4 substeps the model
+# announced (0: none; the shim evaluates only a step of that size), a flag the shim sets once it
+# has evaluated the stages for the coming step, and the stages' input values: per substep k the
+# m values at its mid-point, then the m at its end (room for MAX_STAGE_SUBSTEPS substeps).
 DERIVATIVE_BUFFER = 7 << DERIVATIVE_SHIFT
+MAX_STAGE_SUBSTEPS = 16     # (keep in sync with fmi_shim.c)
 
 
 def derivative_buffer(input_vrs: list[int]) -> array:
     """A zeroed input-derivative array for the inputs ``input_vrs`` (see DERIVATIVE_BUFFER)."""
     m = len(input_vrs)
-    return array("d", [float(m), *map(float, input_vrs), 0.0]) + array("d", [0.0]) * (2 * m)
+    return (array("d", [float(m), *map(float, input_vrs), 0.0])
+            + array("d", [0.0]) * (3 * m + 3 + 2 * MAX_STAGE_SUBSTEPS * m))
 
 
 def derivative_vr(vr: int, order: int) -> int:
@@ -164,6 +174,7 @@ class RobotFmu(Fmi2Slave):
         self._input_index: dict[int, int] = {}               # input vr -> its element (flat, as declared)
         self._buffer = array("d", [0.0, 0.0])                # m = 0 inputs, order 0
         self._order_at = 1
+        self._stage_views: list[memoryview] | None = None     # rk4_step: the shim's stage values
         self._inputs_at_end: list[float] | None = None       # inputs_reached()
         self._vector_inputs: list[tuple[list, int, int]] = []   # (values, first, stop) of the flat elements
         self._input_groups: list[tuple[str, bool, int, int]] = []   # (name, vector, first, stop) of the flat elements
@@ -215,6 +226,8 @@ class RobotFmu(Fmi2Slave):
                 self._vector_inputs.append((values, stop - len(names), stop))
             self._buffer = derivative_buffer(list(self._input_index))   # the shim learns it later
             self._order_at, self._d1_at, self._d2_at = 1 + stop, 2 + stop, 2 + 2 * stop
+            self._values_at, self._stage_step_at, self._stage_count_at = 2 + 3 * stop, 2 + 4 * stop, 3 + 4 * stop
+            self._stages_ready_at, self._stages_at = 4 + 4 * stop, 5 + 4 * stop
             self._zeros = array("d", [0.0]) * (2 * stop)
 
     def parameter(self, name: str, start, unit: str, description: str, size: int | None = None) -> None:
@@ -344,6 +357,62 @@ class RobotFmu(Fmi2Slave):
         if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: the general way)
             self._inputs_at_end = end
 
+    def rk4_step(self, rate, t: float, x: list, h: float, h_max: float, inputs: list) -> list:
+        """x after :func:`robomodels.integrate.rk4_driven` over [t, t + h] on the FMU's inputs,
+        ``inputs`` being all of them, flat as declared: held, or following this step's input
+        polynomials, the inputs then ending on them (:meth:`inputs_reached`).
+
+        The stages' inputs are what the shim evaluated in C at fmi2DoStep (see
+        DERIVATIVE_BUFFER), the same operations as rk4_driven's, so the same bits, read here
+        as lists; the model announces its step size and substeps for that at its first step
+        with derivatives, computed here (and again whenever the step size changes, or when
+        there is no shim: a host of the class itself). Measured on the Khelfi plant and
+        observer: the input polynomial's Python arithmetic (two comprehensions a substep)
+        and reading the derivatives cost 0.9-1.2 us a step, the shim's stage values 0.15."""
+        buffer = self._buffer
+        if not buffer[self._order_at]:
+            return rk4_driven(rate, t, x, h, h_max, inputs)[0]
+        if buffer[self._stages_ready_at]:
+            views = self._stage_views
+            if views is None:
+                views = self._stage_views = self._new_stage_views()
+            x, end = rk4_driven(rate, t, x, h, h_max, inputs, stages=views)
+            # the inputs end on the polynomial (the shim's values keep them already), the
+            # derivatives are spent: what _end_input_polynomials does, without its generality
+            for values, first, stop in self._vector_inputs:
+                values[:] = end[first:stop]
+            buffer[self._order_at] = buffer[self._stages_ready_at] = 0.0
+            return x
+        x, end = rk4_driven(rate, t, x, h, h_max, inputs, *self.input_derivatives())
+        if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: never in C)
+            n = substeps(h, h_max)
+            buffer[self._stage_step_at] = h
+            buffer[self._stage_count_at] = n if n <= MAX_STAGE_SUBSTEPS else 0
+        self.inputs_reached(end)
+        return x
+
+    def _new_stage_views(self) -> list[memoryview]:
+        """The stage values' slots in the buffer, per substep its mid-point's and its end's."""
+        m, first = self._d2_at - self._d1_at, self._stages_at
+        whole = memoryview(self._buffer)
+        return [whole[first + j * m:first + (j + 1) * m] for j in range(2 * MAX_STAGE_SUBSTEPS)]
+
+    def _input_values(self) -> list[float]:
+        """Every input element's value, flat as declared."""
+        values: list[float] = []
+        for name, vector, _, _ in self._input_groups:
+            values += getattr(self, name) if vector else [getattr(self, name)]
+        return values
+
+    def _hand_over_buffer(self) -> float:
+        """The buffer's address for the shim (fmi2GetReal of DERIVATIVE_BUFFER), its copy of
+        the input values brought up to date: from now on the shim keeps it."""
+        buffer, values_at = self._buffer, self._values_at if self._input_groups else 0
+        if self._input_groups:
+            values = self._input_values()
+            buffer[values_at:values_at + len(values)] = array("d", values)
+        return float(buffer.buffer_info()[0])
+
     def input_polynomials(self, names: tuple[str, ...]):
         """The inputs ``names`` over the next step as polynomials (:func:`robomodels.holds.taylor`):
         None when none of them was given derivatives for this step (they are held: read them as
@@ -392,7 +461,7 @@ class RobotFmu(Fmi2Slave):
                 self._derivative_failure(hidden, f"= {value}: must be finite")
         buffer = self._buffer
         if not buffer[self._order_at]:      # the first derivatives for this step: the last step's are spent
-            buffer[self._d1_at:] = self._zeros
+            buffer[self._d1_at:self._values_at] = self._zeros
         for hidden, value in zip(vrs, values):
             order, vr = hidden >> DERIVATIVE_SHIFT, hidden & (PLAIN_VR_LIMIT - 1)
             buffer[(self._d1_at if order == 1 else self._d2_at) + self._input_index[vr]] = value
@@ -421,18 +490,25 @@ class RobotFmu(Fmi2Slave):
         :func:`robomodels.holds.taylor` at w = h; and the derivatives are spent (they applied to
         that step only; see DERIVATIVE_BUFFER)."""
         buffer, end = self._buffer, self._inputs_at_end
+        # A model whose stages the shim evaluates (rk4_step) starts the next step from the input
+        # values in the buffer: they follow what the model's inputs now hold.
+        keep_values = buffer[self._stage_count_at]
+        order = buffer[self._order_at]
+        buffer[self._order_at] = buffer[self._stages_ready_at] = 0.0
         if end is not None:
-            reached = len(end)
+            written = 0
             for values, first, stop in self._vector_inputs:
-                if stop > reached:
+                if stop > len(end):
                     break
                 values[:] = end[first:stop]
+                written = stop
             self._inputs_at_end = None
-            buffer[self._order_at] = 0.0
+            if keep_values:
+                buffer[self._values_at:self._values_at + written] = array("d", end[:written])
             return
         d1, d2 = self._d1_at, self._d2_at
         first_derivatives = buffer[d1:d2].tolist()
-        second = buffer[self._order_at] > 1
+        second = order > 1
         second_derivatives = buffer[d2:d2 + d2 - d1].tolist() if second else None
         for name, vector, first, stop in self._input_groups:
             g1 = first_derivatives[first:stop]
@@ -448,7 +524,9 @@ class RobotFmu(Fmi2Slave):
                 values[:] = end
             else:
                 setattr(self, name, end[0])
-        buffer[self._order_at] = 0.0
+        if keep_values:
+            values = self._input_values()
+            buffer[self._values_at:self._values_at + len(values)] = array("d", values)
 
     def _asks_on_demand(self, key: tuple[int, ...]) -> bool:
         asks = self._on_demand_keys.get(key)
@@ -602,7 +680,7 @@ class RobotFmu(Fmi2Slave):
         if plan is False:
             if key[0] >= PLAIN_VR_LIMIT:    # from the shim: only hidden references
                 if key[0] == DERIVATIVE_BUFFER:
-                    return [float(self._buffer.buffer_info()[0])]
+                    return [self._hand_over_buffer()]
                 return self._output_derivative_values(vrs)      # fmi2GetRealOutputDerivatives
             getters = self._getters
             return [getters[vr]() for vr in vrs]

@@ -159,7 +159,7 @@
  * itself, without a Python call (measured: a forwarded call cost about as much as the Python
  * work of using the derivatives); what the model must name goes to it as before.
  *
- * Build: cc -shared -fPIC -O2 -std=c99 -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl -lm
+ * Build: cc -shared -fPIC -O2 -std=c99 -ffp-contract=off -Wall -Wextra -o fmi_shim.so fmi_shim.c -ldl -lm
  * No FMI headers are needed; the types below follow FMI 2.0 fmi2TypesPlatform.h
  * and fmi2FunctionTypes.h.
  */
@@ -867,9 +867,17 @@ static fmi2Status forward_derivatives(ShimInstance *w, const char *function,
  * spends it there by setting the order to 0 (the derivatives are zeroed by the next first write);
  * fmi2Reset (a new Python instance, a new array) makes the shim ask again; the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
  * call costs no Python call.  Anything else (a reference that is not an input's, a value that
- * is not finite) goes to the model through the hidden references, which names what is wrong. */
+ * is not finite) goes to the model through the hidden references, which names what is wrong.
+ * After these, for a model that integrates with RK4 (RobotFmu.rk4_step): the m input values
+ * as last set (kept here from every fmi2SetReal, refreshed by the model when it hands the
+ * array over and when it changes its inputs itself), the step size and number of substeps the
+ * model announced, a flag "stages evaluated", and room for MAX_STAGE_SUBSTEPS substeps' stage
+ * inputs (per substep the m values at its mid-point, then the m at its end).  At an
+ * fmi2DoStep of the announced size with derivatives given, the shim evaluates the polynomial
+ * there itself (evaluate_stages), so the model's step does no polynomial arithmetic in Python. */
 #define DERIVATIVE_BUFFER (7u << DERIVATIVE_SHIFT)
 #define MAX_INPUT_ELEMENTS 1000000
+#define MAX_STAGE_SUBSTEPS 16 /* keep in sync with robot_fmu.py */
 
 static void forget_derivative_buffer(ShimInstance *w)
 {
@@ -912,6 +920,53 @@ static void learn_derivative_buffer(ShimInstance *w)
     w->elementSpan = span;
     w->nInputElements = n;
     w->derivativeBuffer = buffer;
+}
+
+/* The input values of an fmi2SetReal, kept in the model's array for evaluate_stages. */
+static void keep_input_values(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
+                              const fmi2Real value[])
+{
+    double *values = w->derivativeBuffer + 2 + 3 * w->nInputElements;
+    size_t i;
+    for (i = 0; i < nvr; ++i)
+        if (vr[i] < w->elementSpan && w->elementOf[vr[i]] >= 0)
+            values[w->elementOf[vr[i]]] = value[i];
+}
+
+/* Before an fmi2DoStep of size `step` with input derivatives: the input polynomial at the RK4
+ * stages of the substeps the model announced for a step of that size, with the operations of
+ * robomodels.integrate.rk4_driven in the same order (so the same bits: the build passes
+ * -ffp-contract=off), and the input values then the ones at the step's end, as the model's
+ * inputs will be (inputsEndOnPolynomial).  Nothing when the model announced no such step. */
+static void evaluate_stages(ShimInstance *w, double step)
+{
+    double *buffer = w->derivativeBuffer;
+    size_t n = w->nInputElements, count, k, i;
+    const double *d1 = buffer + 2 + n, *d2 = buffer + 2 + 2 * n;
+    double *values = buffer + 2 + 3 * n, *stages = buffer + 5 + 4 * n, *middle, *end;
+    double announced = buffer[3 + 4 * n], second = buffer[1 + n] > 1.0, h, half, wm, we;
+    if (!(announced >= 1.0 && announced <= MAX_STAGE_SUBSTEPS) || buffer[2 + 4 * n] != step)
+        return;
+    count = (size_t)announced;
+    h = step / (double)count;
+    half = 0.5 * h;
+    for (k = 0; k < count; ++k) {
+        wm = (double)k * h + half;
+        we = (double)(k + 1) * h;
+        middle = stages + 2 * k * n;
+        end = middle + n;
+        for (i = 0; i < n; ++i) {
+            if (second) {
+                middle[i] = values[i] + wm * (d1[i] + wm * (0.5 * d2[i]));
+                end[i] = values[i] + we * (d1[i] + we * (0.5 * d2[i]));
+            } else {
+                middle[i] = values[i] + wm * d1[i];
+                end[i] = values[i] + we * d1[i];
+            }
+        }
+    }
+    memcpy(values, stages + (2 * count - 1) * n, n * sizeof *values);
+    buffer[4 + 4 * n] = 1.0;
 }
 
 /* Writes a usable fmi2SetRealInputDerivatives into the model's array; 0 (nothing written)
@@ -1110,6 +1165,8 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL || !plain_references(w, __func__, vr, nvr))
         return fmi2Error;
+    if (w->derivativeBuffer != NULL)
+        keep_input_values(w, vr, nvr, value);
     return end_call(w, g_inner.SetReal(w->inner, vr, nvr, value));
 }
 
@@ -1247,6 +1304,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
+    if (w->derivativeBuffer != NULL && w->derivativeBuffer[1 + w->nInputElements] > 0.0)
+        evaluate_stages(w, communicationStepSize);
     return end_call(w, g_inner.DoStep(w->inner, currentCommunicationPoint,
                                       communicationStepSize,
                                       noSetFMUStatePriorToCurrentPoint));
