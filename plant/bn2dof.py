@@ -40,7 +40,8 @@ class BN2DoF(RobotFmu):
                        "into ceil(H/h_int) equal substeps)")
         self.input("tau", "N.m", "Applied joint torque Gamma", size=N)
         self.output("q", "rad", "Joint angle (measured)", size=N)
-        self.output("dq", "rad/s", "True joint velocity (not measured; for evaluation only)", size=N)
+        self.output("dq", "rad/s", "True joint velocity (not measured; for evaluation only)", size=N,
+                    derivative_of="q")
         self.state = [0.0] * (2 * N)
 
     def setup(self):

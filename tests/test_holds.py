@@ -436,10 +436,34 @@ def test_the_plan_says_what_each_input_sees(p2p):
     text = GaussSeidel().plan(with_overrides(p2p["roo"], hold="extrapolate-2")).describe()
     assert "SET_REAL_INPUT_DERIVATIVES #2 order 2 vr [13, 14, 15, 16] = [1.0, -2.0, 1.0]" in text
     derivatives = GaussSeidel().plan(with_overrides(p2p["roo"], hold="output-derivatives"))
-    assert "GET_REAL_OUTPUT_DERIVATIVES #1 order 1 vr [16, 17]" in derivatives.describe()
+    # the plant's q' is its output dq (derivative attribute), on the bus: read with its outputs
+    assert "GET_REAL_OUTPUT_DERIVATIVES" not in derivatives.describe()
     assert any("controller (PDGravity.fmu) gives no output derivatives" in w for w in derivatives.notes["warnings"])
     assert any("once-per-step" in w for w in OncePerStep().plan(with_overrides(p2p["roo"], hold="extrapolate"))
                .notes["warnings"])
+
+
+@pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
+def test_an_output_declared_as_a_derivative_stands_for_fmi2GetRealOutputDerivatives(p2p, ordering):
+    """BN2DoF declares dq as q's derivative (the FMI derivative attribute): under
+    output-derivatives the master takes q' from the dq it reads anyway (at t_k: its history
+    under gauss-seidel, where the plant has stepped); without dq on the bus it asks the plant
+    by fmi2GetRealOutputDerivatives. The same bits either way, on both loops."""
+    from dataclasses import replace
+    scenario = with_overrides(p2p["roo"], stop=0.3, hold="output-derivatives", ordering=ordering)
+    md = scenario.instances["plant"].fmu.variables
+    assert md["dq[1]"].derivative_of == "q[1]" and md["dq[2]"].derivative_of == "q[2]"
+    without_dq = replace(scenario, record=[r for r in scenario.record if r != ("plant", "dq[1]") and r != ("plant", "dq[2]")])
+    algorithm = GaussSeidel() if ordering == "gauss-seidel" else Jacobi()
+    assert "GET_REAL_OUTPUT_DERIVATIVES #1 order 1" not in algorithm.plan(scenario).describe()
+    assert "GET_REAL_OUTPUT_DERIVATIVES #1 order 1" in algorithm.plan(without_dq).describe()
+    for loop in ("c", "python"):
+        by_bus = simulate(scenario, loop=loop).drop(columns=["plant.dq[1]", "plant.dq[2]"])
+        by_call = simulate(without_dq, loop=loop)
+        assert list(by_bus.columns) == list(by_call.columns)
+        assert by_bus.to_numpy().tobytes() == by_call.to_numpy().tobytes()
+    assert not np.array_equal(by_bus.to_numpy(), simulate(with_overrides(scenario, hold="zero-order")).drop(
+        columns=["plant.dq[1]", "plant.dq[2]"]).to_numpy())
 
 
 def test_the_calls_a_step_with_a_hold_saves(p2p):

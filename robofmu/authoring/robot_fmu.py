@@ -109,13 +109,16 @@ PLAIN_VR_LIMIT = 1 << DERIVATIVE_SHIFT
 # m second derivatives. A step spends them by setting the order to 0; the first write after that
 # zeroes the derivatives (so a step sees only its own). The array is never resized once the shim
 # knows it (all inputs are declared in __init__), and lives as long as the instance.
-# After them, for the inputs' polynomial at a model's RK4 stages (RobotFmu.rk4_step), evaluated
-# by the shim in C at fmi2DoStep instead of in Python: the m input values as last set (the shim
-# keeps them from every fmi2SetReal; the model refreshes them when it hands the array over and
-# when it changes its inputs itself), the step size and the number of RK4 substeps the model
-# announced (0: none; the shim evaluates only a step of that size), a flag the shim sets once it
-# has evaluated the stages for the coming step, and the stages' input values: per substep k the
-# m values at its mid-point, then the m at its end (room for MAX_STAGE_SUBSTEPS substeps).
+# After them: the m input values as last set (the shim keeps them from every fmi2SetReal; the
+# model writes them when it hands the array over and whenever it changes its inputs itself), the
+# step size and the number of RK4 substeps the model announced (RobotFmu.rk4_step; 0: none; the
+# shim evaluates the stages of a step of that size only), a flag the shim sets (1) once it has
+# evaluated the stages for the coming step (the model sets it to 2 when it integrated on them:
+# after the step the shim's copy of the inputs is then the stages' end), a flag the shim sets when it kept an fmi2SetReal of
+# inputs without calling the model (step mode: _take_inputs), and the stages' input values: per
+# substep k the m values at its mid-point, then the m at its end (room for MAX_STAGE_SUBSTEPS).
+# The shim asks for the array at fmi2ExitInitializationMode (or at the first
+# fmi2SetRealInputDerivatives, if that comes first).
 DERIVATIVE_BUFFER = 7 << DERIVATIVE_SHIFT
 MAX_STAGE_SUBSTEPS = 16     # (keep in sync with fmi_shim.c)
 
@@ -124,7 +127,7 @@ def derivative_buffer(input_vrs: list[int]) -> array:
     """A zeroed input-derivative array for the inputs ``input_vrs`` (see DERIVATIVE_BUFFER)."""
     m = len(input_vrs)
     return (array("d", [float(m), *map(float, input_vrs), 0.0])
-            + array("d", [0.0]) * (3 * m + 3 + 2 * MAX_STAGE_SUBSTEPS * m))
+            + array("d", [0.0]) * (3 * m + 4 + 2 * MAX_STAGE_SUBSTEPS * m))
 
 
 def derivative_vr(vr: int, order: int) -> int:
@@ -164,6 +167,7 @@ class RobotFmu(Fmi2Slave):
         self._set_plans: dict[tuple, object] = {}
         self._units: dict[int, str] = {}
         self._dependencies: dict[str, tuple[str, ...]] = {}
+        self._derivative_of: dict[str, str] = {}            # output -> the output it is the derivative of
         self._names_by_base: dict[str, list[str]] = {}
         self._output_vrs: set[int] = set()
         self._element_of: dict[int, tuple[str, int | None]] = {}   # vr -> (base name, index or None)
@@ -174,6 +178,8 @@ class RobotFmu(Fmi2Slave):
         self._input_index: dict[int, int] = {}               # input vr -> its element (flat, as declared)
         self._buffer = array("d", [0.0, 0.0])                # m = 0 inputs, order 0
         self._order_at = 1
+        self._inputs_kept_at = 1                             # (no inputs: the order, always 0)
+        self._shim_keeps_values = False                      # the shim has the array (_hand_over_buffer)
         self._stage_views: list[memoryview] | None = None     # rk4_step: the shim's stage values
         self._inputs_at_end: list[float] | None = None       # inputs_reached()
         self._vector_inputs: list[tuple[list, int, int]] = []   # (values, first, stop) of the flat elements
@@ -227,7 +233,7 @@ class RobotFmu(Fmi2Slave):
             self._buffer = derivative_buffer(list(self._input_index))   # the shim learns it later
             self._order_at, self._d1_at, self._d2_at = 1 + stop, 2 + stop, 2 + 2 * stop
             self._values_at, self._stage_step_at, self._stage_count_at = 2 + 3 * stop, 2 + 4 * stop, 3 + 4 * stop
-            self._stages_ready_at, self._stages_at = 4 + 4 * stop, 5 + 4 * stop
+            self._stages_ready_at, self._inputs_kept_at, self._stages_at = 4 + 4 * stop, 5 + 4 * stop, 6 + 4 * stop
             self._zeros = array("d", [0.0]) * (2 * stop)
 
     def parameter(self, name: str, start, unit: str, description: str, size: int | None = None) -> None:
@@ -255,11 +261,19 @@ class RobotFmu(Fmi2Slave):
                       unit, description, size, start)
 
     def output(self, name: str, unit: str, description: str, depends_on: Iterable[str] = (),
-               size: int | None = None) -> None:
-        """An output; ``depends_on`` names the inputs it depends on directly (feedthrough)."""
+               size: int | None = None, derivative_of: str | None = None) -> None:
+        """An output; ``depends_on`` names the inputs it depends on directly (feedthrough);
+        ``derivative_of`` an output (declared before, of the same size) whose time derivative it is,
+        element by element: written as the FMI ``derivative`` attribute, from which a master may
+        read it in place of that output's fmi2GetRealOutputDerivatives of order 1 (the model's
+        output_derivatives must then give the same values)."""
         self._declare(name, Fmi2Causality.output, Fmi2Variability.continuous, None,
                       unit, description, size, 0.0)
         self._dependencies[name] = tuple(depends_on)
+        if derivative_of is not None:
+            if len(self._names_by_base[derivative_of]) != len(self._names_by_base[name]):
+                raise ValueError(f"{name} cannot be the derivative of {derivative_of}: not of the same size")
+            self._derivative_of[name] = derivative_of
 
     # ----------------------------------------------------- model description
     def to_xml(self, model_options: dict[str, str] = dict()) -> Element:
@@ -271,9 +285,13 @@ class RobotFmu(Fmi2Slave):
             cosimulation.set("maxOutputDerivativeOrder", str(self.output_derivative_order))
         variables = list(self.vars.values())
         index_of = {v.name: i + 1 for i, v in enumerate(variables)}
-        for element, var in zip(root.find("ModelVariables"), variables):
+        elements = {var.name: element for element, var in zip(root.find("ModelVariables"), variables)}
+        for var in variables:
             if var.value_reference in self._units:
-                element.find("Real").set("unit", self._units[var.value_reference])
+                elements[var.name].find("Real").set("unit", self._units[var.value_reference])
+        for derivative, of in self._derivative_of.items():
+            for name, of_name in zip(self._names_by_base[derivative], self._names_by_base[of]):
+                elements[name].find("Real").set("derivative", str(index_of[of_name]))
 
         units = Element("UnitDefinitions")
         for unit_name in sorted(set(self._units.values())):
@@ -372,16 +390,17 @@ class RobotFmu(Fmi2Slave):
         buffer = self._buffer
         if not buffer[self._order_at]:
             return rk4_driven(rate, t, x, h, h_max, inputs)[0]
-        if buffer[self._stages_ready_at]:
+        if buffer[self._stages_ready_at] == 1.0:
             views = self._stage_views
             if views is None:
                 views = self._stage_views = self._new_stage_views()
             x, end = rk4_driven(rate, t, x, h, h_max, inputs, stages=views)
-            # the inputs end on the polynomial (the shim's values keep them already), the
-            # derivatives are spent: what _end_input_polynomials does, without its generality
+            # the inputs end on the polynomial (the shim's copy follows after the step: flag 2),
+            # the derivatives are spent: what _end_input_polynomials does, without its generality
             for values, first, stop in self._vector_inputs:
                 values[:] = end[first:stop]
-            buffer[self._order_at] = buffer[self._stages_ready_at] = 0.0
+            buffer[self._order_at] = 0.0
+            buffer[self._stages_ready_at] = 2.0
             return x
         x, end = rk4_driven(rate, t, x, h, h_max, inputs, *self.input_derivatives())
         if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: never in C)
@@ -411,7 +430,22 @@ class RobotFmu(Fmi2Slave):
         if self._input_groups:
             values = self._input_values()
             buffer[values_at:values_at + len(values)] = array("d", values)
+            self._shim_keeps_values = True
         return float(buffer.buffer_info()[0])
+
+    def _take_inputs(self) -> None:
+        """The input values the shim kept from fmi2SetReal calls that did not reach Python (see
+        DERIVATIVE_BUFFER), taken before anything else the model does: every call that may read
+        an input (the gets, the sets, the step) starts with this, when the flag is up."""
+        buffer = self._buffer
+        buffer[self._inputs_kept_at] = 0.0
+        values = buffer[self._values_at:self._stage_step_at].tolist()
+        for name, vector, first, stop in self._input_groups:
+            if vector:
+                getattr(self, name)[:] = values[first:stop]
+            else:
+                setattr(self, name, values[first])
+        self._outputs_stale = True
 
     def input_polynomials(self, names: tuple[str, ...]):
         """The inputs ``names`` over the next step as polynomials (:func:`robomodels.holds.taylor`):
@@ -490,9 +524,8 @@ class RobotFmu(Fmi2Slave):
         :func:`robomodels.holds.taylor` at w = h; and the derivatives are spent (they applied to
         that step only; see DERIVATIVE_BUFFER)."""
         buffer, end = self._buffer, self._inputs_at_end
-        # A model whose stages the shim evaluates (rk4_step) starts the next step from the input
-        # values in the buffer: they follow what the model's inputs now hold.
-        keep_values = buffer[self._stage_count_at]
+        # The shim's copy of the input values follows what the model's inputs now hold.
+        keep_values = self._shim_keeps_values
         order = buffer[self._order_at]
         buffer[self._order_at] = buffer[self._stages_ready_at] = 0.0
         if end is not None:
@@ -601,6 +634,8 @@ class RobotFmu(Fmi2Slave):
         self._outputs_stale = False
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._buffer[self._inputs_kept_at]:
+            self._take_inputs()
         try:
             try:
                 self.advance(current_time, step_size)
@@ -668,6 +703,8 @@ class RobotFmu(Fmi2Slave):
         return plan
 
     def get_real(self, vrs: Sequence[int]) -> list[float]:
+        if self._buffer[self._inputs_kept_at]:
+            self._take_inputs()
         if self._outputs_stale:
             self._refresh_outputs()
         key = tuple(vrs)
@@ -690,6 +727,8 @@ class RobotFmu(Fmi2Slave):
         return out
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        if self._buffer[self._inputs_kept_at]:
+            self._take_inputs()
         key = tuple(vrs)
         plan = self._set_plans.get(key)
         if plan is None:

@@ -354,6 +354,7 @@ static int sibling_path(const char *suffix, char *path, size_t size)
 static char g_guid[256];                 /* the GUID this binary was built for */
 static char g_libpython[SHIM_PATH_MAX];  /* recorded at build time; may be empty */
 static char g_python[SHIM_PATH_MAX];     /* the Python executable of the build */
+static int g_model_array;                /* the model hands over its input array (DERIVATIVE_BUFFER) */
 static void (*g_finalize_inner)(void);   /* pythonfmu's finalizePythonInterpreter */
 static int g_inner_finalized;
 
@@ -386,6 +387,8 @@ static int read_settings(void)
             snprintf(g_libpython, sizeof g_libpython, "%s", value);
         else if (strcmp(line, "python") == 0)
             snprintf(g_python, sizeof g_python, "%s", value);
+        else if (strcmp(line, "model_array") == 0)
+            g_model_array = strcmp(value, "1") == 0;
     }
     fclose(file);
     if (g_guid[0] == '\0') {
@@ -606,6 +609,7 @@ typedef struct {
      * of each input's value reference (-1: not an input) for value references < elementSpan. */
     int derivativeBufferAsked;
     double *derivativeBuffer;
+    int deferInputs; /* step mode: an fmi2SetReal of inputs only is kept here (see keep_input_values) */
     size_t nInputElements;
     long *elementOf;
     size_t elementSpan;
@@ -868,19 +872,26 @@ static fmi2Status forward_derivatives(ShimInstance *w, const char *function,
  * fmi2Reset (a new Python instance, a new array) makes the shim ask again; the shim writes a usable fmi2SetRealInputDerivatives into it, so that the
  * call costs no Python call.  Anything else (a reference that is not an input's, a value that
  * is not finite) goes to the model through the hidden references, which names what is wrong.
- * After these, for a model that integrates with RK4 (RobotFmu.rk4_step): the m input values
- * as last set (kept here from every fmi2SetReal, refreshed by the model when it hands the
- * array over and when it changes its inputs itself), the step size and number of substeps the
- * model announced, a flag "stages evaluated", and room for MAX_STAGE_SUBSTEPS substeps' stage
- * inputs (per substep the m values at its mid-point, then the m at its end).  At an
- * fmi2DoStep of the announced size with derivatives given, the shim evaluates the polynomial
- * there itself (evaluate_stages), so the model's step does no polynomial arithmetic in Python. */
+ * After these: the m input values as last set (kept here from every fmi2SetReal; the model
+ * writes them when it hands the array over and whenever it changes its inputs itself), the
+ * step size and number of RK4 substeps the model announced (RobotFmu.rk4_step), a flag
+ * "stages evaluated", a flag "inputs set here since the model last took them", and room for
+ * MAX_STAGE_SUBSTEPS substeps' stage inputs (per substep the m values at its mid-point, then
+ * the m at its end).
+ * In step mode (after fmi2ExitInitializationMode, where the shim asks for the array) an
+ * fmi2SetReal of inputs only does not reach Python: the values are kept here, the inputs'
+ * derivatives reset (FMI 2.0: a new value resets them), and the model takes the values at its
+ * next call, whichever (RobotFmu._take_inputs): a call into pythonfmu costs about 1 us, a
+ * third of the calls of a Khelfi step are such sets.  At an fmi2DoStep of the announced size
+ * with derivatives given, the shim evaluates the input polynomial at the RK4 stages itself
+ * (evaluate_stages), so the model's step does no polynomial arithmetic in Python. */
 #define DERIVATIVE_BUFFER (7u << DERIVATIVE_SHIFT)
 #define MAX_INPUT_ELEMENTS 1000000
 #define MAX_STAGE_SUBSTEPS 16 /* keep in sync with robot_fmu.py */
 
 static void forget_derivative_buffer(ShimInstance *w)
 {
+    w->deferInputs = 0;
     free(w->elementOf);
     w->elementOf = NULL;
     w->elementSpan = w->nInputElements = 0;
@@ -922,31 +933,48 @@ static void learn_derivative_buffer(ShimInstance *w)
     w->derivativeBuffer = buffer;
 }
 
-/* The input values of an fmi2SetReal, kept in the model's array for evaluate_stages. */
-static void keep_input_values(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
-                              const fmi2Real value[])
+/* The input values of an fmi2SetReal, kept in the model's array; 1 if every reference was an
+ * input's (then, in step mode, the set is complete here: see DERIVATIVE_BUFFER). */
+static int keep_input_values(ShimInstance *w, const fmi2ValueReference vr[], size_t nvr,
+                             const fmi2Real value[])
 {
-    double *values = w->derivativeBuffer + 2 + 3 * w->nInputElements;
-    size_t i;
-    for (i = 0; i < nvr; ++i)
+    double *buffer = w->derivativeBuffer;
+    size_t i, n = w->nInputElements, only_inputs = 1;
+    double *values = buffer + 2 + 3 * n, *d1 = buffer + 2 + n, *d2 = buffer + 2 + 2 * n;
+    for (i = 0; i < nvr; ++i) {
         if (vr[i] < w->elementSpan && w->elementOf[vr[i]] >= 0)
             values[w->elementOf[vr[i]]] = value[i];
+        else
+            only_inputs = 0;
+    }
+    if (!only_inputs || !w->deferInputs || nvr == 0)
+        return 0;
+    if (buffer[1 + n] > 0.0) { /* a new value resets the input's derivatives (RobotFmu._reset_input_derivatives) */
+        double order = 0.0;
+        for (i = 0; i < nvr; ++i)
+            d1[w->elementOf[vr[i]]] = d2[w->elementOf[vr[i]]] = 0.0;
+        for (i = 0; i < n && order < 2.0; ++i)
+            order = d2[i] != 0.0 ? 2.0 : d1[i] != 0.0 ? 1.0 : order;
+        buffer[1 + n] = order;
+    }
+    buffer[5 + 4 * n] = 1.0;
+    return 1;
 }
 
 /* Before an fmi2DoStep of size `step` with input derivatives: the input polynomial at the RK4
  * stages of the substeps the model announced for a step of that size, with the operations of
  * robomodels.integrate.rk4_driven in the same order (so the same bits: the build passes
- * -ffp-contract=off), and the input values then the ones at the step's end, as the model's
- * inputs will be (inputsEndOnPolynomial).  Nothing when the model announced no such step. */
-static void evaluate_stages(ShimInstance *w, double step)
+ * -ffp-contract=off).  Nothing (0) when the model announced no such step, else the number of
+ * substeps; after the step the input values are the last one's end (end_on_stages). */
+static size_t evaluate_stages(ShimInstance *w, double step)
 {
     double *buffer = w->derivativeBuffer;
     size_t n = w->nInputElements, count, k, i;
     const double *d1 = buffer + 2 + n, *d2 = buffer + 2 + 2 * n;
-    double *values = buffer + 2 + 3 * n, *stages = buffer + 5 + 4 * n, *middle, *end;
+    double *values = buffer + 2 + 3 * n, *stages = buffer + 6 + 4 * n, *middle, *end;
     double announced = buffer[3 + 4 * n], second = buffer[1 + n] > 1.0, h, half, wm, we;
     if (!(announced >= 1.0 && announced <= MAX_STAGE_SUBSTEPS) || buffer[2 + 4 * n] != step)
-        return;
+        return 0;
     count = (size_t)announced;
     h = step / (double)count;
     half = 0.5 * h;
@@ -965,8 +993,21 @@ static void evaluate_stages(ShimInstance *w, double step)
             }
         }
     }
-    memcpy(values, stages + (2 * count - 1) * n, n * sizeof *values);
     buffer[4 + 4 * n] = 1.0;
+    return count;
+}
+
+/* After a step on `count` evaluated substeps that the model integrated on (it says so with the
+ * flag at 2): its inputs are the last substep's end values (inputsEndOnPolynomial), and so are
+ * the values kept here.  Not before the step: the model takes the values set before it (kept
+ * here, perhaps not yet taken) at the step's start. */
+static void end_on_stages(ShimInstance *w, size_t count)
+{
+    size_t n = w->nInputElements;
+    double *buffer = w->derivativeBuffer;
+    if (buffer[4 + 4 * n] == 2.0)
+        memcpy(buffer + 2 + 3 * n, buffer + 6 + 4 * n + (2 * count - 1) * n, n * sizeof *buffer);
+    buffer[4 + 4 * n] = 0.0;
 }
 
 /* Writes a usable fmi2SetRealInputDerivatives into the model's array; 0 (nothing written)
@@ -1098,10 +1139,17 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
+    fmi2Status status;
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
-    return end_call(w, g_inner.ExitInitializationMode(w->inner));
+    status = end_call(w, g_inner.ExitInitializationMode(w->inner));
+    if (status <= fmi2Warning && !w->retired && g_model_array) {
+        if (!w->derivativeBufferAsked)
+            learn_derivative_buffer(w);
+        w->deferInputs = w->derivativeBuffer != NULL && w->nInputElements > 0;
+    }
+    return status;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c)
@@ -1109,6 +1157,7 @@ fmi2Status fmi2Terminate(fmi2Component c)
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
+    w->deferInputs = 0;
     return end_call(w, g_inner.Terminate(w->inner));
 }
 
@@ -1165,8 +1214,8 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL || !plain_references(w, __func__, vr, nvr))
         return fmi2Error;
-    if (w->derivativeBuffer != NULL)
-        keep_input_values(w, vr, nvr, value);
+    if (w->derivativeBuffer != NULL && keep_input_values(w, vr, nvr, value))
+        return fmi2OK;
     return end_call(w, g_inner.SetReal(w->inner, vr, nvr, value));
 }
 
@@ -1301,14 +1350,19 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
+    fmi2Status status;
+    size_t staged = 0;
     ShimInstance *w = begin_call(c, __func__);
     if (w == NULL)
         return fmi2Error;
     if (w->derivativeBuffer != NULL && w->derivativeBuffer[1 + w->nInputElements] > 0.0)
-        evaluate_stages(w, communicationStepSize);
-    return end_call(w, g_inner.DoStep(w->inner, currentCommunicationPoint,
-                                      communicationStepSize,
-                                      noSetFMUStatePriorToCurrentPoint));
+        staged = evaluate_stages(w, communicationStepSize);
+    status = end_call(w, g_inner.DoStep(w->inner, currentCommunicationPoint,
+                                        communicationStepSize,
+                                        noSetFMUStatePriorToCurrentPoint));
+    if (staged && status <= fmi2Warning)
+        end_on_stages(w, staged);
+    return status;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c)

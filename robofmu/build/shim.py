@@ -47,8 +47,9 @@ def compile_shim(build_dir: Path) -> Path:
     return compile_c(SHIM_SOURCE, Path(build_dir) / "fmi_shim.so", "the FMI error shim")
 
 
-def _identity(fmu: zipfile.ZipFile) -> tuple[str, str]:
-    """The FMU's CoSimulation model identifier and its GUID."""
+def _identity(fmu: zipfile.ZipFile) -> tuple[str, str, bool]:
+    """The FMU's CoSimulation model identifier, its GUID, and whether it says it can interpolate
+    its inputs (robofmu's RobotFmu with inputs: a model the shim may ask for its array)."""
     try:
         root = ET.fromstring(fmu.read("modelDescription.xml"))
     except KeyError:
@@ -59,7 +60,7 @@ def _identity(fmu: zipfile.ZipFile) -> tuple[str, str]:
         raise ValueError(
             f"{fmu.filename}: modelDescription.xml has no CoSimulation/@modelIdentifier or no guid"
         )
-    return identifier, root.get("guid")
+    return identifier, root.get("guid"), cosim.get("canInterpolateInputs") == "true"
 
 
 def host_python() -> dict[str, str]:
@@ -74,8 +75,10 @@ def host_python() -> dict[str, str]:
     return {"libpython": library, "python": sys.executable or ""}
 
 
-def shim_settings(guid: str, python: dict[str, str] | None = None) -> bytes:
-    """``binaries/linux64/<id>_shim.txt``, read by the shim when it is loaded (key=value lines)."""
+def shim_settings(guid: str, python: dict[str, str] | None = None, model_array: bool = False) -> bytes:
+    """``binaries/linux64/<id>_shim.txt``, read by the shim when it is loaded (key=value lines);
+    ``model_array``: the model hands the shim its input array (robofmu.authoring.robot_fmu,
+    DERIVATIVE_BUFFER), which the shim then asks for at fmi2ExitInitializationMode."""
     python = host_python() if python is None else python
     for key, value in (("guid", guid), *python.items()):
         if "\n" in value or "\r" in value:
@@ -83,7 +86,8 @@ def shim_settings(guid: str, python: dict[str, str] | None = None) -> bytes:
     return (f"# robofmu FMI shim settings (see robofmu/build/fmi_shim.c)\n"
             f"guid={guid}\n"
             f"libpython={python['libpython']}\n"
-            f"python={python['python']}\n").encode()
+            f"python={python['python']}\n"
+            f"model_array={int(model_array)}\n").encode()
 
 
 def install_error_shim(fmu_path: Path, shim_so: Path, python: dict[str, str] | None = None) -> None:
@@ -101,7 +105,7 @@ def install_error_shim(fmu_path: Path, shim_so: Path, python: dict[str, str] | N
     shim_bytes = Path(shim_so).read_bytes()
 
     with zipfile.ZipFile(fmu_path) as source:
-        identifier, guid = _identity(source)
+        identifier, guid, model_array = _identity(source)
         names = set(source.namelist())
     binary = f"{BINARY_DIR}/{identifier}.so"
     inner = f"{BINARY_DIR}/{identifier}{INNER_SUFFIX}"
@@ -109,7 +113,7 @@ def install_error_shim(fmu_path: Path, shim_so: Path, python: dict[str, str] | N
         raise ValueError(f"{fmu_path}: already shimmed ({inner} present)")
     if binary not in names:
         raise ValueError(f"{fmu_path}: no {binary} to shim")
-    settings = shim_settings(guid, python)
+    settings = shim_settings(guid, python, model_array)
 
     def edit(info, data):
         if info.filename != binary:

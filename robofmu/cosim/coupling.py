@@ -196,6 +196,7 @@ class _Holds:
         self.history: dict[tuple[int, int], list[int]] = {}
         self.multiples = [scenario.multiple(n) for n in names]
         self.derivative_slot: dict[tuple[int, int], int] = {}   # (source slot, order) -> slot
+        self.derivatives_on_bus: set[int] = set()        # of those, outputs the plan reads anyway
         self.derivative_gets: list[Action] = []
         self.signals: dict[str, str] = {}
         self.warnings: list[str] = []
@@ -218,7 +219,10 @@ class _Holds:
 
     def _allocate_derivative_slots(self) -> None:
         """Slots for the first output derivatives the output-derivatives holds read: contiguous
-        per source instance, for one GET_REAL_OUTPUT_DERIVATIVES each."""
+        per source instance, for one GET_REAL_OUTPUT_DERIVATIVES each; or, for an output whose
+        derivative is another output on the bus (FMI ``derivative`` attribute: a plant's q and
+        its velocity), that output's slot: the same values (the FMU says so), read with the
+        outputs it gives anyway, without a call."""
         wanted: dict[int, list[tuple[str, int]]] = {}
         for items in self.inputs.values():
             for c, _, slot, _ in items:
@@ -230,10 +234,25 @@ class _Holds:
         for i in sorted(wanted):
             vrs, slots = [], []
             for output, source_slot in wanted[i]:
+                on_bus = self._derivative_on_bus(i, output)
+                if on_bus is not None:
+                    self.derivative_slot[(source_slot, 1)] = on_bus
+                    self.derivatives_on_bus.add(on_bus)
+                    continue
                 self.derivative_slot[(source_slot, 1)] = self._slot(f"{self.slot_names[source_slot]} (derivative 1)")
                 vrs.append(variables[self.names[i]][output].value_reference)
                 slots.append(self.derivative_slot[(source_slot, 1)])
-            self.derivative_gets.append(Action(Kind.GET_REAL_OUTPUT_DERIVATIVES, i, tuple(vrs), tuple(slots), order=1))
+            if vrs:
+                self.derivative_gets.append(Action(Kind.GET_REAL_OUTPUT_DERIVATIVES, i, tuple(vrs), tuple(slots), order=1))
+
+    def _derivative_on_bus(self, i: int, output: str) -> int | None:
+        """The bus slot of an output of instance i declared as the time derivative of ``output``."""
+        for name, variable in self.scenario.instances[self.names[i]].fmu.variables.items():
+            if variable.derivative_of == output and variable.causality == "output" and variable.type == "Real":
+                slot = self.schedule.slot_of.get((self.names[i], name))
+                if slot is not None:
+                    return slot
+        return None
 
     def _capable(self, c) -> bool:
         """False (with one warning naming the FMU) when the target cannot interpolate its inputs."""
@@ -378,7 +397,10 @@ class _Holds:
                 stencil = tuple(self._sample(slot, node, ahead, m) for node in signal.nodes)
                 derivatives.setdefault((order, tuple(weights), order), []).append((vr, stencil, index, end))
             for order in range(1, signal.exact_orders + 1):
-                stencil = (self.derivative_slot[(slot, order)],)
+                derivative = self.derivative_slot[(slot, order)]
+                if derivative in self.derivatives_on_bus:   # the output at t_k: y_k's partner
+                    derivative = self._sample(derivative, 0 if ahead else 1, ahead, m)
+                stencil = (derivative,)
                 derivatives.setdefault((order, (1.0,), 0), []).append((vr, stencil, index, end))
         if redirect:
             # gauss-seidel: the Real set right before this step (among its sets of each type)

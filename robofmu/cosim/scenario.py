@@ -97,7 +97,8 @@ class Variable:
     """One ScalarVariable of a model description. ``value_reference`` is unique per base type
     only (:mod:`robofmu.cosim.fmi_types`); ``min``/``max`` are the variable's own, else its
     declared type's (text, as in the XML); ``items``: an Enumeration's (name, value) pairs, and
-    ``declared_type`` the name of its type (of any variable that has one)."""
+    ``declared_type`` the name of its type (of any variable that has one); ``derivative_of``: the
+    variable whose time derivative this one is (FMI 2.0 ``derivative`` attribute), by name."""
 
     name: str
     value_reference: int
@@ -110,6 +111,7 @@ class Variable:
     max: str | None = None
     items: tuple[tuple[str, int], ...] = ()
     declared_type: str | None = None
+    derivative_of: str | None = None
 
     @classmethod
     def of(cls, v) -> "Variable":
@@ -122,7 +124,8 @@ class Variable:
             return own if own is not None else getattr(declared, name, None)
 
         return cls(v.name, v.valueReference, v.causality, v.type, v.variability or "continuous", v.initial,
-                   v.start, bound("min"), bound("max"), items, getattr(declared, "name", None))
+                   v.start, bound("min"), bound("max"), items, getattr(declared, "name", None),
+                   v.derivative.name if getattr(v, "derivative", None) is not None else None)
 
     @property
     def settable(self) -> bool:
