@@ -209,6 +209,48 @@ def test_the_shims_stage_inputs_give_the_bits_of_the_python_polynomial(fmu_dir):
     assert len({tuple(s) for s in seen}) == len(STAGE_SEQUENCE)     # every step moved something
 
 
+@pytest.mark.parametrize("model", ["ReducedOrderObserver", "VDCObserver2"])
+def test_inputs_set_without_a_python_call_are_what_the_model_sees_next(fmu_dir, model):
+    """In step mode the shim keeps an fmi2SetReal of inputs only and the model takes the values at
+    its next call (robot_fmu.RobotFmu._take_inputs), all of its inputs from the shim's copy: that
+    copy must follow the inputs the model moves itself (to the polynomial's end after a step with
+    derivatives: by the shim's stages in the Khelfi observer, by the model's own line in the VDC
+    observer). A set of one element after such a step, then a get or a step: the bits of the
+    class driven in this process."""
+    import importlib
+    module = {"ReducedOrderObserver": "observer.reduced_order", "VDCObserver2": "observer.vdc_observer"}[model]
+    cls = getattr(importlib.import_module(module), model.rstrip("0123456789"))
+    if model == "VDCObserver2":
+        cls = type(model, (cls,), {"n_joints": 2})
+    fmu = Instance(fmu_dir / f"{model}.fmu")
+    python = InProcess(cls).model
+    inputs = [vr for vr, v in python.vars.items() if v.causality.name == "input"]
+    outputs = [vr for vr, v in python.vars.items() if v.causality.name == "output"]
+    q = fmu.vrs("q[1]", "q[2]")
+    values = [0.1 * (i + 1) for i in range(len(inputs))]
+    t, H = 0.0, 2e-3
+    for k in range(4):
+        fmu.slave.setReal(inputs, values)
+        python.set_real(inputs, values)
+        for _ in range(2):       # the second step starts from the inputs the first ended at
+            fmu.slave.setRealInputDerivatives(q, [1, 1], [3.0, -2.0])
+            python.set_real([derivative_vr(vr, 1) for vr in q], [3.0, -2.0])
+            fmu.slave.doStep(t, H)
+            python.do_step(t, H)
+            t += H
+        fmu.slave.setReal(inputs[-1:], [values[-1] + 1.0])       # one element, no call into Python
+        python.set_real(inputs[-1:], [values[-1] + 1.0])
+        if k % 2:
+            fmu.slave.doStep(t, H)
+            python.do_step(t, H)
+            t += H
+        by_fmu, by_python = fmu.slave.getReal(inputs + outputs), python.get_real(inputs + outputs)
+        assert np.array(by_fmu).tobytes() == np.array(by_python).tobytes(), (k, by_fmu, by_python)
+        assert by_fmu[0] != values[0]                             # q moved with its derivative
+        values = [v + 0.01 for v in values]
+    fmu.close()
+
+
 def test_a_logger_that_dies_with_its_test_is_not_called_after_it(fmu_dir):
     """What tests/test_vdc_closed_loop.py's instantiate does: fmpy's logger proxy gets a logger that
     lives only as long as the test. The next test (below) logs through fmpy's default callbacks, so
