@@ -22,15 +22,20 @@ pythonfmu leaves out and what users importing the FMUs into other tools need:
   ``canInterpolateInputs="true"``; ``fmi2SetRealInputDerivatives`` of orders 1 and 2 gives an
   input the polynomial :func:`robomodels.holds.taylor` over the next step only (a new
   ``fmi2SetReal`` of the input resets it), the model integrates with it
-  (:meth:`RobotFmu.input_derivatives` with :func:`robomodels.integrate.rk4_driven`, or
-  :meth:`RobotFmu.input_polynomials`), and after the step the input holds its value at the
-  step's end (said in the vendor annotation, ``inputsEndOnPolynomial``). A model whose outputs
-  have known time derivatives declares ``output_derivative_order`` (``maxOutputDerivativeOrder``)
-  and implements :meth:`RobotFmu.output_derivatives`, read by ``fmi2GetRealOutputDerivatives``.
+  (:meth:`RobotFmu.rk4_step`, or :meth:`RobotFmu.input_derivatives` with
+  :func:`robomodels.integrate.rk4_driven`, or :meth:`RobotFmu.input_polynomials`), and after
+  the step the input holds its value at the step's end (said in the vendor annotation,
+  ``inputsEndOnPolynomial``). A model whose outputs have known time derivatives declares
+  ``output_derivative_order`` (``maxOutputDerivativeOrder``) and implements
+  :meth:`RobotFmu.output_derivatives`, read by ``fmi2GetRealOutputDerivatives``; an output
+  that is another's derivative says so (``derivative_of``: the FMI ``derivative`` attribute).
   pythonfmu 0.7 offers neither call: the shim in front of its binary
   (``robofmu/build/fmi_shim.c``) turns them into fmi2SetReal / fmi2GetReal of hidden value
-  references (:func:`derivative_vr`) that only this class answers, and writes usable input
-  derivatives straight into the model's array (:data:`DERIVATIVE_BUFFER`), no Python call;
+  references (:func:`derivative_vr`) that only this class answers, and works on one array of
+  the model's (:data:`DERIVATIVE_BUFFER`) without a Python call where it can: it writes usable
+  input derivatives into it, evaluates the input polynomial at the stages of
+  :meth:`RobotFmu.rk4_step`, and in step mode keeps an fmi2SetReal of inputs for the model to
+  take at its next call (:meth:`RobotFmu._take_inputs`);
 * what the study may ask the model (:mod:`robofmu.study.models`): a class names its
   ``role`` ("plant", "observer", "controller", "reference") and its ``study`` interface
   (``"module:Class"``, a class of the model math that is built from the FMU's parameter
