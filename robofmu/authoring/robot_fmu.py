@@ -444,12 +444,13 @@ class RobotFmu(Fmi2Slave):
         an input (the gets, the sets, the step) starts with this, when the flag is up."""
         buffer = self._buffer
         buffer[self._inputs_kept_at] = 0.0
-        values = buffer[self._values_at:self._stage_step_at].tolist()
-        for name, vector, first, stop in self._input_groups:
-            if vector:
-                getattr(self, name)[:] = values[first:stop]
-            else:
-                setattr(self, name, values[first])
+        kept = buffer[self._values_at:self._stage_step_at].tolist()
+        for values, first, stop in self._vector_inputs:
+            values[:] = kept[first:stop]
+        if len(self._vector_inputs) != len(self._input_groups):
+            for name, vector, first, _ in self._input_groups:
+                if not vector:
+                    setattr(self, name, kept[first])
         self._outputs_stale = True
 
     def input_polynomials(self, names: tuple[str, ...]):
