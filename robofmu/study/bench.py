@@ -6,8 +6,10 @@ Prints, measured in one run:
   derivatives (:mod:`robomodels.holds`) against the zero-order hold of the same ordering, and
   whether that ratio meets issue 11's target (:data:`HOLD_TARGET`): process CPU time, not wall
   time (the machine may be shared), of a run to ``stop`` minus a run to ``stop / 10`` (so that
-  loading and instantiating the FMUs cancel), the best of :data:`HOLD_REPEATS` rounds in which
-  every configuration runs once, alternating;
+  loading and instantiating the FMUs cancel), in :data:`HOLD_REPEATS` rounds in which every
+  configuration runs once, alternating: the cost is the best round's, the ratio the median of
+  the rounds' own ratios (a hold against the zero-order run of the same round: on a shared
+  machine the best of each configuration on its own scattered by 0.1 in three rounds);
 * the monolithic reference of the same scenario (scipy solve_ivp);
 * the master on three trivial FMUs (benchmarks/integrator.py, x' = u in a ring)
   for the same number of steps, a plain fmpy loop over the same three FMUs
@@ -22,6 +24,7 @@ test: it asserts nothing.
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from pathlib import Path
 
@@ -33,13 +36,14 @@ from ..progress import nothing
 HELD = (("interpolate", "gauss-seidel"), ("extrapolate", "gauss-seidel"), ("extrapolate", "jacobi"),
         ("output-derivatives", "gauss-seidel"))
 HOLD_TARGET = 1.10      # issue 11: a hold costs at most 10 % more per step than the zero-order hold
-HOLD_REPEATS = 3
+HOLD_REPEATS = 7
 
 
-def hold_costs(scenario, repeats: int = HOLD_REPEATS, progress=nothing) -> dict[tuple[str, str], float]:
+def hold_costs(scenario, repeats: int = HOLD_REPEATS, progress=nothing) -> tuple[dict, dict]:
     """CPU seconds per step of ``scenario`` under each (hold, ordering) of :data:`HELD` and the
     zero-order hold of each of their orderings (module docstring: the difference of a full and a
-    tenth run, best of ``repeats`` alternating rounds)."""
+    tenth run, best of ``repeats`` alternating rounds), and each hold's ratio to the zero-order
+    hold of its ordering (the median over the rounds of that round's ratio)."""
     import warnings
 
     from ..cosim.master import simulate
@@ -49,17 +53,23 @@ def hold_costs(scenario, repeats: int = HOLD_REPEATS, progress=nothing) -> dict[
     runs = {c: [with_overrides(scenario, hold=c[0], ordering=c[1], stop=stop)
                 for stop in (scenario.stop, scenario.stop / 10)] for c in configurations}
     steps = runs[configurations[0]][0].n_steps - runs[configurations[0]][1].n_steps
-    best = {c: [math.inf, math.inf] for c in configurations}
+    rounds: list[dict] = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")     # the holds' notes (e.g. no output derivatives) are known here
         for round_ in range(repeats):
+            seconds = {}
             for c in configurations:
-                for k, run in enumerate(runs[c]):
+                full_and_tenth = []
+                for run in runs[c]:
                     started = time.process_time()
                     simulate(run)
-                    best[c][k] = min(best[c][k], time.process_time() - started)
+                    full_and_tenth.append(time.process_time() - started)
+                seconds[c] = (full_and_tenth[0] - full_and_tenth[1]) / steps
+            rounds.append(seconds)
             progress(f"khelfi_p2p_roo, CPU time under the holds, round {round_ + 1} of {repeats}")
-    return {c: (full - tenth) / steps for c, (full, tenth) in best.items()}
+    costs = {c: min(r[c] for r in rounds) for c in configurations}
+    ratios = {c: statistics.median(r[c] / r[("zero-order", c[1])] for r in rounds) for c in HELD}
+    return costs, ratios
 
 
 def build_trivial(out_dir: Path) -> Path:
@@ -253,7 +263,7 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     n = scenario.n_steps
     real, result = timed(simulate, scenario)
     progress("khelfi_p2p_roo, robofmu master")
-    cpu = hold_costs(scenario, progress=progress)
+    cpu, hold_ratios = hold_costs(scenario, progress=progress)
     libcosim = ours_jacobi = None
     if importlib.util.find_spec("libcosimpy") is not None:     # libcosimpy is an optional extra
         from ..engines.libcosim import simulate_libcosim
@@ -312,11 +322,11 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
     if libcosim is not None:
         out(f"  libcosim / robofmu (jacobi)         {libcosim / ours_jacobi:8.2f}")
     out(f"holds on khelfi_p2p_roo: CPU time per step (best of {HOLD_REPEATS} alternating rounds), "
-        f"and against the zero-order hold (target: at most {HOLD_TARGET:.2f})")
+        f"and against the zero-order hold (median of the rounds' ratios; target: at most {HOLD_TARGET:.2f})")
     for (hold, ordering), seconds in cpu.items():
         line = f"  {hold + ', ' + ordering:32s} {seconds * 1e6:6.1f} us/step"
         if hold != "zero-order":
-            ratio = seconds / cpu[("zero-order", ordering)]
+            ratio = hold_ratios[(hold, ordering)]
             line += f"  {ratio:5.2f} x zero-order ({'within' if ratio <= HOLD_TARGET else 'NOT within'} the target)"
         out(line)
     out("VDC chains (humaloja_vdc<n>, H = 2 ms; us/step of the stepping loop, as run --profile):")
