@@ -389,9 +389,11 @@ class RobotFmu(Fmi2Slave):
         DERIVATIVE_BUFFER), the same operations as rk4_driven's, so the same bits, read here
         as lists; the model announces its step size and substeps for that at its first step
         with derivatives, computed here (and again whenever the step size changes, or when
-        there is no shim: a host of the class itself). Measured on the Khelfi plant and
-        observer: the input polynomial's Python arithmetic (two comprehensions a substep)
-        and reading the derivatives cost 0.9-1.2 us a step, the shim's stage values 0.15."""
+        there is no shim: a host of the class itself). Measured through fmpy's FMI calls, what
+        a first-order input costs a step more than a held one: the plant 1.7-1.9 -> 0.5-0.8 us,
+        the observer 2.1-2.9 -> 0.7-1.1 us (the Python polynomial: reading the derivatives and
+        two list comprehensions a substep; a list comprehension of 2-4 floats alone is 0.3-0.4
+        us in CPython 3.11)."""
         buffer = self._buffer
         if not buffer[self._order_at]:
             return rk4_driven(rate, t, x, h, h_max, inputs)[0]
