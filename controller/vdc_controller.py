@@ -120,12 +120,12 @@ class VDCController(RobotFmu):
     def compute_outputs(self):
         # A static law, computed whenever its inputs were set (the authoring layer calls this
         # only then, and after a step).
-        tau, dq_r, _, V_r, _, _, _, tau_a_r, F_ff, tau_a_cmd = self.chain.control_of(
+        tau, dq_r, V_r, tau_a_r, F_ff, tau_a_cmd = self.chain.control_of(
             *self._gains, self.q, self.q_hat, self.dq_hat, (self.V_hat_x, self.V_hat_y, self.V_hat_omega),
             self.q_ref, self.dq_ref, self.ddq_ref)
         self.tau[:] = tau
         self.dq_r[:] = dq_r
-        self.V_r_x[:], self.V_r_y[:], self.V_r_omega[:] = zip(*V_r)
+        self.V_r_x[:], self.V_r_y[:], self.V_r_omega[:] = V_r
         self.tau_a_r[:] = tau_a_r
         self.tau_a_cmd[:] = tau_a_cmd
-        self.Fstar_ff_x[:], self.Fstar_ff_y[:], self.Fstar_ff_m[:] = zip(*F_ff)
+        self.Fstar_ff_x[:], self.Fstar_ff_y[:], self.Fstar_ff_m[:] = F_ff

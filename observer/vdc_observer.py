@@ -32,6 +32,7 @@ the angles of the step's midpoint); any other polynomial the generic integrator 
 observers' right-hand side at each stage's inputs (G_B from q there).
 """
 import math
+from itertools import chain as chained
 
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
@@ -121,7 +122,9 @@ class VDCObserver(RobotFmu):
             self._check_state(self.time)
 
     def _check_state(self, time):
-        if not math.isfinite(sum(map(sum, self.state))):   # nan and inf propagate through the sums
+        # nan and inf propagate through the sum (one sum over the eight lists: 0.41 us at n = 2
+        # against 0.76 as a sum of their sums, measured; 1.03 against 1.11 at n = 16)
+        if not math.isfinite(sum(chained(*self.state))):
             require_finite("x_hat", [v for part in self.state for v in part], time, self._state_names)
 
     def exit_initialization_mode(self):
@@ -143,27 +146,25 @@ class VDCObserver(RobotFmu):
         tau, tau_a, F_star = self.tau, self.tau_a, (self.Fstar_x, self.Fstar_y, self.Fstar_m)
         q = self.q[:]
         n = self.n_joints
-        positions = self._positions
-        positions.commit(q)                         # a zero-order hold's jump: one chord
-        P = positions.P
         if derivatives is None:                     # every input held
-            q_rate, end, P_end = [0.0] * n, q, P
+            q_rate, end = [0.0] * n, q
         elif derivatives[1] is None and not any(derivatives[0][n:]):
             # q linear over the step (e.g. the master's interpolate), tau, tau_a, F* held; P is
             # taken linear between its values at the step's ends (second order, as the chord)
             q_rate = derivatives[0][:n]
             end = [a + h * r for a, r in zip(q, q_rate)]      # the bits of RobotFmu's end value
-            P_end = positions.at(end)
         else:
             # any other polynomial: the observers' right-hand side at the inputs of each stage
             # (G_B from q there), through the array API; slower, and no shipped scenario needs it
+            self._positions.commit(q)               # a zero-order hold's jump: one chord
             self._advance_on_polynomials(t, h)
             return
+        # P at the step's start (after a zero-order hold's jump: one chord) and end, end committed
+        P, P_end = self._positions.step(q, end)
         # the kernel computes the outputs at the step's end too (the master reads them next)
         self.state, outputs = self.chain.observer_advance(self.state, self.integrator, h, self.h_int, q, q_rate,
                                                           P, P_end, tau, tau_a, F_star, self._gains)
         self._outputs_at = (self.state, end, outputs)
-        positions.commit(end)
         if derivatives is not None:                 # the inputs at the step's end: q moved, the rest held
             self.inputs_reached(end)
         self._check_state(t + h)

@@ -840,24 +840,28 @@ class Chain:
 
     # ------------------------------------------------------ controller
     def control_of(self, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d):
-        """The control law (29)-(33), (37)-(38) on floats (V_hat as three lists x, y, omega);
-        see :func:`control`.
+        """The control law (29)-(33), (37)-(38) on floats (V_hat as three lists x, y, omega):
+        what the controller FMU outputs; :func:`control` adds the intermediate quantities.
 
-        Returns (tau, qdot_r, qddot_r, V_r, d/dt V_r + a_g, F_r*, F_r, tau_a_r, F_ff, tau_a_cmd),
-        V_r and the link quantities as lists of 3-tuples; F_ff is (32) without its feedback term
+        Returns (tau (38b), qdot_r (29), V_r (30) as three lists x, y, omega, tau_a_r (38a),
+        F_ff as three lists x, y, m, tau_a_cmd): F_ff is (32) without its feedback term
         K_B (V_r - V_hat) and tau_a_cmd = tau - I_m qddot_r - f_c(qdot_r), the observers'
-        stand-ins for F* and tau_a (see :func:`control`). Gravity: d/dt ^{B_0}V_r starts from the base's
-        upward acceleration g (see _articulated), so M_B times the carried acceleration is
-        M_B d/dt V_r + G_B of (32).
+        stand-ins for F* and tau_a (see :func:`control`). Gravity: d/dt ^{B_0}V_r starts from
+        the base's upward acceleration g (see _articulated), so M_B times the carried
+        acceleration is M_B d/dt V_r + G_B of (32).
 
         Two loops over the links: base to tip (29), the outward recursion (30), (31) as
         :meth:`_outward` and (32) link by link; tip to base the backward recursion (33) as
         :meth:`_backward` and the joint law (38) joint by joint (the same operations as those
         methods, to the bit; measured from n = 2 to 16: 1.41 us a link as seven passes, one per
-        quantity, 1.22 as two, and 2 us less for every n).
+        quantity, 1.22 as two, and 2 us less for every n). Only the FMU's outputs are kept, each
+        quantity as one list per component, which the FMU assigns as they are: qddot_r,
+        d/dt V_r, F_r* and F_r as well, and V_r, F_ff as 3-tuples per link that the FMU then
+        regrouped (zip), cost 1.0 us more at n = 2 and 0.3 us a link (in process, the
+        controller's compute_outputs: 5.7 -> 4.7 us at n = 2, 24.5 -> 19.5 at n = 16).
         """
         cos, sin, tanh = math.cos, math.sin, math.tanh
-        dq_r, ddq_r, V_r, A_r, F_r_star, F_ff, joints = [], [], [], [], [], [], []
+        dq_r, Vx, Vy, Vw, Ffx, Ffy, Ffm, joints = [], [], [], [], [], [], [], []
         vx = vy = w = 0.0
         ax, ay, aw = 0.0, self.g, 0.0          # d/dt ^{B_0}V_r: the base's upward g
         for (m, ml, J, Im, Fc, idqc), lp, la, K, kk, qi, qh, dh, hx, hy, hw, qd, dqd, ddqd in zip(
@@ -865,7 +869,6 @@ class Chain:
             dr = dqd + la * (qd - qh)                                   # (29)
             ddr = ddqd + la * (dqd - dh)
             dq_r.append(dr)
-            ddq_r.append(ddr)
             c, s = cos(qi), sin(qi)
             lps, lpc = lp * s, lp * c
             x = c * vx + s * vy + lps * w                               # (30), (31)
@@ -874,27 +877,28 @@ class Chain:
                       c * ay - s * ax + lpc * aw - dh * x)
             aw += ddr
             vx, vy, w = x, y, w + dr
-            V_r.append((vx, vy, w))
-            A_r.append((ax, ay, aw))
+            Vx.append(vx)
+            Vy.append(vy)
+            Vw.append(w)
             hwvx = hw * vx                                              # C_B(omega_hat) V_r
             fx, fy, fm = (m * ax - hw * (m * vy + ml * w), m * ay + ml * aw + m * hwvx, ml * ay + J * aw + ml * hwvx)
-            F_ff.append((fx, fy, fm))
-            fx, fy, fm = fx + K * (vx - hx), fy + K * (vy - hy), fm + K * (w - hw)   # (32)
-            F_r_star.append((fx, fy, fm))
-            joints.append((fx, fy, fm, c, s, lp, Im * ddr + Fc * tanh(dr * idqc), kk * (dr - dh)))
-        F_r, tau, tau_a_r, tau_a_cmd = [], [], [], []
+            Ffx.append(fx)
+            Ffy.append(fy)
+            Ffm.append(fm)
+            joints.append((fx + K * (vx - hx), fy + K * (vy - hy), fm + K * (w - hw),   # (32)
+                           c, s, lp, Im * ddr + Fc * tanh(dr * idqc), kk * (dr - dh)))
+        tau, tau_a_r, tau_a_cmd = [], [], []
         fx = fy = mz = 0.0
         for sx, sy, sz, c, s, lp, joint, feedback in reversed(joints):
             fx, fy, mz = sx + fx, sy + fy, sz + mz                      # (33)
-            F_r.append((fx, fy, mz))
             tau_a_r.append(mz)                                          # (38a)
             tau.append(joint + mz + feedback)                           # (38b)
             tau_a_cmd.append(mz + feedback)                             # (15) at qddot_r, qdot_r
             fx, fy = c * fx - s * fy, s * fx + c * fy                   # ^{B_{i-1}}U_{B_i} F_i ...
             mz += lp * fy                                               # ... with the moment about joint i-1
-        for tip_first in (F_r, tau, tau_a_r, tau_a_cmd):
+        for tip_first in (tau, tau_a_r, tau_a_cmd):
             tip_first.reverse()
-        return tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r, F_ff, tau_a_cmd
+        return tau, dq_r, (Vx, Vy, Vw), tau_a_r, (Ffx, Ffy, Ffm), tau_a_cmd
 
 
 def _cos_sin(q) -> list:
@@ -974,7 +978,17 @@ def control(chain: Chain, lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d
     floats = [np.asarray(x, dtype=float).ravel().tolist()
               for x in (lam, K_B, k, q, q_hat, dq_hat, V_hat, q_d, dq_d, ddq_d)]
     floats[6] = _link_lists(floats[6])
-    tau, dq_r, ddq_r, V_r, A_r, F_r_star, F_r, tau_a_r, F_ff, tau_a_cmd = chain.control_of(*floats)
+    tau, dq_r, V_r, tau_a_r, F_ff, tau_a_cmd = chain.control_of(*floats)
+    lam, K_B, _, q, _, dq_hat, V_hat, _, dq_d, ddq_d = floats
+    # what the kernel computes on the way and does not keep, by its operations (the same bits):
+    # qddot_r, d/dt V_r by Chain._outward from the base's g, F_r* (32) and F_r (33) by _backward
+    cs = _cos_sin(q)
+    ddq_r = [ddqd + la * (dqd - dh) for ddqd, la, dqd, dh in zip(ddq_d, lam, dq_d, dq_hat)]
+    _, A_r = chain._outward(cs, dq_r, ddq_r, dq_hat, base=(0.0, chain.g, 0.0))
+    V_r, F_ff = list(zip(*V_r)), list(zip(*F_ff))
+    F_r_star = [(fx + K * (vx - hx), fy + K * (vy - hy), fm + K * (w - hw))
+                for (fx, fy, fm), (vx, vy, w), hx, hy, hw, K in zip(F_ff, V_r, *V_hat, K_B)]
+    F_r = chain._backward(cs, F_r_star)
     a_g = chain.gravity(floats[3]) / chain.m[:, None]      # the base's gravity acceleration in {B_i}
     a_g[:, 2] = 0.0
     return ControlOutput(*(np.array(x) for x in (tau, dq_r, ddq_r, V_r)), np.array(A_r) - a_g,

@@ -110,6 +110,20 @@ class LinkPositions:
             self.at(q)                    # leaves (q, its joint positions, P(q)) in _asked
             self.q, self._joints, self.P = self._asked
 
+    def step(self, q, end) -> tuple[tuple, tuple]:
+        """(P at q, P at end) for a step from q to end, end committed: ``commit(q)``,
+        ``at(end)``, ``commit(end)`` in one call, the same chords (measured in the observer's
+        step: 0.7 us less than the three calls at n = 2)."""
+        if q != self.q:
+            self.commit(q)                # a zero-order hold's jump: one chord
+        P = self.P
+        if end == q:
+            return P, P
+        joints, P_end = _moved(self.l, self._joints, P, end)
+        self.q, self._joints, self.P = list(end), joints, P_end
+        self._asked = None                # (at()'s memo was from the old starting point)
+        return P, P_end
+
 
 def authors_link_positions(l, q) -> tuple[list, list, list]:
     """The authors' stand-in for ^{B_i}P (module docstring): (sum_{k<i} l_k sin theta_k,
