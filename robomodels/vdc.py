@@ -356,7 +356,11 @@ class Chain:
     # step after them never used: the controller sets a new torque in between), 7.0 -> 6.2 us
     # a link and 2.5 us less at n = 2.
     # A pass hands the next its per-link values as one tuple per link (packing and unpacking
-    # costs less than a list per quantity); c_i and b_i travel negated (ncx, ncy, nbx, nby):
+    # costs less than a list per quantity; so do the stages their (qddot_i, V_x,i, V_y,i) for
+    # the RK4 combination, which zips 13 lists instead of 25: the outputs and a step after
+    # them 17.8 -> 16.9-17.7 us at n = 2, the fit's constant 6.1-6.9 -> 5.7-6.3 us, measured
+    # interleaved; qdot_i stays a list: the next stage reads it as its kq); c_i and b_i travel
+    # negated (ncx, ncy, nbx, nby):
     # the same bits (negation is exact) with three float operations less a link and pass.
 
     def _articulated(self, q, dq, tau):
@@ -487,9 +491,9 @@ class Chain:
         the previous stage's qddot, comes from ``previous``, that stage's factors (_bias), by
         its accelerations pass run in this stage's outward loop (comment above). A given
         acceleration a_i is the factors (0, ..., 0, a_i). Returns (the factors, the previous
-        stage's qddot, this stage's qdot, V_x, V_y)."""
+        stage's qdot, and per link (qddot_i of the previous stage, V_x,i, V_y,i))."""
         cos, sin, tanh = math.cos, math.sin, math.tanh
-        kin, Vx, Vy, v, a = [], [], [], [], []
+        kin, v, rates = [], [], []
         vx = vy = w = theta = rx = ry = 0.0
         ax, ay, aw = 0.0, self.g, 0.0
         for (m, ml, J, Im, Fc, idqc, l), qi, d, vi, ti, (prx, pry, pncx, pncy, k1, k2, k3, ud) in zip(
@@ -497,7 +501,6 @@ class Chain:
             ax, ay = ax - aw * pry - pncx, ay + aw * prx - pncy        # the previous stage's a_i
             dd = ud - (k1 * ax + k2 * ay + k3 * aw)
             aw += dd
-            a.append(dd)
             qi, d = qi + step * vi, d + step * dd                      # this stage's state
             v.append(d)
             vx, vy = vx - w * ry, vy + w * rx
@@ -505,8 +508,7 @@ class Chain:
             w += d
             theta += qi
             c, s = cos(theta), sin(theta)
-            Vx.append(c * vx + s * vy)                                 # ^{B_i}V (8)
-            Vy.append(c * vy - s * vx)
+            rates.append((dd, c * vx + s * vy, c * vy - s * vx))       # ^{B_i}V (8)
             b = ml * w * w
             kin.append((rx, ry, w2 * rx, w2 * ry, ml * s, ml * c, b * c, b * s, ti - Fc * tanh(d * idqc)))
             rx, ry = l * c, l * s
@@ -536,7 +538,7 @@ class Chain:
             t13 = e13 - ry * t11 + rx * t12
             t23 = e23 - ry * t12 + rx * t22
             t33 = f - ry * (e13 + t13) + rx * (e23 + t23)
-        return factors, a, v, Vx, Vy
+        return factors, v, rates
 
     @staticmethod
     def _given(ddq) -> list:
@@ -548,7 +550,8 @@ class Chain:
         _articulated), d/dt (q, qdot, ^{B_i}P_x, ^{B_i}P_y) = (qdot, qddot, V_x, V_y), at (q,
         qdot) or at the RK4 ``stage`` = (kq, ka, c): (q + c kq, qdot + c ka)."""
         kq, ka, step = stage if stage is not None else (dq, None, 0.0)   # x + 0.0 y = x for finite y
-        factors, _, v, Vx, Vy = self._stage(q, dq, tau, step, kq, self._at_rest if ka is None else self._given(ka))
+        factors, v, rates = self._stage(q, dq, tau, step, kq, self._at_rest if ka is None else self._given(ka))
+        _, Vx, Vy = (list(x) for x in zip(*rates))
         return self._accelerations(factors), Vx, Vy, v
 
     def _accelerations(self, factors) -> list:
@@ -590,16 +593,16 @@ class Chain:
             elif k == 0 and memo is not None and memo[0] == q and memo[1] == dq:
                 f1, X1, Y1 = self._bias(memo[2], memo[3], tau_1), memo[4][0], memo[4][1]
             else:
-                f1, _, _, X1, Y1 = stage(q, dq, tau_1, 0.0, dq, self._at_rest)
-            f2, a1, v2, X2, Y2 = stage(q, dq, tau_2, half, dq, f1)
-            f3, a2, v3, X3, Y3 = stage(q, dq, tau_2, half, v2, f2)
-            f4, a3, v4, X4, Y4 = stage(q, dq, tau_4, h, v3, f3)
+                f1, _, r1 = stage(q, dq, tau_1, 0.0, dq, self._at_rest)
+                _, X1, Y1 = zip(*r1)
+            f2, v2, r2 = stage(q, dq, tau_2, half, dq, f1)
+            f3, v3, r3 = stage(q, dq, tau_2, half, v2, f2)
+            f4, v4, r4 = stage(q, dq, tau_4, h, v3, f3)
             # the fourth stage's accelerations pass with the RK4 combination
             q_new, dq_new, Px_new, Py_new = [], [], [], []
             ax, ay, aw = 0.0, g, 0.0
-            for ((rx, ry, ncx, ncy, k1, k2, k3, ud), x, b1, b2, b3, b4, c1, c2, c3, px, x1, x2, x3, x4,
-                 py, y1, y2, y3, y4) in zip(reversed(f4), q, dq, v2, v3, v4, a1, a2, a3,
-                                            Px, X1, X2, X3, X4, Py, Y1, Y2, Y3, Y4):
+            for ((rx, ry, ncx, ncy, k1, k2, k3, ud), x, b1, b2, b3, b4, px, x1, py, y1, (c1, x2, y2), (c2, x3, y3),
+                 (c3, x4, y4)) in zip(reversed(f4), q, dq, v2, v3, v4, Px, X1, Py, Y1, r2, r3, r4):
                 ax, ay = ax - aw * ry - ncx, ay + aw * rx - ncy
                 c4 = ud - (k1 * ax + k2 * ay + k3 * aw)
                 aw += c4
