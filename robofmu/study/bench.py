@@ -16,10 +16,11 @@ Prints, measured in one run:
   (one get, one set, one doStep each per step), and fmpy's native container
   FMU running them: the cost floor;
 and the ratios between them; then the VDC chains humaloja_vdc2, 4, 8, 16 (each to its
-stop time): their per-step cost, a least-squares fit a + b n over the number of links n
-(b: the cost per added link), the ratio humaloja_vdc2 / khelfi_p2p_roo per step, and the
-check of the 2- and 4-link runs against their shipped reference CSVs. A benchmark, not a
-test: it asserts nothing.
+stop time, in :data:`VDC_ROUNDS` rounds, each after a profiled khelfi_p2p_roo run): their
+per-step cost (the least), a least-squares fit a + b n over the number of links n (b: the
+cost per added link), the ratio humaloja_vdc2 / khelfi_p2p_roo per step (the median of the
+rounds' own ratios), and the check of the 2- and 4-link runs against their shipped
+reference CSVs. A benchmark, not a test: it asserts nothing.
 """
 from __future__ import annotations
 
@@ -184,6 +185,10 @@ def plain_fmpy_loop(fmu: Path, n_steps: int, step: float, unzip_dir: Path) -> fl
 
 
 VDC_LINKS = (2, 4, 8, 16)
+# Rounds of the VDC chains, each after a profiled khelfi_p2p_roo run: per n the least loop cost,
+# and humaloja_vdc2 / khelfi_p2p_roo the median of the rounds' own ratios (one khelfi run read
+# 31-42 us a step on this shared machine, and with it the ratio 1.8-2.7).
+VDC_ROUNDS = 3
 
 
 def loop_cost(scenario):
@@ -196,32 +201,48 @@ def loop_cost(scenario):
     return seconds, cosimulation.seconds_in_loop / scenario.n_steps * 1e6, frame
 
 
-def vdc_chains(fmu_dir: Path, stop: float | None, progress=nothing):
-    """Run humaloja_vdc<n> for n in VDC_LINKS: per n (end-to-end seconds, us per step in the
-    loop, steps, stop, the time reached or the failure, the check against the shipped
-    reference CSV where there is one)."""
+def vdc_chains(fmu_dir: Path, stop: float | None, paired, progress=nothing, rounds: int = VDC_ROUNDS):
+    """Run humaloja_vdc<n> for n in VDC_LINKS in ``rounds`` rounds, each after a profiled run of
+    the scenario ``paired``: per n (end-to-end seconds, the least us per step in the loop, steps,
+    stop, the time reached or the failure, the check against the shipped reference CSV where
+    there is one), and per round (us per step of ``paired``, {n: us per step})."""
     from ..cosim.compare import compare
     from ..cosim.master import RunFailed
     from ..cosim.results import read_result
     from ..cosim.scenario import load_scenario, with_overrides
 
-    runs = {}
-    for n in VDC_LINKS:
-        scenario = with_overrides(load_scenario(shipped("scenarios") / f"humaloja_vdc{n}.toml", fmu_dir), stop=stop)
-        try:
-            seconds, per_step, frame = loop_cost(scenario)
-            outcome = f"ran to t = {frame['time'].iloc[-1]:g} s"
-        except RunFailed as failure:
-            seconds = per_step = frame = None
-            outcome = f"stopped: {failure}; " + "; ".join(failure.warnings)
-        check = None
-        reference_path = shipped("scenarios") / "reference" / f"humaloja_vdc{n}.csv"
-        if frame is not None and reference_path.is_file():
-            reference = read_result(reference_path)
-            check = compare(frame, reference[reference["time"] <= scenario.stop + 1e-12], rtol=1e-7, atol=1e-9)
-        runs[n] = (seconds, per_step, scenario.n_steps, scenario.stop, outcome, check)
-        progress(f"humaloja_vdc{n}, profiled loop")
-    return runs
+    runs, per_round = {}, []
+    scenarios = {n: with_overrides(load_scenario(shipped("scenarios") / f"humaloja_vdc{n}.toml", fmu_dir), stop=stop)
+                 for n in VDC_LINKS}
+    for round_ in range(rounds):
+        _, paired_cost, _ = loop_cost(paired)
+        costs = {}
+        for n, scenario in scenarios.items():
+            if n in runs and runs[n][0] is None:
+                continue                          # stopped in the first round: it stops again
+            try:
+                seconds, per_step, frame = loop_cost(scenario)
+                outcome = f"ran to t = {frame['time'].iloc[-1]:g} s"
+            except RunFailed as failure:
+                seconds = per_step = frame = None
+                outcome = f"stopped: {failure}; " + "; ".join(failure.warnings)
+            if per_step is not None:
+                costs[n] = per_step
+            if n in runs:
+                if per_step is not None:
+                    best = runs[n]
+                    runs[n] = (min(best[0], seconds), min(best[1], per_step)) + best[2:]
+                continue
+            check = None
+            reference_path = shipped("scenarios") / "reference" / f"humaloja_vdc{n}.csv"
+            if frame is not None and reference_path.is_file():
+                reference = read_result(reference_path)
+                check = compare(frame, reference[reference["time"] <= scenario.stop + 1e-12], rtol=1e-7, atol=1e-9)
+            runs[n] = (seconds, per_step, scenario.n_steps, scenario.stop, outcome, check)
+        per_round.append((paired_cost, costs))
+        progress(f"khelfi_p2p_roo and humaloja_vdc{', '.join(map(str, VDC_LINKS))}, profiled loops, "
+                 f"round {round_ + 1} of {rounds}")
+    return runs, per_round
 
 
 def linear_fit(ns, costs):
@@ -239,8 +260,8 @@ def timed(function, *args):
     return time.perf_counter() - started, value
 
 
-STAGES = 10 + HOLD_REPEATS + 5   # the measurements bench() reports progress of (with libcosimpy
-                                 # installed; the last 5: khelfi_p2p_roo profiled, four VDC chains)
+STAGES = 10 + HOLD_REPEATS + VDC_ROUNDS   # the measurements bench() reports progress of (with
+                                          # libcosimpy installed; the last: the VDC rounds)
 
 
 def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=print,
@@ -289,9 +310,8 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
         container = build_container(trivial, tmp, scenario.step)
         floor_container = container_run(container, n, scenario.step)
         progress("3 trivial FMUs, fmpy container FMU")
-    _, khelfi_per_step, _ = loop_cost(scenario)
-    progress("khelfi_p2p_roo, profiled loop")
-    chains = vdc_chains(fmu_dir, vdc_stop, progress)
+    chains, chain_rounds = vdc_chains(fmu_dir, vdc_stop, scenario, progress)
+    khelfi_per_step = min(paired for paired, _ in chain_rounds)
     # numerics: the internal steps behind these numbers, and the shipped reference
     finer = simulate(with_overrides(scenario, settings={"plant.h_int": 1e-4, "observer.h_int": 1e-4}))
     angles = [c for c in result.columns if c.startswith("plant.q[")]
@@ -329,7 +349,8 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
             ratio = hold_ratios[(hold, ordering)]
             line += f"  {ratio:5.2f} x zero-order ({'within' if ratio <= HOLD_TARGET else 'NOT within'} the target)"
         out(line)
-    out("VDC chains (humaloja_vdc<n>, H = 2 ms; us/step of the stepping loop, as run --profile):")
+    out(f"VDC chains (humaloja_vdc<n>, H = 2 ms; us/step of the stepping loop, as run --profile, "
+        f"the least of {VDC_ROUNDS} rounds):")
     per_step = {}
     for links, (seconds, cost, steps, stop, outcome, _) in chains.items():
         if seconds is None:
@@ -343,8 +364,9 @@ def bench(fmu_dir=None, stop: float = 10.0, vdc_stop: float | None = None, out=p
         out(f"  fit over n = {', '.join(map(str, per_step))}: {a:.1f} + {b:.2f} n us/step, "
             f"{b:.2f} us per added link (largest residual {100 * residual:.1f} %)")
     if 2 in per_step:
-        out(f"  humaloja_vdc2 / khelfi_p2p_roo per step  {per_step[2] / khelfi_per_step:6.2f} "
-            f"(khelfi_p2p_roo: {khelfi_per_step:.1f} us/step in the loop)")
+        ratio = statistics.median(costs[2] / paired for paired, costs in chain_rounds)
+        out(f"  humaloja_vdc2 / khelfi_p2p_roo per step  {ratio:6.2f} (median of {len(chain_rounds)} rounds' own "
+            f"ratios; khelfi_p2p_roo: {khelfi_per_step:.1f} us/step in the loop, the least)")
     out("numerics:")
     out(f"  max |q - q(h_int = 1e-4)| = {finer_deviation:.2e} rad (default h_int = 1e-3 s)")
     out(f"  against scenarios/reference/khelfi_p2p_roo.csv (rtol 1e-7, atol 1e-9): "
