@@ -188,6 +188,7 @@ class RobotFmu(Fmi2Slave):
         self._stage_views: list[memoryview] | None = None     # rk4_step: the shim's stage values
         self._inputs_at_end: list[float] | None = None       # inputs_reached()
         self._vector_inputs: list[tuple[list, int, int]] = []   # (values, first, stop) of the flat elements
+        self._only_vector_inputs = True                       # (a scalar input: the general ways)
         self._input_groups: list[tuple[str, bool, int, int]] = []   # (name, vector, first, stop) of the flat elements
         self._group_of: dict[str, tuple[bool, int, int]] = {}      # name -> (vector, first, stop)
         self._in_initialization = True
@@ -235,6 +236,8 @@ class RobotFmu(Fmi2Slave):
             self._group_of[name] = self._input_groups[-1][1:]
             if size is not None:
                 self._vector_inputs.append((values, stop - len(names), stop))
+            else:
+                self._only_vector_inputs = False
             self._buffer = derivative_buffer(list(self._input_index))   # the shim learns it later
             self._order_at, self._d1_at, self._d2_at = 1 + stop, 2 + stop, 2 + 2 * stop
             self._values_at, self._stage_step_at, self._stage_count_at = 2 + 3 * stop, 2 + 4 * stop, 3 + 4 * stop
@@ -377,7 +380,7 @@ class RobotFmu(Fmi2Slave):
         only the first elements, when the others had no derivatives) says so during ``advance``:
         after the step they hold these values, not computed again (a model that does not say
         leaves it to :meth:`_end_input_polynomials`)."""
-        if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: the general way)
+        if self._only_vector_inputs:
             self._inputs_at_end = end
 
     def rk4_step(self, rate, t: float, x: list, h: float, h_max: float, inputs: list) -> list:
@@ -404,13 +407,12 @@ class RobotFmu(Fmi2Slave):
             x, end = rk4_driven(rate, t, x, h, h_max, inputs, stages=views)
             # the inputs end on the polynomial (the shim's copy follows after the step: flag 2),
             # the derivatives are spent: what _end_input_polynomials does, without its generality
-            for values, first, stop in self._vector_inputs:
-                values[:] = end[first:stop]
+            self._assign_inputs(end)
             buffer[self._order_at] = 0.0
             buffer[self._stages_ready_at] = 2.0
             return x
         x, end = rk4_driven(rate, t, x, h, h_max, inputs, *self.input_derivatives())
-        if len(self._vector_inputs) == len(self._input_groups):   # (scalar inputs: never in C)
+        if self._only_vector_inputs:   # (scalar inputs: never in C)
             n = substeps(h, h_max)
             buffer[self._stage_step_at] = h
             buffer[self._stage_count_at] = n if n <= MAX_STAGE_SUBSTEPS else 0
@@ -423,6 +425,17 @@ class RobotFmu(Fmi2Slave):
         whole = memoryview(self._buffer)
         return [whole[first + j * m:first + (j + 1) * m] for j in range(2 * MAX_STAGE_SUBSTEPS)]
 
+    def _assign_inputs(self, flat: list[float]) -> int:
+        """The vector inputs that ``flat`` (elements flat as declared, or the first of them)
+        covers whole, set from it; returns how many elements those are."""
+        written = 0
+        for values, first, stop in self._vector_inputs:
+            if stop > len(flat):
+                break
+            values[:] = flat[first:stop]
+            written = stop
+        return written
+
     def _input_values(self) -> list[float]:
         """Every input element's value, flat as declared."""
         values: list[float] = []
@@ -433,10 +446,10 @@ class RobotFmu(Fmi2Slave):
     def _hand_over_buffer(self) -> float:
         """The buffer's address for the shim (fmi2GetReal of DERIVATIVE_BUFFER), its copy of
         the input values brought up to date: from now on the shim keeps it."""
-        buffer, values_at = self._buffer, self._values_at if self._input_groups else 0
+        buffer = self._buffer
         if self._input_groups:
             values = self._input_values()
-            buffer[values_at:values_at + len(values)] = array("d", values)
+            buffer[self._values_at:self._values_at + len(values)] = array("d", values)
             self._shim_keeps_values = True
         return float(buffer.buffer_info()[0])
 
@@ -447,9 +460,8 @@ class RobotFmu(Fmi2Slave):
         buffer = self._buffer
         buffer[self._inputs_kept_at] = 0.0
         kept = buffer[self._values_at:self._stage_step_at].tolist()
-        for values, first, stop in self._vector_inputs:
-            values[:] = kept[first:stop]
-        if len(self._vector_inputs) != len(self._input_groups):
+        self._assign_inputs(kept)
+        if not self._only_vector_inputs:
             for name, vector, first, _ in self._input_groups:
                 if not vector:
                     setattr(self, name, kept[first])
@@ -537,12 +549,7 @@ class RobotFmu(Fmi2Slave):
         order = buffer[self._order_at]
         buffer[self._order_at] = buffer[self._stages_ready_at] = 0.0
         if end is not None:
-            written = 0
-            for values, first, stop in self._vector_inputs:
-                if stop > len(end):
-                    break
-                values[:] = end[first:stop]
-                written = stop
+            written = self._assign_inputs(end)
             self._inputs_at_end = None
             if keep_values:
                 buffer[self._values_at:self._values_at + written] = array("d", end[:written])
